@@ -1,0 +1,204 @@
+"""The ``hydrohaptic`` command line.
+
+Every command takes ``--json`` for machine-readable output on stdout. Errors go to stderr
+with exit code 2 and name the offending input.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Annotated, Any
+
+import numpy as np
+import typer
+from rich.console import Console
+from rich.table import Table
+
+import hydrohaptic as hh
+from hydrohaptic.machines import MachineError
+
+app = typer.Typer(
+    help="Force-feedback teleoperation of heavy hydraulic machines.",
+    no_args_is_help=True,
+    add_completion=False,
+)
+console = Console()
+err_console = Console(stderr=True)
+
+JsonOpt = Annotated[bool, typer.Option("--json", help="Print machine-readable JSON.")]
+
+
+def _fail(message: str) -> None:
+    err_console.print(f"[red]error:[/red] {message}", highlight=False, markup=True)
+    raise typer.Exit(code=2)
+
+
+def _load(name: str) -> hh.Machine:
+    try:
+        return hh.load_machine(name)
+    except MachineError as exc:
+        _fail(str(exc))
+        raise  # unreachable
+
+
+def _print_json(obj: Any) -> None:
+    sys.stdout.write(json.dumps(obj, indent=2) + "\n")
+
+
+@app.command()
+def machines(as_json: JsonOpt = False) -> None:
+    """List the bundled machine descriptions."""
+    rows = []
+    for name in hh.available_machines():
+        m = _load(name)
+        rows.append(
+            {
+                "name": name,
+                "title": m.spec.title,
+                "joints": list(m.joint_names),
+                "operating_mass_kg": m.spec.operating_mass,
+                "cylinders": list(m.cylinders),
+            }
+        )
+    if as_json:
+        _print_json(rows)
+        return
+    table = Table(title="hydrohaptic machines")
+    for col in ("name", "title", "joints", "mass [t]"):
+        table.add_column(col)
+    for r in rows:
+        table.add_row(r["name"], r["title"], ", ".join(r["joints"]),
+                      f"{r['operating_mass_kg'] / 1000:.1f}")
+    console.print(table)
+
+
+def machine_info(m: hh.Machine) -> dict[str, Any]:
+    """Summary of a machine as a JSON-ready dict (joints, links, cylinders, envelope)."""
+    from hydrohaptic.envelope import envelope
+
+    links = []
+    for link in m.spec.links:
+        links.append({"name": link.name, "joint": link.joint.name, "type": link.joint.type,
+                      "mass_kg": link.mass, "com_m": list(link.com), "source": link.source})
+    joints = [
+        {"name": n, "lower_rad": float(lo), "upper_rad": float(hi),
+         "lower_deg": float(np.degrees(lo)), "upper_deg": float(np.degrees(hi))}
+        for n, lo, hi in zip(m.joint_names, m.lower, m.upper, strict=True)
+    ]
+    cylinders = []
+    for name, geo in m.cylinders.items():
+        lo = float(m.lower[geo.joint_index])
+        hi = float(m.upper[geo.joint_index])
+        arms = [abs(geo.moment_arm(float(q))) for q in np.linspace(lo, hi, 41)]
+        cylinders.append({
+            "name": name, "joint": geo.spec.joint, "count": geo.spec.count,
+            "bore_m": geo.spec.bore, "rod_m": geo.spec.rod, "stroke_m": geo.spec.stroke,
+            "area_head_m2": geo.area_head, "area_rod_m2": geo.area_rod,
+            "length_at_limits_m": [geo.length(lo), geo.length(hi)],
+            "moment_arm_range_m": [min(arms), max(arms)],
+            "force_at_working_pressure_N": m.spec.supply.p_working * geo.area_head,
+            "linkage": geo.linkage is not None,
+        })
+    return {
+        "name": m.name,
+        "title": m.spec.title,
+        "file": str(m.path) if m.path else None,
+        "operating_mass_kg": m.spec.operating_mass,
+        "gravity_m_s2": m.spec.gravity,
+        "joints": joints,
+        "links": links,
+        "cylinders": cylinders,
+        "supply": {"p_working_Pa": m.spec.supply.p_working,
+                   "p_relief_Pa": m.spec.supply.p_relief},
+        "planar_joints": list(m.spec.planar_joints),
+        "envelope_m": envelope(m).as_dict(),
+        "sources": dict(m.spec.sources),
+    }
+
+
+@app.command()
+def info(
+    machine: Annotated[str, typer.Argument(help="Bundled machine name or path to a TOML file.")],
+    as_json: JsonOpt = False,
+) -> None:
+    """Joints, limits, masses, cylinders and reach envelope of a machine."""
+    m = _load(machine)
+    data = machine_info(m)
+    if as_json:
+        _print_json(data)
+        return
+    console.print(f"[bold]{m.name}[/bold] — {m.spec.title} "
+                  f"({m.spec.operating_mass / 1000:.1f} t)")
+    t = Table(title="joints")
+    for col in ("joint", "lower [deg]", "upper [deg]", "link", "mass [kg]"):
+        t.add_column(col)
+    moving = [lk for lk in m.spec.links if lk.joint.type == "revolute"]
+    for j, link in zip(data["joints"], moving, strict=True):
+        t.add_row(j["name"], f"{j['lower_deg']:.1f}", f"{j['upper_deg']:.1f}", link.name,
+                  f"{link.mass:.0f}")
+    console.print(t)
+    if data["cylinders"]:
+        c = Table(title="cylinders")
+        for col in ("cylinder", "joint", "n x bore/rod/stroke [mm]", "arm [m]", "force@p_work [kN]"):
+            c.add_column(col)
+        for cyl in data["cylinders"]:
+            c.add_row(cyl["name"], cyl["joint"],
+                      f"{cyl['count']} x {cyl['bore_m'] * 1e3:.0f}/{cyl['rod_m'] * 1e3:.0f}/"
+                      f"{cyl['stroke_m'] * 1e3:.0f}",
+                      f"{cyl['moment_arm_range_m'][0]:.3f}-{cyl['moment_arm_range_m'][1]:.3f}",
+                      f"{cyl['force_at_working_pressure_N'] / 1e3:.0f}")
+        console.print(c)
+    env = data["envelope_m"]
+    console.print(f"envelope: reach {env['max_reach']:.2f} m, height {env['max_height']:.2f} m,"
+                  f" depth {env['max_depth']:.2f} m")
+
+
+@app.command()
+def demo(
+    out: Annotated[Path, typer.Option(help="Folder for summary.json.")] = Path("demo-out"),
+    as_json: JsonOpt = False,
+) -> None:
+    """The main job. Today: every machine's model, checked live against pinocchio and MuJoCo.
+
+    Writes OUT/summary.json. The closed-loop experiments and the report come with later
+    releases; nothing here is claimed that is not computed in this run.
+    """
+    from hydrohaptic.model_check import check_machine
+
+    out.mkdir(parents=True, exist_ok=True)
+    results = []
+    names = hh.available_machines()
+    with console.status("checking machine models") as status:
+        for name in names:
+            status.update(f"checking {name} against pinocchio and MuJoCo")
+            m = _load(name)
+            summary = machine_info(m)
+            summary["model_check"] = check_machine(m, samples=200, seed=0).as_dict()
+            results.append(summary)
+    doc = {"hydrohaptic": hh.__version__, "machines": results}
+    (out / "summary.json").write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
+    if as_json:
+        _print_json(doc)
+        return
+    t = Table(title="hydrohaptic demo: machine models (computed in this run)")
+    for col in ("machine", "joints", "reach [m]", "depth [m]", "tip FK vs MuJoCo [m]",
+                "RNEA vs pinocchio [rel]", "Jacobian vs FD"):
+        t.add_column(col)
+    for r in results:
+        mc = r["model_check"]
+        t.add_row(r["name"], str(len(r["joints"])), f"{r['envelope_m']['max_reach']:.2f}",
+                  f"{r['envelope_m']['max_depth']:.2f}", f"{mc['fk_vs_mujoco_m']:.1e}",
+                  f"{mc['rnea_vs_pinocchio_rel']:.1e}", f"{mc['jacobian_vs_fd']:.1e}")
+    console.print(t)
+    console.print(f"wrote {out / 'summary.json'}")
+
+
+def main() -> None:
+    """Console-script entry point."""
+    app()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,171 @@
+"""Machine descriptions: the bundled files load, bad files fail naming file/field/value."""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+import hydrohaptic as hh
+from hydrohaptic.machines import MachineError, machine_path
+
+
+def _write(tmp_path: Path, data: dict[str, Any]) -> Path:
+    """Minimal TOML writer for the description layout (tables, arrays of tables)."""
+    import json
+
+    lines: list[str] = []
+
+    def value(v: Any) -> str:
+        if isinstance(v, dict):
+            return "{ " + ", ".join(f"{k} = {value(x)}" for k, x in v.items()) + " }"
+        if isinstance(v, list | tuple):
+            return "[" + ", ".join(value(x) for x in v) + "]"
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, str):
+            return json.dumps(v)
+        return repr(v)
+
+    tables: list[tuple[str, Any]] = []
+    for k, v in data.items():
+        if isinstance(v, list) and v and isinstance(v[0], dict):
+            tables.append((k, v))
+        elif isinstance(v, dict):
+            tables.append((k, v))
+        else:
+            lines.append(f"{k} = {value(v)}")
+    for k, v in tables:
+        if isinstance(v, list):
+            for item in v:
+                lines.append(f"[[{k}]]")
+                lines.extend(f"{kk} = {value(vv)}" for kk, vv in item.items())
+        else:
+            lines.append(f"[{k}]")
+            lines.extend(f"{kk} = {value(vv)}" for kk, vv in v.items())
+    p = tmp_path / "machine.toml"
+    p.write_text("\n".join(lines) + "\n")
+    return p
+
+
+@pytest.fixture()
+def excavator_data() -> dict[str, Any]:
+    return tomllib.loads(machine_path("excavator-20t").read_text())
+
+
+def test_bundled_machines_are_listed() -> None:
+    assert hh.available_machines() == ["excavator-20t", "feller-buncher", "log-loader-215"]
+
+
+def test_excavator_matches_the_issue_specification(excavator: hh.Machine) -> None:
+    assert excavator.joint_names == ("swing", "boom", "stick", "bucket")
+    spec = excavator.spec
+    cyl = {c.name: c for c in spec.cylinders}
+    assert (cyl["boom"].count, cyl["boom"].bore, cyl["boom"].stroke) == (2, 0.120, 1.260)
+    assert (cyl["stick"].bore, cyl["stick"].stroke) == (0.140, 1.504)
+    assert (cyl["bucket"].bore, cyl["bucket"].stroke) == (0.120, 1.104)
+    assert spec.supply.p_working == 35e6 and spec.supply.p_relief == 38e6
+    assert excavator.chain.p_origin[2][0] == 5.7  # boom
+    assert excavator.chain.p_origin[3][0] == 2.9  # stick
+    assert np.linalg.norm(excavator.chain.p_tool) == pytest.approx(1.5)
+    assert spec.operating_mass == 22000.0
+
+
+def test_every_block_cites_a_source(machine: hh.Machine) -> None:
+    spec = machine.spec
+    blocks = [*spec.links, *spec.cylinders, spec.tool, spec.supply]
+    if spec.linkage is not None:
+        blocks.append(spec.linkage)
+    for b in blocks:
+        assert b.source.strip()
+        words = b.source.lower()
+        cited = any(key in words for key in spec.sources) or "assumption" in words or (
+            "seed" in words) or "spec" in words
+        assert cited, f"{b!r} cites neither a listed source nor an assumption"
+
+
+def test_path_and_name_load_the_same(tmp_path: Path, excavator_data: dict[str, Any]) -> None:
+    p = _write(tmp_path, excavator_data)
+    a = hh.load_machine(p)
+    b = hh.load_machine("excavator-20t")
+    assert a.joint_names == b.joint_names
+    np.testing.assert_array_equal(a.chain.pi, b.chain.pi)
+
+
+def _mutated(data: dict[str, Any], path: list[Any], value: Any) -> dict[str, Any]:
+    import copy
+
+    d = copy.deepcopy(data)
+    target = d
+    for key in path[:-1]:
+        target = target[key]
+    if value is _DELETE:
+        del target[path[-1]]
+    else:
+        target[path[-1]] = value
+    return d
+
+
+_DELETE = object()
+
+
+@pytest.mark.parametrize(
+    ("path", "value", "expect"),
+    [
+        (["links", 1, "mass"], -5.0, ["links[1].mass", "-5.0"]),
+        (["cylinders", 0, "base"], _DELETE, ["cylinders[0].base", "Field required"]),
+        (["links", 2, "joint", "lower"], 0.5, ["links[2].joint", "lower=0.5", "upper=-0.61"]),
+        (["links", 0, "colour"], "yellow", ["links[0].colour", "unknown key"]),
+        (["cylinders", 1, "rod"], 0.2, ["cylinders[1]", "rod diameter 0.2"]),
+        (["tool", "link"], "shovel", ["tool.link", "'shovel'"]),
+        (["links", 3, "inertia"], [1.0, 1.0, 5.0, 0, 0, 0], ["links[3].inertia", "triangle"]),
+        (["supply", "p_relief"], 1.0e6, ["supply", "p_relief"]),
+    ],
+)
+def test_bad_file_names_file_field_and_value(
+    tmp_path: Path, excavator_data: dict[str, Any], path: list[Any], value: Any,
+    expect: list[str],
+) -> None:
+    p = _write(tmp_path, _mutated(excavator_data, path, value))
+    with pytest.raises(MachineError) as err:
+        hh.load_machine(p)
+    msg = str(err.value)
+    assert str(p) in msg
+    for e in expect:
+        assert e in msg, msg
+
+
+def test_joint_range_beyond_the_cylinder_stroke_is_rejected(
+    tmp_path: Path, excavator_data: dict[str, Any]
+) -> None:
+    p = _write(tmp_path, _mutated(excavator_data, ["links", 1, "joint", "upper"], 1.4))
+    with pytest.raises(MachineError, match=r"cylinders\[0\] \('boom'\).*outside the stroke"):
+        hh.load_machine(p)
+
+
+def test_linkage_that_cannot_close_is_rejected(
+    tmp_path: Path, excavator_data: dict[str, Any]
+) -> None:
+    p = _write(tmp_path, _mutated(excavator_data, ["linkage", "coupler_length"], 3.0))
+    with pytest.raises(MachineError, match="four-bar cannot close"):
+        hh.load_machine(p)
+
+
+def test_not_toml_and_unknown_name(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text("name = \n")
+    with pytest.raises(MachineError, match="not valid TOML"):
+        hh.load_machine(bad)
+    with pytest.raises(MachineError, match="unknown machine 'bulldozer'"):
+        hh.load_machine("bulldozer")
+
+
+def test_log_loader_reproduces_seed000_table1() -> None:
+    from hydrohaptic.dynamics import seed000_gravity_parameters
+
+    m = hh.load_machine("log-loader-215")
+    abcd = seed000_gravity_parameters(m.planar_arm)
+    np.testing.assert_allclose(abcd, [511.0, 6452.0, -7585.0, 82729.0], atol=0.5)
