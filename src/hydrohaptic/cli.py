@@ -195,6 +195,10 @@ def demo(
     console.print(f"wrote {out / 'summary.json'}")
 
 
+# --- commands registered by feature modules (one line each, keep sorted) ---
+# e.g. from hydrohaptic.analysis.cli import stability; app.command()(stability)
+
+
 def main() -> None:
     """Console-script entry point."""
     app()
