@@ -50,7 +50,7 @@ def _print_json(obj: Any) -> None:
 @app.command()
 def machines(as_json: JsonOpt = False) -> None:
     """List the bundled machine descriptions."""
-    rows = []
+    rows: list[dict[str, Any]] = []
     for name in hh.available_machines():
         m = _load(name)
         rows.append(
@@ -141,7 +141,8 @@ def info(
     console.print(t)
     if data["cylinders"]:
         c = Table(title="cylinders")
-        for col in ("cylinder", "joint", "n x bore/rod/stroke [mm]", "arm [m]", "force@p_work [kN]"):
+        for col in ("cylinder", "joint", "n x bore/rod/stroke [mm]", "arm [m]",
+                    "force@p_work [kN]"):
             c.add_column(col)
         for cyl in data["cylinders"]:
             c.add_row(cyl["name"], cyl["joint"],

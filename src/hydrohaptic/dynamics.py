@@ -233,9 +233,9 @@ def base_parameters(
     dependent = np.array(sorted(set(range(10 * n)) - set(independent.tolist())), dtype=int)
     W_i = W[:, independent]
     # dependent columns expressed in the independent ones: W_d = W_i K
-    K = np.linalg.lstsq(W_i, W[:, dependent], rcond=None)[0] if len(dependent) else (
-        np.zeros((rank, 0))
-    )
+    K: FloatArray = np.zeros((rank, 0))
+    if len(dependent):
+        K = np.asarray(np.linalg.lstsq(W_i, W[:, dependent], rcond=None)[0], dtype=float)
     K[np.abs(K) < 1e-10] = 0.0
     names = tuple(
         f"{chain.link_names[k // 10]}.{PARAMETER_NAMES[k % 10]}" for k in independent
@@ -282,8 +282,9 @@ class PlanarArm:
 def planar_arm(chain: Chain, joints: tuple[str, ...]) -> PlanarArm:
     """Extract the planar-arm parameters of ``joints`` from the chain.
 
-    The joints must be consecutive, turn about ``-y`` of aligned frames, and each joint
-    after the first must lie on the x axis of the previous link; the first one's frame
+    The joints must be consecutive and the last of the chain, turn about ``-y`` of aligned
+    frames, and each joint after the first must lie on the x axis of the previous link; the
+    first one's frame
     must be level (its x-y plane horizontal) so that its angle is an elevation.
 
     Raises
@@ -294,6 +295,9 @@ def planar_arm(chain: Chain, joints: tuple[str, ...]) -> PlanarArm:
     idx = tuple(chain.joint_names.index(j) for j in joints)
     if list(idx) != list(range(idx[0], idx[0] + len(idx))):
         raise ValueError(f"planar joints must be consecutive in the chain, got {joints}")
+    if idx[-1] != chain.n - 1:
+        raise ValueError(f"joints {chain.joint_names[idx[-1] + 1:]} move beyond the planar arm "
+                         f"{joints}: their links would be left out")
     minus_y = np.array([0.0, -1.0, 0.0])
     for k, i in enumerate(idx):
         if not np.allclose(chain.axis[i], minus_y, atol=1e-12):

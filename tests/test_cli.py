@@ -1,0 +1,44 @@
+"""The hydrohaptic command line: JSON outputs and clear errors."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from typer.testing import CliRunner
+
+from hydrohaptic.cli import app
+
+runner = CliRunner()
+
+
+def test_machines_json_lists_names() -> None:
+    res = runner.invoke(app, ["machines", "--json"])
+    assert res.exit_code == 0, res.output
+    rows = json.loads(res.stdout)
+    assert [r["name"] for r in rows] == ["excavator-20t", "feller-buncher", "log-loader-215"]
+
+
+def test_info_json(tmp_path: Path) -> None:
+    res = runner.invoke(app, ["info", "excavator-20t", "--json"])
+    assert res.exit_code == 0, res.output
+    info = json.loads(res.stdout)
+    assert [j["name"] for j in info["joints"]] == ["swing", "boom", "stick", "bucket"]
+    assert {c["name"] for c in info["cylinders"]} == {"boom", "stick", "bucket"}
+    assert 9.0 < info["envelope_m"]["max_reach"] < 11.0
+
+
+def test_info_unknown_machine_fails_clearly() -> None:
+    res = runner.invoke(app, ["info", "bulldozer"])
+    assert res.exit_code == 2
+    assert "unknown machine 'bulldozer'" in res.output
+
+
+def test_demo_writes_summary_with_live_checks(tmp_path: Path) -> None:
+    res = runner.invoke(app, ["demo", "--out", str(tmp_path), "--json"])
+    assert res.exit_code == 0, res.output
+    doc = json.loads((tmp_path / "summary.json").read_text())
+    assert len(doc["machines"]) == 3
+    for m in doc["machines"]:
+        assert m["model_check"]["rnea_vs_pinocchio_rel"] < 1e-9
+        assert m["model_check"]["fk_vs_mujoco_m"] < 1e-9

@@ -1,0 +1,119 @@
+"""Kinematics against pinocchio frames, MuJoCo sites and finite differences."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+import hydrohaptic as hh
+from hydrohaptic.kinematics import damped_pseudo_inverse, manipulability
+from hydrohaptic.model_check import mujoco_model, pinocchio_model, random_states, set_mujoco_pose
+
+N_STATES = 1000
+
+
+def test_forward_kinematics_matches_pinocchio_frames(machine: hh.Machine) -> None:
+    pm, pd = pinocchio_model(machine)
+    q, _, _ = random_states(machine, N_STATES, seed=1)
+    worst = 0.0
+    for qk in q:
+        frames = machine.link_frames(qk)
+        pin.forwardKinematics(pm, pd, qk)
+        pin.updateFramePlacements(pm, pd)
+        for link in machine.spec.links:
+            T = pd.oMf[pm.getFrameId(link.name, pin.BODY)]
+            R, p = frames[link.name]
+            worst = max(worst, float(np.abs(T.translation - p).max()),
+                        float(np.abs(T.rotation - R).max()))
+    assert worst < 1e-9
+
+
+def test_forward_kinematics_matches_mujoco_sites(machine: hh.Machine) -> None:
+    mm, md = mujoco_model(machine)
+    q, _, _ = random_states(machine, N_STATES, seed=2)
+    worst = 0.0
+    for qk in q:
+        set_mujoco_pose(machine, mm, md, qk)
+        frames = machine.link_frames(qk)
+        worst = max(worst, float(np.abs(md.site("tool").xpos - frames["tool"][1]).max()))
+        for link in machine.spec.links:
+            worst = max(worst, float(np.abs(md.site(link.name + "_frame").xpos
+                                            - frames[link.name][1]).max()))
+    assert worst < 1e-9
+
+
+def test_jacobian_matches_finite_differences(machine: hh.Machine) -> None:
+    q, _, _ = random_states(machine, 200, seed=3)
+    eps = 1e-6
+    for qk in q:
+        J6 = machine.jacobian_full(qk)
+        assert np.array_equal(J6[:3], machine.jacobian(qk))
+        for i in range(machine.n):
+            dq = np.zeros(machine.n)
+            dq[i] = eps
+            fd = (machine.forward_kinematics(qk + dq) - machine.forward_kinematics(qk - dq)) / (
+                2 * eps)
+            np.testing.assert_allclose(J6[:3, i], fd, atol=1e-6)
+            # angular column: rotation rate of the tool frame, from finite differences
+            Rp = machine.link_frames(qk + dq)["tool"][0]
+            Rm = machine.link_frames(qk - dq)["tool"][0]
+            R0 = machine.link_frames(qk)["tool"][0]
+            W = (Rp - Rm) / (2 * eps) @ R0.T
+            omega = np.array([W[2, 1], W[0, 2], W[1, 0]])
+            np.testing.assert_allclose(J6[3:, i], omega, atol=1e-6)
+
+
+def test_excavator_envelope_matches_cat320_class_figures(excavator: hh.Machine) -> None:
+    from hydrohaptic.envelope import envelope
+
+    env = envelope(excavator)
+    # CAT 320 class with 5.7 m boom and 2.9 m stick: max reach ~9.9 m, dig depth ~6.7 m
+    assert env.max_reach == pytest.approx(9.9, abs=0.3)
+    assert env.max_depth == pytest.approx(6.7, abs=0.3)
+
+
+def test_coordinated_control_tracks_cabin_velocity(excavator: hh.Machine) -> None:
+    q = np.array([0.7, 0.2, -1.6, -1.0])
+    v_C = np.array([0.3, 0.0, -0.2])  # forward and down as seen from the seat
+    out = excavator.tip_velocity_to_joint_rates(q, v_C, frame="cabin")
+    R_C = excavator.link_frames(q)["upper"][0]
+    v_B = excavator.jacobian(q) @ out.qd
+    np.testing.assert_allclose(R_C.T @ v_B, v_C, atol=1e-9)
+    assert out.damping == 0.0 and out.manipulability > 0.5
+    rates = excavator.cylinder_rates(q, out.qd)
+    arms = excavator.cylinder_moment_arms(q)
+    assert rates["boom"] == pytest.approx(arms["boom"] * out.qd[1])
+
+
+def test_coordinated_control_is_damped_near_singularity(excavator: hh.Machine) -> None:
+    # stick and bucket stretched out in line with the boom (beyond the stick limit, as a
+    # test pose): the x-z Jacobian loses rank and reaching further out is impossible
+    q = np.array([0.0, 0.3, 0.0, 0.0])
+    J = excavator.jacobian(q)
+    assert manipulability(J[[0, 2]]) < 1e-6
+    out = excavator.tip_velocity_to_joint_rates(q, np.array([1.0, 0.0]), frame="cabin",
+                                                rows=(0, 2))
+    assert out.damping == pytest.approx(0.5, rel=1e-5)
+    assert np.all(np.isfinite(out.qd))
+    # damped least squares never exceeds |v| / (2 lambda)
+    assert np.linalg.norm(out.qd) <= 1.0 / (2 * out.damping) + 1e-9
+
+
+def test_coordinated_control_holds_joints_at_limits(excavator: hh.Machine) -> None:
+    q = np.array([0.0, excavator.upper[1], -1.5, -1.0])  # boom at its upper limit
+    out = excavator.tip_velocity_to_joint_rates(q, np.array([0.0, 0.0, 0.5]), frame="cabin")
+    assert "boom" in out.limited
+    assert out.qd[1] == 0.0
+
+
+def test_damped_inverse_reduces_to_pseudo_inverse() -> None:
+    J = np.array([[1.0, 2.0, 0.5], [0.0, 1.0, 3.0]])
+    np.testing.assert_allclose(damped_pseudo_inverse(J, 0.0), np.linalg.pinv(J), atol=1e-12)
+
+
+def test_bad_inputs_are_rejected(excavator: hh.Machine) -> None:
+    with pytest.raises(ValueError, match=r"q must have shape \(4,\)"):
+        excavator.forward_kinematics(np.zeros(3))
+    with pytest.raises(ValueError, match="v_tip must be finite"):
+        excavator.tip_velocity_to_joint_rates(np.zeros(4), np.array([np.nan, 0.0, 0.0]))
