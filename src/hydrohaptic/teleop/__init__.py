@@ -1,0 +1,58 @@
+"""Teleoperation schemes (seed 000 section 3) and coordinated control (section 2).
+
+- :func:`make_scheme`, :data:`SCHEME_NAMES`, :func:`available_schemes`: the named schemes
+  ``position-force``, ``rate-none``, ``rate-force``, ``rate-derivative``,
+  ``rate-stiffness``, ``position-impedance``.
+- :class:`Scheme`, :class:`SchemeOutput`: command law + feedback law + axis map.
+- command laws :class:`PositionCommand` (indexing/clutch), :class:`RateCommand`
+  (deadband, eq. 3.17); feedback laws :class:`NoFeedback`, :class:`DirectForce`,
+  :class:`ForceDerivative`, :class:`StiffnessFeedback`, :class:`ImpedanceMatching`
+  (eq. 3.6, :func:`impedance_match`).
+- :class:`AxisMap`: master axes <-> cabin frame.
+- :class:`CoordinatedController`: tip velocity -> joint rates -> cylinder rates -> valve
+  commands; :mod:`hydrohaptic.teleop.flow`: the inverse flow model.
+"""
+
+from hydrohaptic.teleop.axes import AxisMap
+from hydrohaptic.teleop.commands import PositionCommand, RateCommand, deadband
+from hydrohaptic.teleop.coordinated import CoordinatedController, CoordinatedOutput, tip_servo
+from hydrohaptic.teleop.feedback import (
+    DirectForce,
+    EnvironmentImpedance,
+    FeedbackLaw,
+    ForceDerivative,
+    ImpedanceMatching,
+    NoFeedback,
+    StiffnessFeedback,
+    impedance_match,
+)
+from hydrohaptic.teleop.flow import ValveParams, default_valves, orifice_flow, valve_command
+from hydrohaptic.teleop.registry import SCHEME_NAMES, available_schemes, make_scheme
+from hydrohaptic.teleop.scheme import Scheme, SchemeOutput
+
+__all__ = [
+    "SCHEME_NAMES",
+    "AxisMap",
+    "CoordinatedController",
+    "CoordinatedOutput",
+    "DirectForce",
+    "EnvironmentImpedance",
+    "FeedbackLaw",
+    "ForceDerivative",
+    "ImpedanceMatching",
+    "NoFeedback",
+    "PositionCommand",
+    "RateCommand",
+    "Scheme",
+    "SchemeOutput",
+    "StiffnessFeedback",
+    "ValveParams",
+    "available_schemes",
+    "default_valves",
+    "deadband",
+    "impedance_match",
+    "make_scheme",
+    "orifice_flow",
+    "tip_servo",
+    "valve_command",
+]
