@@ -1,0 +1,146 @@
+"""``hydrohaptic stability``: gain bounds of the 1-D teleoperation loops of seed 000."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Annotated, Any
+
+import numpy as np
+import typer
+
+from hydrohaptic.onedim import SCHEMES, OneDimParams, parse_assignment
+
+GAIN_NAMES = {
+    "position-force": "K_pos*K_for",
+    "rate-force": "K_vel*K_for",
+    "rate-derivative": "K_vel*K_for",
+    "rate-stiffness": "K_r",
+}
+STIFFNESS_GRID = np.logspace(-4, 1, 26)
+
+
+def _finite(x: float) -> float | None:
+    return float(x) if math.isfinite(x) else None
+
+
+def stability_report(p: OneDimParams, scheme: str) -> dict[str, Any]:
+    """The JSON document of ``hydrohaptic stability`` (pure; used by the command and tests).
+
+    For the linear schemes ``max_gain`` is the bound on the product gain
+    (``K_pos K_for`` or ``K_vel K_for``, [-] or [1/s]): the closed-form Routh bound when
+    the machine is ideal or first order without delay, else the first imaginary-axis
+    crossing with the delay as a Pade approximant. For ``rate-stiffness`` it is the
+    largest ``K_r`` [N/m per N] on a grid (1e-4 ... 10) for which the simulated handle
+    converges into the deadband; ``null`` stands for infinity.
+    """
+    from hydrohaptic.analysis.bounds import max_gain, routh_bound
+    from hydrohaptic.analysis.models import product_gain
+
+    doc: dict[str, Any] = {"scheme": scheme, "params": p.as_dict(),
+                           "gain_name": GAIN_NAMES[scheme]}
+    if scheme == "rate-stiffness":
+        from hydrohaptic.analysis.stiffness import convergence
+
+        c = convergence(p, {"K_r": STIFFNESS_GRID})
+        ok = c.converged
+        best = float(STIFFNESS_GRID[ok].max()) if ok.any() else 0.0
+        here = convergence(p)
+        doc.update({
+            "max_gain": best,
+            "method": "simulation (exact delay), K_r grid 1e-4..10",
+            "gain": p.K_r,
+            "converged": bool(here.converged),
+            "t_conv_s": _finite(float(here.t_conv)),
+            "force_overshoot": _finite(float(here.force_overshoot)),
+            "converged_K_r": STIFFNESS_GRID[ok].tolist(),
+        })
+        return doc
+    G = product_gain(p, scheme)
+    if p.delay == 0 and p.machine != "second":
+        bound = float(routh_bound(p, scheme))
+        method = "routh (closed form)"
+    else:
+        bound = float(max_gain(p, scheme))
+        method = f"imaginary-axis crossing, Pade order {p.pade_order}"
+    k = p.K_pos if scheme.startswith("position") else p.K_vel
+    doc.update({
+        "max_gain": _finite(bound),
+        "method": method,
+        "gain": G,
+        "stable": bool(G < bound),
+        "max_K_for": _finite(bound / k),
+        "delay_free_max_gain": _finite(float(max_gain(p.with_(delay=0.0), scheme))),
+    })
+    return doc
+
+
+def _plot(p: OneDimParams, scheme: str, doc: dict[str, Any], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.0, 4.0))
+    if scheme == "rate-stiffness":
+        from hydrohaptic.onedim import simulate
+
+        r = simulate(p, scheme, duration=10.0, x_des=0.006, decimate=10)
+        ax.plot(r.t, r.x_m * 1e3, label="x_m [mm]")
+        ax.axhline(p.x_db * 1e3, ls="--", c="k", lw=0.8, label="deadband")
+        ax.set_xlabel("t [s]")
+        ax.set_ylabel("handle position [mm]")
+        ax.set_title(f"stiffness feedback, K_r = {p.K_r:g}, delay = {p.delay:g} s")
+    else:
+        from hydrohaptic.analysis.bounds import max_gain
+
+        delays = np.linspace(0.01, 1.0, 60)
+        bounds = [float(max_gain(p.with_(delay=float(d)), scheme)) for d in delays]
+        ax.semilogy(delays, bounds, label="bound (Pade)")
+        ax.semilogy([p.delay], [doc["gain"]], "o", label="chosen gain")
+        ax.set_xlabel("delay [s]")
+        ax.set_ylabel(f"max {GAIN_NAMES[scheme]}")
+        ax.set_title(f"{scheme}: stable below the curve")
+    ax.legend()
+    ax.grid(True, which="both", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def stability(
+    scheme: Annotated[str, typer.Option(
+        help="position-force | rate-force | rate-derivative | rate-stiffness")] = "rate-force",
+    delay: Annotated[float | None, typer.Option(help="Machine transport delay [s].")] = None,
+    set_: Annotated[list[str] | None, typer.Option(
+        "--set", help="Override a parameter, NAME=VALUE (SI units); repeatable.")] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print machine-readable JSON.")] = False,
+    plot: Annotated[Path | None, typer.Option(help="Write a figure to FILE (PNG).")] = None,
+) -> None:
+    """Largest stable feedback gain of a scheme in the 1-D model of seed 000 section 3."""
+    if scheme not in SCHEMES:
+        raise typer.BadParameter(f"unknown scheme {scheme!r}; expected one of "
+                                 f"{', '.join(SCHEMES)}", param_hint="--scheme")
+    p = OneDimParams()
+    for item in set_ or []:
+        try:
+            p = parse_assignment(item, p)
+        except ValueError as exc:
+            raise typer.BadParameter(str(exc), param_hint="--set") from None
+    if delay is not None:
+        try:
+            p = p.with_(delay=delay)
+        except ValueError as exc:
+            raise typer.BadParameter(str(exc), param_hint="--delay") from None
+    doc = stability_report(p, scheme)
+    if plot is not None:
+        _plot(p, scheme, doc, plot)
+        doc["plot"] = str(plot)
+    if as_json:
+        sys.stdout.write(json.dumps(doc, indent=2) + "\n")
+        return
+    mg = doc["max_gain"]
+    typer.echo(f"{scheme}: max {doc['gain_name']} = {'inf' if mg is None else f'{mg:.6g}'}"
+               f"  ({doc['method']}); chosen {doc['gain']:.6g}, delay {p.delay:g} s")
