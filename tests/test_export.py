@@ -22,7 +22,8 @@ def test_mjcf_structure(machine: hh.Machine) -> None:
     mm, md = mujoco_model(machine)
     for name in machine.joint_names:
         assert mm.joint(name).type == mujoco.mjtJoint.mjJNT_HINGE
-    assert mm.ntendon == len(machine.cylinders) == mm.nu
+    assert mm.ntendon == len(machine.cylinders)
+    assert mm.nu == len(machine.cylinders) + len(machine.spec.motors)
     assert mm.opt.timestep == 0.001
     assert mm.opt.gravity[2] == -machine.spec.gravity
     if machine.spec.linkage is not None:

@@ -170,6 +170,14 @@ def to_mjcf(machine: Machine, *, timestep: float = 0.001) -> str:
                 f'fromto="0 0 0 {_fmt(nxt)}" size="0.12" contype="1" conaffinity="0" '
                 'rgba="0.95 0.7 0.1 1" mass="0"/>'
             )
+        if spec.tool.link == link.name:
+            w = spec.tool.width / 2.0
+            t = np.asarray(spec.tool.xyz, dtype=float)
+            lines.append(
+                f'{ind}<geom name="teeth" type="capsule" fromto="{_fmt(t + [0, -w, 0])} '
+                f'{_fmt(t + [0, w, 0])}" size="0.06" contype="1" conaffinity="0" friction="0.6"'
+                ' rgba="0.4 0.4 0.4 1" mass="0"/>'
+            )
         lines.extend(ind + s for s in sites[link.name])
         if lk is not None and i + 1 < len(spec.links) and spec.links[i + 1].joint.name == lk.joint:
             A = np.asarray(lk.rocker_pivot_xyz, dtype=float)
@@ -230,7 +238,7 @@ def to_mjcf(machine: Machine, *, timestep: float = 0.001) -> str:
         driven = machine.chain.link_names[machine.joint_names.index(lk.joint)]
         out.append(f'    <exclude body1="rocker" body2={quoteattr(driven)}/>')
         out.append("  </contact>")
-    if spec.cylinders:
+    if spec.cylinders or spec.motors:
         out.append("  <tendon>")
         for cyl in spec.cylinders:
             out.append(f"    <spatial name={quoteattr(cyl.name)} width=\"0.05\">")
@@ -245,6 +253,12 @@ def to_mjcf(machine: Machine, *, timestep: float = 0.001) -> str:
             out.append(
                 f"    <motor name={quoteattr(cyl.name)} tendon={quoteattr(cyl.name)} gear=\"1\" "
                 f'ctrlrange="{-f_max!r} {f_max!r}"/>'
+            )
+        for motor in spec.motors:
+            t_max = spec.supply.p_relief * motor.displacement
+            out.append(
+                f"    <motor name={quoteattr(motor.name)} joint={quoteattr(motor.joint)} "
+                f'gear="1" ctrlrange="{-t_max!r} {t_max!r}"/>'
             )
         out.append("  </actuator>")
     out.append("</mujoco>\n")

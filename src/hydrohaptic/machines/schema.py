@@ -122,6 +122,11 @@ class CylinderSpec(_Strict):
     retracted_length: float = Field(gt=0.0)
     base: PinSpec
     rod_end: PinSpec
+    rated_flow: float = Field(default=3.0e-3, gt=0.0)
+    friction_coulomb: float = Field(default=2000.0, ge=0.0)
+    friction_static: float = Field(default=3000.0, ge=0.0)
+    friction_viscous: float = Field(default=2.0e4, ge=0.0)
+    hose_volume: float = Field(default=2.0e-3, gt=0.0)
     source: str = Field(min_length=3)
 
     @model_validator(mode="after")
@@ -129,6 +134,76 @@ class CylinderSpec(_Strict):
         if not self.rod < self.bore:
             raise ValueError(f"rod diameter {self.rod} m must be smaller than bore {self.bore} m")
         return self
+
+
+class MotorSpec(_Strict):
+    """Hydraulic motor with reduction gear driving a joint (the swing drive).
+
+    ``displacement`` is the volume swallowed per radian of the *joint* (gear included),
+    m^3/rad, so torque = displacement (p_A - p_B). ``chamber_volume`` is the oil volume on
+    each side (motor half plus hoses), m^3. Friction in N m, N m s/rad.
+    """
+
+    name: str = Field(min_length=1)
+    joint: str = Field(min_length=1)
+    displacement: float = Field(gt=0.0)
+    chamber_volume: float = Field(gt=0.0)
+    rated_flow: float = Field(gt=0.0)
+    friction_coulomb: float = Field(default=2000.0, ge=0.0)
+    friction_static: float = Field(default=3000.0, ge=0.0)
+    friction_viscous: float = Field(default=5.0e3, ge=0.0)
+    source: str = Field(min_length=3)
+
+
+class HydraulicsSpec(_Strict):
+    """Fluid, valve, pump and cushion parameters shared by every actuator of a machine.
+
+    Pressures are absolute, Pa. The valve is a closed-centre proportional 4/3 spool:
+    command -> transport delay -> first-order spool -> overlap (deadband) -> orifices
+    sized so that ``rated_flow`` of each actuator passes at ``pressure_drop_rated`` per land.
+    """
+
+    bulk_modulus: float = Field(default=1.2e9, gt=0.0)
+    density: float = Field(default=870.0, gt=0.0)
+    p_floor: float = Field(default=2.0e4, gt=0.0)
+    transport_delay: float = Field(default=0.2, ge=0.0)
+    spool_time_constant: float = Field(default=0.12, gt=0.0)
+    spool_overlap: float = Field(default=0.05, ge=0.0, lt=0.5)
+    pressure_drop_rated: float = Field(default=1.0e6, gt=0.0)
+    laminar_pressure: float = Field(default=1.0e5, gt=0.0)
+    land_leakage: float = Field(default=2.0e-13, ge=0.0)
+    internal_leakage: float = Field(default=1.0e-13, ge=0.0)
+    relief_gain: float = Field(default=1.0e-9, gt=0.0)
+    pump_flow_max: float = Field(default=7.0e-3, gt=0.0)
+    stribeck_velocity: float = Field(default=0.01, gt=0.0)
+    friction_smoothing_velocity: float = Field(default=1.0e-3, gt=0.0)
+    cushion_length: float = Field(default=0.03, ge=0.0)
+    cushion_damping: float = Field(default=2.0e6, ge=0.0)
+    source: str = Field(default="assumption: defaults typical of 20 t class machines",
+                        min_length=3)
+
+
+class SensorSpec(_Strict):
+    """Sensors a real machine has (pressure transducers, encoders, optional load cell).
+
+    Pressure transducers: full scale ``pressure_range`` (Pa), accuracy as a fraction of
+    full scale (seed 000: 0.5 % FS), white noise (fraction of FS, standard deviation),
+    ADC bits, sample rate (Hz, a divisor of the 1 kHz plant rate). Encoders: resolution
+    (rad per count) and noise (rad). Load cell: range (N) and noise (N).
+    """
+
+    pressure_range: float = Field(default=40.0e6, gt=0.0)
+    pressure_accuracy: float = Field(default=0.005, ge=0.0, lt=0.1)
+    pressure_noise: float = Field(default=5.0e-4, ge=0.0, lt=0.1)
+    pressure_bits: int = Field(default=12, ge=4, le=24)
+    pressure_rate: float = Field(default=1000.0, gt=0.0)
+    encoder_resolution: float = Field(default=3.835e-4, gt=0.0)
+    encoder_noise: float = Field(default=0.0, ge=0.0)
+    load_cell: bool = False
+    load_cell_range: float = Field(default=1.0e5, gt=0.0)
+    load_cell_noise: float = Field(default=10.0, ge=0.0)
+    source: str = Field(default="seed 000: pressure transducers 0.5 % FS; encoders 14 bit: "
+                        "assumption", min_length=3)
 
 
 class LinkageSpec(_Strict):
@@ -153,10 +228,12 @@ class LinkageSpec(_Strict):
 
 
 class ToolSpec(_Strict):
-    """Tool point (bucket teeth, grapple centre, saw): a point (m) in the frame of ``link``."""
+    """Tool point (bucket teeth, grapple centre, saw): a point (m) in the frame of ``link``;
+    ``width`` (m) is the width of the cutting edge (bucket) or jaws, across the arm."""
 
     link: str = Field(min_length=1)
     xyz: Vec3
+    width: float = Field(default=1.0, gt=0.0)
     source: str = Field(min_length=3)
 
 
@@ -188,9 +265,12 @@ class MachineSpec(_Strict):
     planar_joints: tuple[str, ...] = ()
     links: tuple[LinkSpec, ...] = Field(min_length=1)
     cylinders: tuple[CylinderSpec, ...] = ()
+    motors: tuple[MotorSpec, ...] = ()
     linkage: LinkageSpec | None = None
     tool: ToolSpec
     supply: SupplySpec
+    hydraulics: HydraulicsSpec = Field(default_factory=HydraulicsSpec)
+    sensors: SensorSpec = Field(default_factory=SensorSpec)
     sources: dict[str, str] = Field(default_factory=dict)
 
     @model_validator(mode="after")
@@ -236,6 +316,15 @@ class MachineSpec(_Strict):
                     raise ValueError(
                         f"cylinders[{ci}].{pin_name}.link names unknown link {pin.link!r}"
                     )
+        driven = [c.joint for c in self.cylinders] + [m.joint for m in self.motors]
+        for mi, motor in enumerate(self.motors):
+            if motor.joint not in revolute:
+                raise ValueError(f"motors[{mi}].joint names unknown revolute joint {motor.joint!r}")
+        if len(set(driven)) != len(driven):
+            raise ValueError(f"each joint takes one actuator, got joints {driven}")
+        names_act = [c.name for c in self.cylinders] + [m.name for m in self.motors]
+        if len(set(names_act)) != len(names_act):
+            raise ValueError(f"actuator names must be unique, got {names_act}")
         if self.linkage is not None and self.linkage.joint not in revolute:
             raise ValueError(f"linkage.joint names unknown revolute joint {self.linkage.joint!r}")
         if self.tool.link not in link_names:
