@@ -239,6 +239,7 @@ def simulate(
     x_m0: float | ArrayLike = 0.0,
     sweep: Mapping[str, ArrayLike] | None = None,
     passivity: bool = False,
+    alpha_max: float = np.inf,
     decimate: int = 1,
 ) -> SimResult:
     """Integrate the 1-D loop of seed 000 section 3 with an exact transport delay.
@@ -267,6 +268,8 @@ def simulate(
     passivity : bool
         Wrap the force fed back to the master in a :class:`PassivityController`
         (a time-domain passivity observer/controller at the master port).
+    alpha_max : float
+        Cap on the controller's damping [N s/m].
     decimate : int
         Keep every ``decimate``-th sample.
 
@@ -299,6 +302,7 @@ def simulate(
     if params.hand == "force-source":
         P["K_h"] = np.zeros(shape)
         P["B_h"] = np.zeros(shape)
+    mass = P["m_m"] + P["m_h"]
     delay = float(np.max(P["delay"]))
     if np.ptp(P["delay"]) > 0:
         raise ValueError("delay cannot be swept within one simulate call")
@@ -306,7 +310,6 @@ def simulate(
 
     rate = scheme.startswith("rate")
     order = params.machine
-    mass = P["m_m"] + P["m_h"]
     gain = P["K_vel"] if rate else P["K_pos"]
     x_des_v = np.broadcast_to(xd_in, shape)
 
@@ -322,7 +325,7 @@ def simulate(
     # ring buffer of (x_m, v_m, a_m) history; slot k holds the state of step n - n_d
     buf = np.zeros((max(n_d, 1), 3, *shape))
     buf[:, 0] = x_m
-    pc = PassivityController() if passivity else None
+    pc = PassivityController(alpha_max=alpha_max) if passivity else None
     if pc is not None:
         pc.reset(shape)
 

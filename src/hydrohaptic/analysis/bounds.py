@@ -34,26 +34,26 @@ BoolArray = NDArray[np.bool_]
 def routh_first_column(coeffs: ArrayLike) -> FloatArray:
     """First column of the Routh array of batched polynomials (highest power first).
 
-    Returns an array of shape ``(..., degree + 1)``. A zero pivot yields ``nan`` in the
-    rows below it (the polynomial is then not Hurwitz).
+    Returns an array of shape ``(..., degree + 1)``. A zero pivot yields ``nan``/``inf``
+    in the rows below it (the polynomial is then not Hurwitz). Internally the
+    coefficient axis is put first so every row operation is one contiguous numpy op.
     """
-    c = np.asarray(coeffs, dtype=float)
-    n = c.shape[-1]
+    c = np.moveaxis(np.asarray(coeffs, dtype=float), -1, 0)
+    n = c.shape[0]
     width = (n + 1) // 2
-    a = np.zeros((*c.shape[:-1], width))
-    b = np.zeros((*c.shape[:-1], width))
-    a[..., : len(range(0, n, 2))] = c[..., 0::2]
-    b[..., : len(range(1, n, 2))] = c[..., 1::2]
-    col = np.empty((*c.shape[:-1], n))
-    col[..., 0] = a[..., 0]
+    a = np.zeros((width, *c.shape[1:]))
+    b = np.zeros((width, *c.shape[1:]))
+    a[: len(range(0, n, 2))] = c[0::2]
+    b[: len(range(1, n, 2))] = c[1::2]
+    col = np.empty((n, *c.shape[1:]))
+    col[0] = a[0]
     with np.errstate(divide="ignore", invalid="ignore"):
         for i in range(1, n):
-            col[..., i] = b[..., 0]
-            piv = b[..., :1]
+            col[i] = b[0]
             nxt = np.zeros_like(a)
-            nxt[..., :-1] = (piv * a[..., 1:] - a[..., :1] * b[..., 1:]) / piv
+            nxt[:-1] = a[1:] - (a[0] / b[0]) * b[1:]
             a, b = b, nxt
-    return col
+    return np.moveaxis(col, 0, -1)
 
 
 def is_hurwitz(coeffs: ArrayLike) -> BoolArray:
