@@ -1,0 +1,624 @@
+"""Hand and simulated operators.
+
+The hand
+--------
+Seed 000 (section 3, after its ref. [10]) models the operator's arm as a passive
+impedance that follows an intended position: f_hand = B_h (ẋ_des − ẋ_m) + K_h (x_des − x_m)
+(:class:`PassiveHand`); an optional hand mass ``m_h`` moves with the handle (pass it to
+:meth:`hydrohaptic.master.MasterDevice.step` as ``m_added``). Default figures are of the
+order Tsuji et al. measured for the human hand in posture (Biol. Cybern. 72:475-485,
+1995: stiffness of a few hundred N/m, viscosity of a few N s/m, mass about 1-2 kg); for
+a wrist/finger grip on a small maglev handle the lower end is used.
+
+Perception (Weber fractions)
+----------------------------
+A simulated operator perceives what the feedback conveys with a relative noise given by
+the Weber fraction W (the just-noticeable difference over the reference):
+
+- force: W_f = 0.07 — Pang, Tan & Durlach, "Manual discrimination of force using active
+  finger motion", Perception & Psychophysics 49(6):531-540, 1991 (about 7 % for
+  2.5-10 N, consistent with earlier work on other muscle groups);
+- stiffness: W_k = 0.23 — Jones & Hunter, "A perceptual analysis of stiffness",
+  Experimental Brain Research 79:150-156, 1990 (23 %, method of adjustment);
+- (viscosity, for reference: 0.19 by two-alternative forced choice, Jones, Hunter &
+  Lafontaine, Perception 26:1571-1578, 1997; not used here);
+- a display read by eye: relative reading noise 0.01 plus the display's resolution
+  (assumption: a numeric read-out in kN).
+
+The JND is taken at 75 % correct in a two-interval comparison of two noisy percepts, so
+the relative standard deviation of one percept is σ = W / (√2 · 0.6745) ≈ 1.05 W
+(:func:`weber_sigma`). The noise is slowly varying (an Ornstein-Uhlenbeck process with a
+correlation time of 0.5 s), since a judgement does not average away over 1 ms samples.
+
+Action
+------
+Percepts reach the operator after a reaction delay (0.15-0.3 s by subject); the intended
+handle position passes a first-order neuromuscular lag whose cut-off (2-5 Hz) stays below
+the 10 Hz command bandwidth limit quoted by seed 000 (its ref. [9]); the hand force is
+limited; the command carries a small signal-dependent motor noise.
+
+Operators
+---------
+:class:`ForceTargetOperator` applies a target endpoint force using only one channel:
+``"stiffness"`` (the handle stiffness felt, seed 000's stiffness feedback), ``"force"``
+(the feedback force felt) or ``"display"``. It believes F̂ = g · (cue − cue_0), stops when
+the believed force is within its tolerance for a dwell time, and after each trial is
+told the error and corrects g (seed 000 section 4.2: "the operator was informed after
+each trial how closely the desired force was achieved"). :class:`ReachOperator` moves the
+tip to a point by sight, with indexing (clutch) in position mode.
+
+Subjects (:data:`SUBJECTS`) are named parameter sets; every random draw comes from a
+:class:`random.Random` seeded by the caller, so a run is reproducible.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+
+#: Weber fraction for force (Pang, Tan & Durlach 1991).
+WEBER_FORCE = 0.07
+#: Weber fraction for stiffness (Jones & Hunter 1990).
+WEBER_STIFFNESS = 0.23
+#: Relative noise of reading a display (assumption).
+DISPLAY_NOISE = 0.01
+#: z-score of 75 % correct.
+_Z75 = 0.6744897501960817
+
+
+def weber_sigma(weber: float) -> float:
+    """Relative standard deviation of one percept for a Weber fraction (75 % JND)."""
+    return weber / (math.sqrt(2.0) * _Z75)
+
+
+def _finite(v: Sequence[float] | None) -> bool:
+    if v is None:
+        return True
+    return all(math.isfinite(a) for a in v)
+
+
+@dataclass(frozen=True)
+class PassiveHand:
+    """Passive hand following an intended position (seed 000 section 3).
+
+    Attributes
+    ----------
+    K_h : float
+        Stiffness, N/m (N m/rad on a rotary axis).
+    B_h : float
+        Damping, N s/m.
+    m_h : float
+        Mass moving with the handle, kg (0: none).
+    f_max : float
+        Largest hand force per axis, N (neuromuscular limit).
+    """
+
+    K_h: float = 200.0
+    B_h: float = 4.0
+    m_h: float = 0.0
+    f_max: float = 40.0
+
+    def __post_init__(self) -> None:
+        for name in ("K_h", "B_h", "m_h", "f_max"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0.0):
+                raise ValueError(f"PassiveHand.{name} must be finite and >= 0, got {v}")
+
+    def force_axis(self, x_des: float, xd_des: float, x_m: float, xd_m: float) -> float:
+        """B_h (ẋ_des − ẋ_m) + K_h (x_des − x_m), clipped to ±f_max, N."""
+        f = self.B_h * (xd_des - xd_m) + self.K_h * (x_des - x_m)
+        fm = self.f_max
+        return fm if f > fm else -fm if f < -fm else f
+
+    def force(
+        self,
+        x_des: Sequence[float],
+        xd_des: Sequence[float],
+        x_m: Sequence[float],
+        xd_m: Sequence[float],
+    ) -> list[float]:
+        """Hand force per axis, N; zero on an axis with a non-finite input."""
+        out = []
+        for a, b, c, d in zip(x_des, xd_des, x_m, xd_m, strict=True):
+            f = self.force_axis(a, b, c, d)
+            out.append(f if math.isfinite(f) else 0.0)
+        return out
+
+
+@dataclass(frozen=True)
+class Subject:
+    """A simulated operator's parameters.
+
+    Attributes
+    ----------
+    name : str
+    weber_force, weber_stiffness : float
+        Weber fractions (see the module docstring).
+    display_noise : float
+        Relative reading noise of a display.
+    reaction_delay : float
+        Perception-to-action delay, s.
+    neuro_cutoff_hz : float
+        Neuromuscular lag cut-off, Hz.
+    gain : float
+        Handle excursion per relative force (or distance) error, fraction of x_max.
+    tolerance : float
+        Stop when the believed error is within this fraction of the target (or within one
+        Weber fraction of the channel, whichever is wider).
+    dwell : float
+        Time the believed error must stay within tolerance, s.
+    belief_bias : float
+        Relative error of the initial cue-to-force belief g (0: calibrated).
+    learning_rate : float
+        Fraction of the told error corrected after a trial, 0-1.
+    integral : float
+        Integral action of the force law, 1/s: u = gain (e + integral ∫e dt), so the
+        subject keeps pushing harder while a force error remains.
+    motor_noise : float
+        Relative standard deviation of the handle command.
+    hand : PassiveHand
+    percept_tau : float
+        Correlation time of the perception noise, s.
+    """
+
+    name: str
+    weber_force: float = WEBER_FORCE
+    weber_stiffness: float = WEBER_STIFFNESS
+    display_noise: float = DISPLAY_NOISE
+    reaction_delay: float = 0.2
+    neuro_cutoff_hz: float = 3.0
+    gain: float = 2.0
+    tolerance: float = 0.05
+    dwell: float = 0.4
+    belief_bias: float = 0.0
+    learning_rate: float = 0.5
+    integral: float = 0.5
+    motor_noise: float = 0.02
+    hand: PassiveHand = field(default_factory=PassiveHand)
+    percept_tau: float = 0.5
+
+
+#: Named subjects. Perception figures scale the cited Weber fractions (individual spread of
+#: about ±30 % is typical in those studies); the rest are assumptions.
+SUBJECTS: dict[str, Subject] = {
+    s.name: s
+    for s in (
+        Subject("nominal"),
+        Subject("novice", weber_force=0.09, weber_stiffness=0.30, reaction_delay=0.28,
+                neuro_cutoff_hz=2.0, gain=1.5, tolerance=0.08, belief_bias=0.35,
+                learning_rate=0.4, motor_noise=0.04,
+                hand=PassiveHand(K_h=150.0, B_h=3.0)),
+        Subject("trained", weber_force=0.07, weber_stiffness=0.23, reaction_delay=0.2,
+                neuro_cutoff_hz=3.0, gain=2.0, tolerance=0.05, belief_bias=-0.2,
+                learning_rate=0.5, hand=PassiveHand(K_h=250.0, B_h=5.0)),
+        Subject("expert", weber_force=0.05, weber_stiffness=0.17, reaction_delay=0.15,
+                neuro_cutoff_hz=5.0, gain=2.5, tolerance=0.03, belief_bias=0.1,
+                learning_rate=0.6, motor_noise=0.01,
+                hand=PassiveHand(K_h=400.0, B_h=8.0, m_h=0.3)),
+        Subject("cautious", reaction_delay=0.25, neuro_cutoff_hz=2.5, gain=1.0,
+                tolerance=0.04, dwell=0.6, belief_bias=0.2, learning_rate=0.3),
+    )
+}
+
+
+def subject(name: str, **overrides: object) -> Subject:
+    """A named subject, optionally with fields replaced.
+
+    Raises
+    ------
+    KeyError
+        Unknown name (the message lists the known ones).
+    """
+    try:
+        base = SUBJECTS[name]
+    except KeyError:
+        raise KeyError(f"unknown subject {name!r}; known: {', '.join(SUBJECTS)}") from None
+    return replace(base, **overrides)  # type: ignore[arg-type]
+
+
+@dataclass(slots=True)
+class Observation:
+    """What the operator can sense at one instant; channels not available are None.
+
+    Attributes
+    ----------
+    x_m, xd_m : list of float
+        Handle position and velocity (proprioception), per master axis.
+    f_felt : list of float or None
+        Feedback force felt per master axis, N (the scheme's f_fb).
+    stiffness_felt : list of float or None
+        Handle stiffness per master axis, N/m.
+    display_force : list of float or None
+        Endpoint force shown on a display per master axis, N.
+    p_tip : list of float or None
+        Tip position seen, cabin frame, m.
+    """
+
+    x_m: list[float]
+    xd_m: list[float]
+    f_felt: list[float] | None = None
+    stiffness_felt: list[float] | None = None
+    display_force: list[float] | None = None
+    p_tip: list[float] | None = None
+
+
+@dataclass(slots=True)
+class Intent:
+    """The operator's output.
+
+    Attributes
+    ----------
+    x_des, xd_des : list of float
+        Intended handle position and velocity per master axis (to :class:`PassiveHand`).
+    target_force : float or None
+        The force target of the trial, N.
+    clutch : bool
+        Clutch engaged (indexing in position mode).
+    done : bool
+        The operator pressed "stop" (trial finished).
+    """
+
+    x_des: list[float]
+    xd_des: list[float]
+    target_force: float | None
+    clutch: bool
+    done: bool
+
+
+class _OU:
+    """Unit-variance Ornstein-Uhlenbeck noise sampled every dt."""
+
+    def __init__(self, rng: random.Random, tau: float, dt: float) -> None:
+        self.rng = rng
+        self.a = math.exp(-dt / tau) if tau > 0.0 else 0.0
+        self.b = math.sqrt(1.0 - self.a * self.a)
+        self.value = rng.gauss(0.0, 1.0)
+
+    def step(self) -> float:
+        self.value = self.a * self.value + self.b * self.rng.gauss(0.0, 1.0)
+        return self.value
+
+
+class _Operator:
+    """Shared machinery: delay line, neuromuscular lag, motor noise."""
+
+    def __init__(self, subj: Subject, n_axes: int, x_max: float, seed: int,
+                 dt: float) -> None:
+        if not (math.isfinite(x_max) and x_max > 0.0):
+            raise ValueError(f"x_max must be finite and > 0, got {x_max}")
+        self.subject = subj
+        self.n = n_axes
+        self.x_max = float(x_max)
+        self.dt = float(dt)
+        self.rng = random.Random(seed)
+        self._delay_steps = max(0, round(subj.reaction_delay / dt))
+        self._tau_nm = 1.0 / (2.0 * math.pi * subj.neuro_cutoff_hz)
+        self._x_cmd = [0.0] * n_axes
+        self._xd_cmd = [0.0] * n_axes
+        self._queue: deque[tuple[float, ...] | None] = deque()
+        self.rejected = 0
+
+    @property
+    def hand(self) -> PassiveHand:
+        """The subject's hand."""
+        return self.subject.hand
+
+    def _delayed(self, sample: tuple[float, ...] | None) -> tuple[float, ...] | None:
+        """Push this instant's percept, pop the one from reaction_delay ago (None early)."""
+        q = self._queue
+        q.append(sample)
+        if len(q) > self._delay_steps:
+            return q.popleft()
+        return None
+
+    def _act(self, x_goal: Sequence[float]) -> list[float]:
+        """Neuromuscular lag and motor noise towards x_goal; returns x_des."""
+        k = self.dt / (self._tau_nm + self.dt)
+        xm = self.x_max
+        sd = self.subject.motor_noise
+        for i in range(self.n):
+            g = x_goal[i]
+            g = xm if g > xm else -xm if g < -xm else g
+            prev = self._x_cmd[i]
+            new = prev + k * (g - prev)
+            if sd > 0.0:
+                new += sd * k * abs(g - prev) * self.rng.gauss(0.0, 1.0)
+            self._xd_cmd[i] = (new - prev) / self.dt
+            self._x_cmd[i] = new
+        return list(self._x_cmd)
+
+
+class ForceTargetOperator(_Operator):
+    """Applies a target endpoint force along one master axis, by one feedback channel.
+
+    Parameters
+    ----------
+    subject : Subject
+    channel : {"stiffness", "force", "display"}
+        The only information used.
+    gain_true : float
+        True cue-to-force slope, N per cue unit: 1/K_r for stiffness feedback, 1/K_for
+        for force feedback, 1 for a display. The subject starts believing
+        ``gain_true * (1 + subject.belief_bias)``.
+    cue_zero : float
+        Cue with no endpoint force (K_nom for stiffness, 0 otherwise); the subject feels it
+        at rest, so it is known.
+    axis : int
+        Master axis used; pushing it positive raises the force in the f_e convention of
+        :mod:`hydrohaptic.teleop.feedback`.
+    n_axes : int
+    x_max : float
+        Largest intended handle excursion, m (within the master workspace).
+    f_ref : float
+        Force scale of the relative error, N (errors are relative to max(|F*|, f_ref)).
+    integrate : bool
+        Pure integral law (for position schemes, where the handle position itself sets
+        the force) instead of the proportional-integral law used with rate schemes.
+    timeout : float
+        Longest trial, s.
+    seed : int
+    dt : float
+        Step, s.
+    """
+
+    def __init__(
+        self,
+        subject: Subject,
+        channel: str,
+        gain_true: float,
+        *,
+        cue_zero: float = 0.0,
+        axis: int = 0,
+        n_axes: int = 1,
+        x_max: float = 4.0e-3,
+        f_ref: float = 5.0e3,
+        integrate: bool = False,
+        timeout: float = 20.0,
+        seed: int = 0,
+        dt: float = 1.0e-3,
+    ) -> None:
+        if channel not in ("stiffness", "force", "display"):
+            raise ValueError(f"channel must be 'stiffness', 'force' or 'display', got "
+                             f"{channel!r}")
+        if not (math.isfinite(gain_true) and gain_true > 0.0):
+            raise ValueError(f"gain_true must be finite and > 0, got {gain_true}")
+        super().__init__(subject, n_axes, x_max, seed, dt)
+        self.channel = channel
+        self.cue_zero = float(cue_zero)
+        self.axis = axis
+        self.f_ref = float(f_ref)
+        self.integrate = integrate
+        self.timeout = float(timeout)
+        self.gain_belief = gain_true * (1.0 + subject.belief_bias)
+        w = {"stiffness": subject.weber_stiffness, "force": subject.weber_force,
+             "display": subject.display_noise}[channel]
+        self.sigma = weber_sigma(w) if channel != "display" else w
+        #: Stop band, fraction of the target: the subject's tolerance, never finer than one
+        #: JND of the channel (a difference they cannot feel is no reason to go on).
+        self.stop_band = max(subject.tolerance, w)
+        self._noise = _OU(self.rng, subject.percept_tau, dt)
+        self.target: float | None = None
+        self.history: list[tuple[float, float, float]] = []
+        self._reset_trial()
+
+    def _reset_trial(self) -> None:
+        self.t = 0.0
+        self.done = False
+        self._inside = 0.0
+        self._x_int = 0.0
+        self.f_believed = 0.0
+        self.cue_at_stop = math.nan
+        self.f_believed_at_stop = math.nan
+        self._queue.clear()
+        self._x_cmd = [0.0] * self.n
+        self._xd_cmd = [0.0] * self.n
+
+    def begin_trial(self, target_force: float) -> None:
+        """Start a trial with target F* (N, f_e convention; sign gives the direction)."""
+        if not math.isfinite(target_force) or target_force == 0.0:
+            raise ValueError(f"target force must be finite and non-zero, got {target_force}")
+        self.target = float(target_force)
+        self._reset_trial()
+
+    def _cue(self, obs: Observation) -> float | None:
+        src = {"stiffness": obs.stiffness_felt, "force": obs.f_felt,
+               "display": obs.display_force}[self.channel]
+        if src is None or self.axis >= len(src) or not math.isfinite(src[self.axis]):
+            return None
+        return src[self.axis]
+
+    def step(self, obs: Observation) -> Intent:
+        """One step: perceive (delayed, noisy), believe, act.
+
+        A missing or non-finite cue is counted in ``rejected`` and treated as no news (the
+        operator keeps the last belief).
+        """
+        if self.target is None:
+            raise RuntimeError("call begin_trial(target_force) first")
+        dt = self.dt
+        self.t += dt
+        noise = self._noise.step()
+        cue = self._cue(obs)
+        if cue is None:
+            self.rejected += 1
+            perceived: tuple[float, ...] | None = None
+        else:
+            perceived = (cue * (1.0 + self.sigma * noise),)
+        seen = self._delayed(perceived)
+        d = 1.0 if self.target > 0.0 else -1.0
+        goal = [0.0] * self.n
+        if seen is not None:
+            c = seen[0]
+            if self.channel == "stiffness":
+                f_hat = self.gain_belief * (c - self.cue_zero)
+            else:
+                f_hat = d * self.gain_belief * (c - self.cue_zero)
+            self.f_believed = f_hat
+            f_target = abs(self.target)
+            e_rel = (f_target - f_hat) / max(f_target, self.f_ref)
+            if abs(f_target - f_hat) <= self.stop_band * f_target:
+                self._inside += dt
+            else:
+                self._inside = 0.0
+            if not self.done and (self._inside >= self.subject.dwell or self.t >= self.timeout):
+                self.done = True
+                self.cue_at_stop = c
+                self.f_believed_at_stop = f_hat
+            g = self.subject.gain
+            if not self.done:
+                # integral with anti-windup: the integral part alone never exceeds x_max
+                ki = (g if self.integrate else g * self.subject.integral) * self.x_max
+                self._x_int = max(-self.x_max, min(self.x_max, self._x_int + dt * ki * e_rel))
+            p_part = 0.0 if self.integrate else g * e_rel * self.x_max
+            u = p_part + self._x_int
+            goal[self.axis] = d * max(-self.x_max, min(self.x_max, u))
+        elif self.t >= self.timeout and not self.done:
+            self.done = True
+        if self.done and not self.integrate:
+            goal = [0.0] * self.n
+        elif self.done:
+            goal = list(self._x_cmd)
+        x_des = self._act(goal)
+        return Intent(x_des, list(self._xd_cmd), self.target, True, self.done)
+
+    def end_trial(self, actual_force: float) -> float:
+        """Told the achieved force (N), learn; returns the error actual − target (N).
+
+        The belief is corrected in log space: g <- g · (F_true_at_stop / F̂_stop)^η, with
+        F_true_at_stop the told force along the target direction and η the subject's
+        learning rate (skipped when either is not positive).
+        """
+        if self.target is None:
+            raise RuntimeError("no trial in progress")
+        err = float(actual_force) - self.target
+        d = 1.0 if self.target > 0.0 else -1.0
+        told = d * float(actual_force)
+        believed = self.f_believed_at_stop
+        if math.isfinite(told) and math.isfinite(believed) and told > 0.0 and believed > 0.0:
+            self.gain_belief *= (told / believed) ** self.subject.learning_rate
+        self.history.append((self.target, float(actual_force), self.gain_belief))
+        self.target = None
+        return err
+
+
+class ReachOperator(_Operator):
+    """Moves the tip to a point by sight (visual feedback of the tip position).
+
+    Parameters
+    ----------
+    subject : Subject
+    target : sequence of 3 float
+        Target tip position, cabin frame, m.
+    axes : sequence of (int, float)
+        Per master axis: the cabin component it drives and its sign (an
+        :class:`~hydrohaptic.teleop.AxisMap`'s ``axes``).
+    mode : {"rate", "position"}
+        Rate: handle excursion proportional-integral in the error. Position: the intended handle
+        position moves towards error / K_pos at a rate set by the subject's gain and
+        reaction delay (g / (4 τ_r), 1/s, a stable crossover), with indexing: release the
+        clutch at the edge of the workspace, re-centre, engage.
+    K_pos : float
+        Position scale, m/m (position mode).
+    d_ref : float
+        Distance at which a rate-mode operator uses full excursion / gain, m.
+    tolerance : float
+        Done when the seen distance stays below it for the subject's dwell, m.
+    visual_noise : float
+        Relative standard deviation of the seen error (assumption: 3 %, of the order of
+        visual length-discrimination Weber fractions).
+    x_max, seed, dt
+        As in :class:`ForceTargetOperator`.
+    """
+
+    def __init__(
+        self,
+        subject: Subject,
+        target: Sequence[float],
+        axes: Sequence[tuple[int, float]] = ((0, 1.0), (1, 1.0), (2, 1.0)),
+        *,
+        mode: str = "rate",
+        K_pos: float = 200.0,
+        d_ref: float = 2.0,
+        tolerance: float = 0.1,
+        visual_noise: float = 0.03,
+        x_max: float = 4.0e-3,
+        seed: int = 0,
+        dt: float = 1.0e-3,
+    ) -> None:
+        if mode not in ("rate", "position"):
+            raise ValueError(f"mode must be 'rate' or 'position', got {mode!r}")
+        if len(target) != 3 or not _finite(target):
+            raise ValueError(f"target must be 3 finite values, got {target}")
+        super().__init__(subject, len(axes), x_max, seed, dt)
+        self.target = [float(v) for v in target]
+        self.axes = tuple(axes)
+        self.mode = mode
+        self.K_pos = float(K_pos)
+        self.d_ref = float(d_ref)
+        self.tolerance = float(tolerance)
+        self.visual_noise = float(visual_noise)
+        self._noise = [_OU(self.rng, subject.percept_tau, dt) for _ in range(3)]
+        self.t = 0.0
+        self.done = False
+        self.clutch = True
+        self._inside = 0.0
+        self._i = [0.0] * self.n
+        self._goal = [0.0] * self.n
+        self.distance = math.inf
+
+    def step(self, obs: Observation) -> Intent:
+        """One step; a missing or non-finite tip position counts as rejected (no news)."""
+        dt = self.dt
+        self.t += dt
+        n = [z.step() for z in self._noise]
+        p = obs.p_tip
+        if p is None or len(p) != 3 or not _finite(p) or not _finite(obs.x_m):
+            self.rejected += 1
+            sample: tuple[float, ...] | None = None
+        else:
+            sample = tuple(self.target[j] - p[j] for j in range(3))
+        seen = self._delayed(sample)
+        goal = list(self._goal)
+        if seen is not None:
+            e = [seen[j] * (1.0 + self.visual_noise * n[j]) for j in range(3)]
+            self.distance = math.sqrt(sum(c * c for c in e))
+            self._inside = self._inside + dt if self.distance < self.tolerance else 0.0
+            if self._inside >= self.subject.dwell:
+                self.done = True
+            g = self.subject.gain
+            for i, (j, s) in enumerate(self.axes):
+                if self.done:
+                    goal[i] = 0.0
+                elif self.mode == "rate":
+                    # proportional-integral, as the force law (integral with anti-windup)
+                    r = g * e[j] / self.d_ref
+                    self._i[i] = max(-1.0, min(1.0, self._i[i] + dt * self.subject.integral * r))
+                    goal[i] = s * self.x_max * max(-1.0, min(1.0, r + self._i[i]))
+                else:
+                    # move the intended handle position towards where the error says it
+                    # should be, at the subject's bandwidth (gain, 1/s)
+                    rate = 0.25 * g / (self.subject.reaction_delay + dt)
+                    goal[i] = self._goal[i] + dt * rate * s * e[j] / self.K_pos
+            if self.mode == "position" and not self.done:
+                goal = self._index(goal, obs.x_m)
+                xm = self.x_max
+                self._goal = [max(-xm, min(xm, v)) for v in goal]
+        x_des = self._act(goal)
+        return Intent(x_des, list(self._xd_cmd), None, self.clutch, self.done)
+
+    def _index(self, goal: list[float], x_m: Sequence[float]) -> list[float]:
+        """Indexing: intent at the edge with error left: release, re-centre, engage near 0."""
+        xm = self.x_max
+        if self.clutch:
+            if any(abs(self._x_cmd[i]) >= 0.95 * xm and abs(goal[i]) > xm
+                   for i in range(self.n)):
+                self.clutch = False
+        if not self.clutch:
+            if all(abs(x) <= 0.1 * xm for x in x_m):
+                self.clutch = True
+                return goal
+            return [0.0] * self.n
+        return goal

@@ -1,0 +1,220 @@
+"""Hand and simulated operators: perception, delay, trials, learning, seeds, subjects."""
+
+from __future__ import annotations
+
+import math
+import statistics
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from hydrohaptic.master import MaglevMaster
+from hydrohaptic.operator import (
+    SUBJECTS,
+    WEBER_FORCE,
+    WEBER_STIFFNESS,
+    ForceTargetOperator,
+    Observation,
+    PassiveHand,
+    ReachOperator,
+    subject,
+    weber_sigma,
+)
+from hydrohaptic.teleop import AxisMap, make_scheme
+
+K_R = 0.1        # N/m per N: 10 kN -> +1000 N/m
+K_FOR = 3e-4     # N per N: 10 kN -> 3 N
+K_E = 1.0e5      # N/m environment
+K_VEL = 20.0     # (m/s)/m rate gain of the rig
+TAU_MACHINE = 0.2  # s, first-order lag of the machine's rate response
+
+
+def run_force_trial(op: ForceTargetOperator, scheme_name: str, target: float) -> float:
+    """1-D rig: maglev master, scheme on z, ideal-but-lagged machine, spring environment.
+
+    Returns the true endpoint force when the operator pressed stop.
+    """
+    sch = make_scheme(scheme_name, axes=AxisMap(((2, 1.0),)), K_r=K_R, K_for=K_FOR, K_vel=K_VEL,
+                      K_max=5000.0, Kdot_max=1e5, f_max=20.0)
+    dev = MaglevMaster(dof=3, stiffness=300.0, damping=6.0)
+    hand = op.hand
+    s = dev.initial_state()
+    dt = dev.dt
+    x_e = v_e = f_e = 0.0
+    op.begin_trial(target)
+    intent = None
+    for _ in range(int(op.timeout / dt) + 2):
+        out = sch.step([s.x[2]], [s.xd[2]], [0.0, 0.0, f_e])
+        if out.stiffness is not None:
+            dev.set_stiffness_axis(2, out.stiffness[0])
+        obs = Observation(x_m=[s.x[2]], xd_m=[s.xd[2]], f_felt=[out.f_fb[0]],
+                          stiffness_felt=[dev.stiffness[2]], display_force=[f_e])
+        intent = op.step(obs)
+        if intent.done:
+            break
+        f_h = hand.force_axis(intent.x_des[0], intent.xd_des[0], s.x[2], s.xd[2])
+        dev.step(s, [0.0, 0.0, f_h], [0.0, 0.0, out.f_fb[0]], m_added=hand.m_h)
+        v_e += dt / TAU_MACHINE * (out.command[2] - v_e)
+        x_e += dt * v_e
+        f_e = K_E * x_e
+    assert intent is not None and intent.done
+    return f_e
+
+
+def make_op(name: str, channel: str, seed: int, **kw: object) -> ForceTargetOperator:
+    gain, cue0 = {"stiffness": (1 / K_R, 300.0), "force": (1 / K_FOR, 0.0),
+                  "display": (1.0, 0.0)}[channel]
+    return ForceTargetOperator(subject(name, **kw), channel, gain, cue_zero=cue0, x_max=0.05,
+                               f_ref=2e4, timeout=12.0, seed=seed)
+
+
+def trials(op: ForceTargetOperator, scheme: str, targets: list[float]) -> list[float]:
+    return [op.end_trial(run_force_trial(op, scheme, t)) for t in targets]
+
+
+TARGETS = [8e3, -6e3, 12e3, 5e3, -9e3, 10e3]
+
+
+def test_weber_fractions_cited_values() -> None:
+    assert WEBER_FORCE == 0.07 and WEBER_STIFFNESS == 0.23
+    # 75 % correct in a comparison of two percepts: JND = sqrt(2) z75 sigma
+    assert weber_sigma(0.07) * math.sqrt(2) * 0.6744897501960817 == pytest.approx(0.07)
+
+
+def test_passive_hand() -> None:
+    h = PassiveHand(K_h=200.0, B_h=4.0, f_max=5.0)
+    assert h.force_axis(0.01, 0.0, 0.0, 0.1) == pytest.approx(2.0 - 0.4)
+    assert h.force_axis(1.0, 0.0, 0.0, 0.0) == 5.0
+    assert h.force([0.01, float("nan")], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0]) == [
+        pytest.approx(2.0), 0.0]
+    with pytest.raises(ValueError):
+        PassiveHand(K_h=-1.0)
+
+
+def test_hand_drives_master_to_intended_position() -> None:
+    dev = MaglevMaster(dof=3, stiffness=200.0, damping=5.0)
+    hand = PassiveHand(K_h=200.0, B_h=4.0, m_h=0.5)
+    s = dev.initial_state()
+    x_des = [0.002, 0.0, -0.001]
+    for _ in range(3000):
+        dev.step(s, hand.force(x_des, [0.0] * 3, s.x, s.xd), [0.0] * 3, m_added=hand.m_h)
+    # equal springs in series: the handle sits half way
+    assert s.x == pytest.approx([0.001, 0.0, -0.0005], rel=1e-3)
+
+
+def test_subjects_are_distinct_and_named() -> None:
+    assert {"novice", "trained", "expert", "cautious", "nominal"} <= set(SUBJECTS)
+    params = {(s.weber_force, s.reaction_delay, s.gain, s.belief_bias) for s in
+              SUBJECTS.values()}
+    assert len(params) == len(SUBJECTS)
+    with pytest.raises(KeyError, match="known"):
+        subject("nobody")
+    assert subject("expert", reaction_delay=0.5).reaction_delay == 0.5
+
+
+def test_reaction_delay_delays_the_response() -> None:
+    op = make_op("trained", "display", seed=1)
+    op.begin_trial(5e3)
+    delay_steps = round(op.subject.reaction_delay / op.dt)
+    xs = [op.step(Observation([0.0], [0.0], display_force=[0.0])).x_des[0]
+          for _ in range(delay_steps + 20)]
+    assert all(x == 0.0 for x in xs[:delay_steps])
+    assert xs[-1] > 0.0
+
+
+def test_force_target_trials_reach_the_target() -> None:
+    op = make_op("expert", "display", seed=3, belief_bias=0.0)
+    errs = trials(op, "rate-stiffness", TARGETS[:3])
+    for e, t in zip(errs, TARGETS[:3], strict=True):
+        assert abs(e) < 0.15 * abs(t)
+
+
+def test_statistics_reproducible_by_seed_and_differ_across_seeds() -> None:
+    a = trials(make_op("trained", "stiffness", seed=11), "rate-stiffness", TARGETS[:3])
+    b = trials(make_op("trained", "stiffness", seed=11), "rate-stiffness", TARGETS[:3])
+    c = trials(make_op("trained", "stiffness", seed=12), "rate-stiffness", TARGETS[:3])
+    assert a == b
+    assert a != c
+
+
+def test_channels_ranked_by_weber_fraction() -> None:
+    """Same subject and targets: stiffness percepts (23 %) err more than force (7 %)."""
+    def spread(channel: str, scheme: str) -> float:
+        errs = []
+        for seed in range(4):
+            op = make_op("nominal", channel, seed=seed, learning_rate=0.0)
+            errs += [e / t for e, t in zip(trials(op, scheme, TARGETS[:3]), TARGETS[:3],
+                                           strict=True)]
+        return statistics.pstdev(errs) + abs(statistics.fmean(errs))
+
+    assert spread("stiffness", "rate-stiffness") > spread("force", "rate-force")
+
+
+def test_learning_from_told_error() -> None:
+    """A subject who starts 35 % miscalibrated corrects it from the told errors."""
+    op = make_op("novice", "display", seed=5, learning_rate=0.6)
+    g0 = op.gain_belief
+    errs = trials(op, "rate-stiffness", [8e3] * 6)
+    assert abs(errs[-1]) < 0.4 * abs(errs[0])
+    assert abs(op.gain_belief - 1.0) < abs(g0 - 1.0)
+    assert len(op.history) == 6
+    frozen = make_op("novice", "display", seed=5, learning_rate=0.0)
+    errs0 = trials(frozen, "rate-stiffness", [8e3] * 3)
+    assert abs(errs0[-1]) > 0.5 * abs(errs0[0])
+
+
+def test_reach_operator_rate_mode() -> None:
+    op = ReachOperator(subject("trained"), [1.0, 0.0, -0.5], seed=2, x_max=1e-2)
+    sch = make_scheme("rate-none")
+    dev = MaglevMaster(dof=3, stiffness=300.0, damping=6.0)
+    s = dev.initial_state()
+    p = [0.0, 0.0, 0.0]
+    for _ in range(20000):
+        out = sch.step(s.x, s.xd, [0.0, 0.0, 0.0])
+        it = op.step(Observation(list(s.x), list(s.xd), p_tip=list(p)))
+        if it.done:
+            break
+        dev.step(s, op.hand.force(it.x_des, it.xd_des, s.x, s.xd), out.f_fb)
+        p = [a + dev.dt * v for a, v in zip(p, out.command, strict=True)]
+    assert op.done
+    assert math.dist(p, [1.0, 0.0, -0.5]) < 0.15
+
+
+def test_reach_operator_indexes_in_position_mode() -> None:
+    op = ReachOperator(subject("expert"), [3.0, 0.0, 0.0], mode="position", K_pos=200.0,
+                       seed=4, x_max=4e-3, tolerance=0.1)
+    sch = make_scheme("position-force", K_pos=200.0)
+    dev = MaglevMaster(dof=3, stiffness=50.0, damping=6.0)
+    s = dev.initial_state()
+    releases = 0
+    engaged = True
+    p = [0.0, 0.0, 0.0]
+    for _ in range(30000):
+        out = sch.step(s.x, s.xd, [0.0, 0.0, 0.0])
+        p = list(out.command)  # ideal position slave
+        it = op.step(Observation(list(s.x), list(s.xd), p_tip=p))
+        if it.clutch != engaged:
+            releases += not it.clutch
+            engaged = it.clutch
+            sch.set_clutch(it.clutch)
+        if it.done:
+            break
+        dev.step(s, op.hand.force(it.x_des, it.xd_des, s.x, s.xd), out.f_fb)
+    # 3 m with a 5 mm handle at K_pos = 200 (1 m per stroke) needs indexing
+    assert releases >= 2
+    assert op.done and abs(p[0] - 3.0) < 0.2
+
+
+@settings(max_examples=50, deadline=None)
+@given(v=st.sampled_from([float("nan"), float("inf"), -float("inf")]),
+       channel=st.sampled_from(["stiffness", "force", "display"]))
+def test_bad_cue_is_rejected_and_never_reaches_the_hand(v: float, channel: str) -> None:
+    op = make_op("trained", channel, seed=0)
+    op.begin_trial(5e3)
+    for _ in range(400):
+        it = op.step(Observation([0.0], [0.0], f_felt=[v], stiffness_felt=[v],
+                                 display_force=[v]))
+        assert all(math.isfinite(x) for x in it.x_des + it.xd_des)
+    assert op.rejected == 400
+    assert it.x_des == [0.0]
