@@ -102,3 +102,15 @@ def convergence(p: OneDimParams, sweep: Mapping[str, ArrayLike] | None = None, *
     far = np.maximum(-(x_sign * r.x_m) - x_db, 0.0).max(axis=0) / x_db
     return Convergence(np.asarray(converged), np.asarray(t_conv), np.asarray(f_over),
                        np.asarray(far), np.asarray(f_end))
+
+
+def quasi_static_rate(p: OneDimParams, x_des: float) -> FloatArray:
+    """Rate [1/s] of the quasi-static approach to the deadband edge (ideal machine).
+
+    Holding the handle at ``x_m = K_h x_des / (K_h + K_c(f_e))`` and linearising about
+    ``K_need``: ``d f_e/dt = K_e K_vel (x_m - x_db) = -lambda (f_e - f_need)`` with
+    ``lambda = K_e K_vel K_r K_h x_des / (K_h + K_need)^2``. Without lag the handle only
+    approaches the edge exponentially; the machine lag's overshoot is what carries it in.
+    """
+    K_need = required_stiffness(p.K_h, x_des, p.x_db)
+    return np.asarray(p.K_e * p.K_vel * p.K_r * p.K_h * abs(x_des) / (p.K_h + K_need) ** 2)
