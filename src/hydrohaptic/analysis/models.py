@@ -88,7 +88,10 @@ def pade(T: ArrayLike, order: int) -> tuple[FloatArray, FloatArray]:
 # -- parameter handling ------------------------------------------------------------------
 def param_arrays(p: OneDimParams, sweep: Mapping[str, ArrayLike] | None = None
                  ) -> dict[str, FloatArray]:
-    """Numeric parameters as arrays, with ``sweep`` overriding some of them (broadcast)."""
+    """Numeric parameters as arrays, with ``sweep`` overriding some of them.
+
+    The arrays are not broadcast to one shape here; they must be mutually broadcastable.
+    """
     sweep = dict(sweep or {})
     for name in sweep:
         if name not in PARAM_NAMES or name in ("machine", "hand", "pade_order"):
@@ -101,8 +104,10 @@ def param_arrays(p: OneDimParams, sweep: Mapping[str, ArrayLike] | None = None
     if p.hand == "force-source":
         out["K_h"] = np.zeros_like(out["K_h"])
         out["B_h"] = np.zeros_like(out["B_h"])
-    shape = np.broadcast_shapes(*(a.shape for a in out.values()))
-    return {k: np.broadcast_to(v, shape) for k, v in out.items()}
+    np.broadcast_shapes(*(a.shape for a in out.values()))  # raises if incompatible
+    # arrays keep their own shapes (they broadcast against each other), so polynomial
+    # products are formed at the smallest shape that holds them
+    return out
 
 
 def master_poly(P: Mapping[str, FloatArray]) -> FloatArray:
@@ -167,7 +172,9 @@ def loop_polys(p: OneDimParams, scheme: str, sweep: Mapping[str, ArrayLike] | No
         raise ValueError(f"no linear model for scheme {scheme!r}; "
                          f"expected one of {', '.join(LINEAR_SCHEMES)}")
     N = pmul(E, NH)
-    return D, N
+    batch = np.broadcast_shapes(D.shape[:-1], N.shape[:-1])
+    return (np.broadcast_to(D, (*batch, D.shape[-1])),
+            np.broadcast_to(N, (*batch, N.shape[-1])))
 
 
 def product_gain(p: OneDimParams, scheme: str) -> float:
