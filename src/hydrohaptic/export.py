@@ -108,7 +108,14 @@ def _box_inertia_site(name: str, pos: FloatArray) -> str:
     return f'<site name={quoteattr(name)} pos="{_fmt(pos)}" size="0.04"/>'
 
 
-def to_mjcf(machine: Machine, *, timestep: float = 0.001) -> str:
+def to_mjcf(
+    machine: Machine,
+    *,
+    timestep: float = 0.001,
+    world_xml: str = "",
+    equality_xml: str = "",
+    closed_linkage: bool = True,
+) -> str:
     """MJCF text of the whole mechanism.
 
     Parameters
@@ -116,6 +123,16 @@ def to_mjcf(machine: Machine, *, timestep: float = 0.001) -> str:
     machine : Machine
     timestep : float
         Physics time step, s.
+    world_xml : str
+        Extra bodies and geoms for the world body (an environment).
+    equality_xml : str
+        Extra equality constraints (e.g. a grasp).
+    closed_linkage : bool
+        True: rocker and coupler are bodies and the loop is closed by an equality (the
+        mechanism as built). False: no linkage bodies; a cylinder acting through the
+        linkage becomes a torque actuator on the driven joint, for a plant that maps the
+        cylinder force through the exact moment arm itself (MuJoCo's soft loop closure
+        sags by millimetres under tens of kN on light links).
 
     Example
     -------
@@ -135,7 +152,7 @@ def to_mjcf(machine: Machine, *, timestep: float = 0.001) -> str:
                 _box_inertia_site(f"{cyl.name}_rod", np.asarray(cyl.rod_end.xyz))
             )
     sites[spec.tool.link].append(_box_inertia_site("tool", np.asarray(spec.tool.xyz)))
-    lk = spec.linkage
+    lk = spec.linkage if closed_linkage else None
     rod_on_linkage = [c.name for c in spec.cylinders if c.rod_end.link == "linkage"]
 
     def link_xml(i: int, indent: str) -> list[str]:
@@ -229,18 +246,25 @@ def to_mjcf(machine: Machine, *, timestep: float = 0.001) -> str:
     out.append("  <worldbody>")
     out.append('    <site name="base_frame" pos="0 0 0" size="0.05"/>')
     out.extend(link_xml(0, "    "))
+    if world_xml:
+        out.append("    " + world_xml)
     out.append("  </worldbody>")
-    if lk is not None:
+    if lk is not None or equality_xml:
         out.append("  <equality>")
-        out.append('    <connect name="four_bar" site1="coupler_end" site2="coupler_pin"/>')
+        if lk is not None:
+            out.append('    <connect name="four_bar" site1="coupler_end" site2="coupler_pin"'
+                       ' solref="0.004 1"/>')
+        if equality_xml:
+            out.append("    " + equality_xml)
         out.append("  </equality>")
         out.append("  <contact>")
         driven = machine.chain.link_names[machine.joint_names.index(lk.joint)]
         out.append(f'    <exclude body1="rocker" body2={quoteattr(driven)}/>')
         out.append("  </contact>")
+    tendon_cyls = [c for c in spec.cylinders if closed_linkage or c.rod_end.link != "linkage"]
     if spec.cylinders or spec.motors:
         out.append("  <tendon>")
-        for cyl in spec.cylinders:
+        for cyl in tendon_cyls:
             out.append(f"    <spatial name={quoteattr(cyl.name)} width=\"0.05\">")
             out.append(f'      <site site="{cyl.name}_base"/>')
             out.append(f'      <site site="{cyl.name}_rod"/>')
@@ -250,10 +274,19 @@ def to_mjcf(machine: Machine, *, timestep: float = 0.001) -> str:
         for cyl in spec.cylinders:
             geo = machine.cylinders[cyl.name]
             f_max = spec.supply.p_relief * geo.area_head
-            out.append(
-                f"    <motor name={quoteattr(cyl.name)} tendon={quoteattr(cyl.name)} gear=\"1\" "
-                f'ctrlrange="{-f_max!r} {f_max!r}"/>'
-            )
+            if cyl in tendon_cyls:
+                out.append(
+                    f"    <motor name={quoteattr(cyl.name)} tendon={quoteattr(cyl.name)} "
+                    f'gear="1" ctrlrange="{-f_max!r} {f_max!r}"/>'
+                )
+            else:
+                j = geo.joint_index
+                qs = np.linspace(machine.lower[j], machine.upper[j], 101)
+                t_max = f_max * max(abs(geo.moment_arm(float(qq))) for qq in qs)
+                out.append(
+                    f"    <motor name={quoteattr(cyl.name)} joint={quoteattr(cyl.joint)} "
+                    f'gear="1" ctrlrange="{-t_max!r} {t_max!r}"/>'
+                )
         for motor in spec.motors:
             t_max = spec.supply.p_relief * motor.displacement
             out.append(

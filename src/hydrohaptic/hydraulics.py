@@ -17,9 +17,13 @@ Per actuator (a double-acting cylinder, or a motor with reduction gear for the s
   ``p_floor`` (cavitation / air release), clamped and counted.
 - **Pump.** Pressure-compensated supply at ``p_working``; when the valves ask for more than
   ``Q_pump_max`` every valve's flow is scaled down by the same factor (flow sharing).
-- **Force.** ``F = p_A A_A - p_B A_B - F_friction + F_cushion`` with seal friction
-  ``(F_c + (F_s - F_c) exp(-(v / v_s)^2)) tanh(v / v_eps) + b v`` (Coulomb, Stribeck,
-  viscous) and end-of-stroke cushions: damping ramping up over the last ``L_cush``.
+- **Force.** ``F = p_A A_A - p_B A_B`` along the cylinder, against seal friction
+  ``(F_c + (F_s - F_c) exp(-(v / v_s)^2)) sign(v) + b v`` (Coulomb, Stribeck, viscous)
+  and end-of-stroke cushions (damping ramping up over the last ``L_cush``). Friction and
+  cushions are handed to MuJoCo as the tendon's (or the motor joint's) friction loss and
+  damping, updated every step with the Stribeck curve at the last velocity: MuJoCo's
+  constraint solver and implicit integrator keep them stable where an explicit friction
+  force would chatter on the light linkage bodies (seen: a 167 Hz limit cycle).
 
 The chamber update is linearly implicit in each chamber's own pressure (unconditionally
 stable for the stiff orifice-volume time constant) at the plant's 1 ms step. The kernel is
@@ -64,16 +68,22 @@ except ImportError:  # pragma: no cover - exercised only where numba is missing
 
 
 # Column indices of the per-actuator parameter matrix P.
-A_A, A_B, STROKE, V0_A, V0_B, K_V, C_LEAK, C_INT, F_C, F_S, B_VISC, L_MIN, IS_MOTOR = range(13)
-N_PARAM = 13
+(A_A, A_B, STROKE, V0_A, V0_B, K_V, C_LEAK, C_INT, F_C, F_S, B_VISC, L_MIN, KIND, TAB_Q0,
+ TAB_DQ) = range(15)
+N_PARAM = 15
+# Actuator kinds: a cylinder on a MuJoCo tendon, a motor on a joint, a cylinder acting through
+# a linkage (its length and moment arm tabulated against the driven joint's angle).
+KIND_TENDON, KIND_MOTOR, KIND_LINKAGE = 0, 1, 2
+TABLE_POINTS = 2001
 # Global parameters G.
 (G_BETA, G_PS, G_PT, G_PRELIEF, G_PFLOOR, G_DT, G_SPOOL_ALPHA, G_OVERLAP, G_QPUMP, G_DPLAM,
  G_KRELIEF, G_VS, G_VEPS, G_LCUSH, G_CCUSH) = range(15)
 N_GLOBAL = 15
 # State columns S.
-S_PA, S_PB, S_XV, S_RELIEF, S_END, S_X, S_V, S_F = range(8)
-N_STATE = 8
-# Event counters.
+S_PA, S_PB, S_XV, S_RELIEF, S_END, S_X, S_V, S_F, S_CAV, S_ARM = range(10)
+N_STATE = 10
+# Event counters (rising edges: a relief opening, a chamber reaching the floor, a cylinder
+# reaching an end of stroke, the pump saturating).
 EV_RELIEF, EV_CAVITATION, EV_ENDSTOP, EV_FLOW_LIMIT = range(4)
 EVENT_NAMES = ("relief_open", "cavitation", "end_stop", "pump_flow_limit")
 
@@ -111,7 +121,6 @@ def seal_friction(v: float, F_c: float, F_s: float, b: float, v_s: float, v_eps:
 
 _orifice_root = _jit(orifice_root)
 _orifice_root_slope = _jit(orifice_root_slope)
-_seal_friction = _jit(seal_friction)
 
 
 def _hydraulic_step_py(
@@ -121,19 +130,44 @@ def _hydraulic_step_py(
     buf: NDArray[np.float64],
     counters: NDArray[np.int64],
     index: NDArray[np.int64],
+    tables: NDArray[np.float64],
+    u_in: NDArray[np.float64],
     u: NDArray[np.float64],
     ten_length: NDArray[np.float64],
     ten_velocity: NDArray[np.float64],
+    qpos: NDArray[np.float64],
     qvel: NDArray[np.float64],
     ctrl: NDArray[np.float64],
-) -> None:
-    """Advance every actuator by one step G[G_DT] and write forces into ``ctrl``.
+    ten_friction: NDArray[np.float64],
+    ten_damping: NDArray[np.float64],
+    dof_friction: NDArray[np.float64],
+    dof_damping: NDArray[np.float64],
+) -> int:
+    """Advance every actuator by one step G[G_DT]; write forces into ``ctrl`` and the seal
+    friction into MuJoCo's friction-loss and damping parameters.
 
-    ``index[i] = (source id, ctrl id)``: the tendon (cylinder) or dof (motor) that gives
-    the actuator's position and velocity, and its MuJoCo actuator. ``buf`` is the delay
-    ring (n, L) with the write slot in ``counters[4]``.
+    ``u_in`` is the requested command; when any entry is not finite or outside [-1, 1] the
+    whole command is replaced by neutral (returns 1, else 0); the command used is left in
+    ``u``. ``index[i] = (source id, ctrl id, qpos address)``: the tendon (cylinder) or dof
+    (motor, linkage cylinder) that gives the actuator's position and velocity, its MuJoCo
+    actuator, and the driven joint's qpos address. ``tables[i]`` holds a linkage cylinder's
+    length and moment arm on a uniform grid of joint angles (``TAB_Q0``, ``TAB_DQ``); its
+    force goes to the joint as ``F dl/dq``. ``buf`` is the delay ring (n, L) with the write
+    slot in ``counters[4]``.
+
+    Seal friction and end cushions go to MuJoCo (``frictionloss``: Coulomb plus the
+    Stribeck excess at the last velocity; ``damping``: viscous plus cushion) so that the
+    constraint solver and the implicit integrator treat them stably even on the light
+    linkage bodies; ``ctrl`` carries the pressure force ``p_A A_A - p_B A_B`` alone.
     """
     n = P.shape[0]
+    rejected = 0
+    for i in range(n):
+        c = u_in[i]
+        if not (c >= -1.0 and c <= 1.0):
+            rejected = 1
+    for i in range(n):
+        u[i] = 0.0 if rejected == 1 else u_in[i]
     L = buf.shape[1]
     k = counters[4]
     dt = G[G_DT]
@@ -154,9 +188,19 @@ def _hydraulic_step_py(
     # 2. positions, velocities, supply-side demand
     for i in range(n):
         src = index[i, 0]
-        if P[i, IS_MOTOR] > 0.5:
+        kind = P[i, KIND]
+        if kind == KIND_MOTOR:
             S[i, S_X] = 0.0
             S[i, S_V] = qvel[src]
+        elif kind == KIND_LINKAGE:
+            s_tab = (qpos[index[i, 2]] - P[i, TAB_Q0]) / P[i, TAB_DQ]
+            k0 = min(max(int(math.floor(s_tab)), 0), tables.shape[2] - 2)
+            f = min(max(s_tab - k0, 0.0), 1.0)
+            length = tables[i, 0, k0] * (1.0 - f) + tables[i, 0, k0 + 1] * f
+            arm = tables[i, 1, k0] * (1.0 - f) + tables[i, 1, k0 + 1] * f
+            S[i, S_ARM] = arm
+            S[i, S_X] = length - P[i, L_MIN]
+            S[i, S_V] = arm * qvel[src]
         else:
             S[i, S_X] = ten_length[src] - P[i, L_MIN]
             S[i, S_V] = ten_velocity[src]
@@ -169,7 +213,11 @@ def _hydraulic_step_py(
     scale = 1.0
     if total_supply > G[G_QPUMP]:
         scale = G[G_QPUMP] / total_supply
-        counters[EV_FLOW_LIMIT] += 1
+        if counters[5] == 0:
+            counters[EV_FLOW_LIMIT] += 1
+        counters[5] = 1
+    else:
+        counters[5] = 0
     # 3. chambers and force
     for i in range(n):
         pA = S[i, S_PA]
@@ -203,7 +251,8 @@ def _hydraulic_step_py(
         x = S[i, S_X]
         v = S[i, S_V]
         stroke = P[i, STROKE]
-        if P[i, IS_MOTOR] > 0.5:
+        kind = P[i, KIND]
+        if kind == KIND_MOTOR:
             VA = P[i, V0_A]
             VB = P[i, V0_B]
         else:
@@ -224,29 +273,49 @@ def _hydraulic_step_py(
         jacB = beta / VB * (dQB - P[i, C_INT] - drB)
         pA = pA + dt * rateA / (1.0 - dt * jacA)
         pB = pB + dt * rateB / (1.0 - dt * jacB)
+        cav = 0.0
         if pA < G[G_PFLOOR]:
             pA = G[G_PFLOOR]
-            counters[EV_CAVITATION] += 1
+            cav = 1.0
         if pB < G[G_PFLOOR]:
             pB = G[G_PFLOOR]
+            cav = 1.0
+        if cav > 0.0 and S[i, S_CAV] == 0.0:
             counters[EV_CAVITATION] += 1
+        S[i, S_CAV] = cav
         S[i, S_PA] = pA
         S[i, S_PB] = pB
-        force = pA * P[i, A_A] - pB * P[i, A_B] - _seal_friction(
-            v, P[i, F_C], P[i, F_S], P[i, B_VISC], G[G_VS], G[G_VEPS])
-        if P[i, IS_MOTOR] < 0.5:
+        force = pA * P[i, A_A] - pB * P[i, A_B]
+        vs = G[G_VS]
+        f_loss = P[i, F_C] + (P[i, F_S] - P[i, F_C]) * math.exp(-(v / vs) * (v / vs))
+        damping = P[i, B_VISC]
+        src = index[i, 0]
+        if kind != KIND_MOTOR:
             lc = G[G_LCUSH]
             if lc > 0.0:
                 if x < lc and v < 0.0:
-                    force -= G[G_CCUSH] * v * min(1.0, 1.0 - x / lc)
+                    damping += G[G_CCUSH] * min(1.0, 1.0 - x / lc)
                 elif x > stroke - lc and v > 0.0:
-                    force -= G[G_CCUSH] * v * min(1.0, 1.0 - (stroke - x) / lc)
+                    damping += G[G_CCUSH] * min(1.0, 1.0 - (stroke - x) / lc)
             at_end = 1.0 if (x < 1e-3 or x > stroke - 1e-3) else 0.0
             if at_end > 0.0 and S[i, S_END] == 0.0:
                 counters[EV_ENDSTOP] += 1
             S[i, S_END] = at_end
+        if kind == KIND_TENDON:
+            ten_friction[src] = f_loss
+            ten_damping[src] = damping
+            ctrl[index[i, 1]] = force
+        elif kind == KIND_LINKAGE:
+            arm = S[i, S_ARM]
+            dof_friction[src] = f_loss * abs(arm)
+            dof_damping[src] = damping * arm * arm
+            ctrl[index[i, 1]] = force * arm
+        else:
+            dof_friction[src] = f_loss
+            dof_damping[src] = damping
+            ctrl[index[i, 1]] = force
         S[i, S_F] = force
-        ctrl[index[i, 1]] = force
+    return rejected
 
 
 hydraulic_step = _jit(_hydraulic_step_py)
@@ -264,18 +333,21 @@ class HydraulicSystem:
         Chain index of each actuator's joint.
     P, G : arrays
         Per-actuator and global parameters (see the column constants of this module).
+    tables : (n, 2, TABLE_POINTS) array
+        Length (m) and moment arm (m/rad) of linkage cylinders against joint angle.
     S : (n, N_STATE) array
         State: chamber pressures (Pa), spool, flags, last position/velocity/force.
     buf : (n, L) array
         Command delay ring, L = delay steps + 1.
-    counters : (5,) int array
-        Event counts (see ``EVENT_NAMES``) and the step counter.
+    counters : (6,) int array
+        Event counts (see ``EVENT_NAMES``), the step counter and the pump-limit flag.
     """
 
     names: tuple[str, ...]
     joint_index: NDArray[np.int64]
     is_motor: tuple[bool, ...]
     P: NDArray[np.float64]
+    tables: NDArray[np.float64]
     G: NDArray[np.float64]
     S: NDArray[np.float64]
     buf: NDArray[np.float64]
@@ -286,7 +358,7 @@ class HydraulicSystem:
         """Parameters from the machine description, time step ``dt`` (s)."""
         spec = machine.spec
         h = spec.hydraulics
-        rows: list[tuple[int, str, bool, list[float]]] = []
+        rows: list[tuple[int, str, bool, list[float], NDArray[np.float64]]] = []
         for cyl in spec.cylinders:
             geo = machine.cylinders[cyl.name]
             row = [0.0] * N_PARAM
@@ -302,8 +374,19 @@ class HydraulicSystem:
             row[F_S] = cyl.friction_static
             row[B_VISC] = cyl.friction_viscous
             row[L_MIN] = geo.length_min
-            row[IS_MOTOR] = 0.0
-            rows.append((geo.joint_index, cyl.name, False, row))
+            table = np.zeros((2, TABLE_POINTS))
+            if geo.linkage is not None:
+                row[KIND] = KIND_LINKAGE
+                lo = float(machine.lower[geo.joint_index])
+                hi = float(machine.upper[geo.joint_index])
+                row[TAB_Q0] = lo
+                row[TAB_DQ] = (hi - lo) / (TABLE_POINTS - 1)
+                for k, qk in enumerate(np.linspace(lo, hi, TABLE_POINTS)):
+                    table[0, k], table[1, k] = geo.length_and_arm(float(qk))
+            else:
+                row[KIND] = KIND_TENDON
+                row[TAB_DQ] = 1.0
+            rows.append((geo.joint_index, cyl.name, False, row, table))
         for mot in spec.motors:
             row = [0.0] * N_PARAM
             row[A_A] = mot.displacement
@@ -317,8 +400,10 @@ class HydraulicSystem:
             row[F_C] = mot.friction_coulomb
             row[F_S] = mot.friction_static
             row[B_VISC] = mot.friction_viscous
-            row[IS_MOTOR] = 1.0
-            rows.append((machine.joint_names.index(mot.joint), mot.name, True, row))
+            row[KIND] = KIND_MOTOR
+            row[TAB_DQ] = 1.0
+            rows.append((machine.joint_names.index(mot.joint), mot.name, True, row,
+                         np.zeros((2, TABLE_POINTS))))
         rows.sort(key=lambda r: r[0])
         G = np.zeros(N_GLOBAL)
         G[G_BETA] = h.bulk_modulus
@@ -346,10 +431,11 @@ class HydraulicSystem:
             joint_index=np.array([r[0] for r in rows], dtype=np.int64),
             is_motor=tuple(r[2] for r in rows),
             P=np.array([r[3] for r in rows], dtype=float),
+            tables=np.array([r[4] for r in rows], dtype=float),
             G=G,
             S=S,
             buf=np.zeros((n, delay_steps + 1)),
-            counters=np.zeros(5, dtype=np.int64),
+            counters=np.zeros(6, dtype=np.int64),
         )
 
     @property
@@ -383,3 +469,41 @@ class HydraulicSystem:
     def valve_flow_gain(self, i: int) -> float:
         """K_v of actuator i, m^3/s per sqrt(Pa) at full opening."""
         return float(self.P[i, K_V])
+
+
+def hydraulic_natural_frequency(machine: Machine, hyd: HydraulicSystem, i: int,
+                                q: NDArray[np.float64]) -> float:
+    """Linearised hydraulic natural frequency of actuator ``i`` at pose ``q``, rad/s.
+
+    The oil columns act as springs ``k_h = beta (A_A^2 / V_A + A_B^2 / V_B)`` on the
+    cylinder (for a motor ``beta D^2 (1/V_A + 1/V_B)`` on the joint); the load is the
+    joint's diagonal inertia ``M_jj(q)`` seen through the moment arm:
+    ``omega_h = sqrt(k_h (dl/dq)^2 / M_jj)``.
+    """
+    P = hyd.P[i]
+    beta = hyd.G[G_BETA]
+    j = int(hyd.joint_index[i])
+    M_jj = float(machine.mass_matrix(q)[j, j])
+    if hyd.is_motor[i]:
+        k = beta * P[A_A] ** 2 * (1.0 / P[V0_A] + 1.0 / P[V0_B])
+        return math.sqrt(k / M_jj)
+    geo = machine.cylinders[hyd.names[i]]
+    length, arm = geo.length_and_arm(float(q[j]))
+    x = length - geo.length_min
+    V_A = P[V0_A] + P[A_A] * x
+    V_B = P[V0_B] + P[A_B] * (P[STROKE] - x)
+    k = beta * (P[A_A] ** 2 / V_A + P[A_B] ** 2 / V_B)
+    return math.sqrt(k * arm**2 / M_jj)
+
+
+def predicted_lag(machine: Machine, hyd: HydraulicSystem, i: int,
+                  q: NDArray[np.float64]) -> float:
+    """Effective lag (s) of actuator ``i``'s joint velocity after a valve step at pose q:
+    the time to 63 % of the new velocity, ``T_d + tau_s + 1 / omega_h``.
+
+    ``T_d`` (transport delay) and ``tau_s`` (spool) give the valve's own 63 % point; the oil
+    column and the load add about one over the hydraulic natural frequency.
+    """
+    h = machine.spec.hydraulics
+    return h.transport_delay + h.spool_time_constant + 1.0 / hydraulic_natural_frequency(
+        machine, hyd, i, q)

@@ -104,6 +104,16 @@ def jacobian_full(chain: Chain, q: FloatArray) -> FloatArray:
     return J
 
 
+def point_jacobian(chain: Chain, q: FloatArray, link_index: int, p_B: FloatArray) -> FloatArray:
+    """Linear Jacobian (3, n), m/rad, of a point ``p_B`` (base frame, m) fixed to moving link
+    ``link_index``; joints after that link have zero columns."""
+    R_B, p_joint = joint_poses(chain, q)
+    J = np.zeros((3, chain.n))
+    for i in range(link_index + 1):
+        J[:, i] = np.cross(R_B[i] @ chain.axis[i], np.asarray(p_B, dtype=float) - p_joint[i])
+    return J
+
+
 def jacobian(chain: Chain, q: FloatArray) -> FloatArray:
     """Linear tool-point Jacobian in B, shape (3, n), m/rad."""
     return jacobian_full(chain, q)[:3]

@@ -1,0 +1,133 @@
+"""Environments the simulated machine works in, as MJCF fragments plus their parameters.
+
+- ``none``: free motion, no ground, no objects.
+- ``block``: the ground plane and a rigid block (a boulder) in front of the machine.
+- ``wall``: seed 000's 1-D environment f_e = m_l x'' + B_e x' + K_e x: a plate of mass m_l
+  on a vertical slide with stiffness K_e and damping B_e, above the ground, for the bucket
+  to press down on (gravity compensated so that x = 0 is its rest height).
+- ``log``: a log (free body) on the ground; ``Plant.grasp()`` welds it to the tool.
+- ``soil``: a soil bin in front of the machine; below its surface the bucket teeth meet the
+  resistive force of a simplified fundamental earthmoving equation (Reece 1964;
+  McKyes, *Soil Cutting and Tillage*, 1985)::
+
+      F = w d (gamma g d N_gamma + c N_c)
+
+  with cutting width w (m), tooth depth d (m), soil density gamma (kg/m^3), cohesion c
+  (Pa) and the dimensionless factors N_gamma, N_c (defaults 1800 kg/m^3, 5 kPa, 2.5, 5.0,
+  typical of a loose to firm loam at a 45 deg rake: assumption). It acts against the
+  teeth's velocity, smoothed over ``v_smooth`` (m/s) so it vanishes at rest.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+ENVIRONMENTS = ("none", "block", "wall", "log", "soil")
+
+
+@dataclass(frozen=True)
+class EnvironmentSpec:
+    """Geometry and parameters of an environment (SI units).
+
+    Attributes
+    ----------
+    name : str
+        One of :data:`ENVIRONMENTS`.
+    x : float
+        Forward distance (m, base frame) of the object's centre from the swing axis.
+    top : float
+        Height (m) of the object's top surface (block, wall plate, soil surface).
+    m_l, B_e, K_e : float
+        Wall plate mass (kg), damping (N s/m), stiffness (N/m).
+    log_mass, log_radius, log_length : float
+        Log payload, kg and m.
+    soil_density, soil_cohesion, N_gamma, N_c, v_smooth : float
+        Soil parameters (see module docstring).
+    """
+
+    name: str = "none"
+    x: float = 6.0
+    top: float = 0.6
+    m_l: float = 500.0
+    B_e: float = 2.0e4
+    K_e: float = 2.0e5
+    log_mass: float = 1500.0
+    log_radius: float = 0.3
+    log_length: float = 3.0
+    soil_density: float = 1800.0
+    soil_cohesion: float = 5.0e3
+    N_gamma: float = 2.5
+    N_c: float = 5.0
+    v_smooth: float = 0.05
+    extra: dict[str, float] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.name not in ENVIRONMENTS:
+            raise ValueError(f"environment must be one of {ENVIRONMENTS}, got {self.name!r}")
+        for key in ("m_l", "B_e", "K_e", "log_mass", "log_radius", "log_length",
+                    "soil_density"):
+            v = getattr(self, key)
+            if not v > 0.0:
+                raise ValueError(f"environment parameter {key} must be > 0, got {v!r}")
+
+    def worldbody_xml(self) -> str:
+        """Bodies and geoms for ``<worldbody>``. Environment geoms have conaffinity 1."""
+        ground = (
+            '<geom name="ground" type="plane" size="30 30 0.1" contype="0" conaffinity="1" '
+            'rgba="0.55 0.5 0.4 1" friction="0.8"/>'
+        )
+        if self.name == "none":
+            return ""
+        if self.name == "block":
+            h = self.top / 2.0
+            return ground + (
+                f'<body name="block" pos="{self.x!r} 0 {h!r}"><geom name="block" type="box" '
+                f'size="0.6 1.0 {h!r}" contype="0" conaffinity="1" friction="0.8" '
+                'rgba="0.5 0.5 0.55 1"/></body>'
+            )
+        if self.name == "wall":
+            return ground + (
+                f'<body name="wall" pos="{self.x!r} 0 {self.top - 0.1!r}" gravcomp="1">'
+                f'<joint name="wall" type="slide" axis="0 0 1" stiffness="{self.K_e!r}" '
+                f'damping="{self.B_e!r}" range="-0.5 0.5"/>'
+                f'<inertial pos="0 0 0" mass="{self.m_l!r}" diaginertia="50 50 50"/>'
+                '<geom name="wall" type="box" size="0.8 1.2 0.1" contype="0" conaffinity="1" '
+                'friction="0.8" rgba="0.3 0.5 0.8 1" mass="0"/></body>'
+            )
+        if self.name == "log":
+            r, half = self.log_radius, self.log_length / 2.0
+            return ground + (
+                f'<body name="log" pos="{self.x!r} 0 {r!r}"><freejoint name="log"/>'
+                f'<inertial pos="0 0 0" mass="{self.log_mass!r}" '
+                f'diaginertia="{self.log_mass * r * r / 2!r} '
+                f'{self.log_mass * (3 * r * r + 4 * half * half) / 12!r} '
+                f'{self.log_mass * (3 * r * r + 4 * half * half) / 12!r}"/>'
+                f'<geom name="log" type="capsule" fromto="0 {-half!r} 0 0 {half!r} 0" '
+                f'size="{r!r}" contype="0" conaffinity="1" friction="0.9" rgba="0.5 0.3 0.15 1"'
+                ' mass="0"/></body>'
+            )
+        # soil: ground outside the bin, the bin's floor 1.5 m down
+        x0, x1 = self.x - 2.0, self.x + 2.0
+        return (
+            f'<geom name="ground_near" type="box" pos="{(x0 - 15.0) / 2!r} 0 -0.5" '
+            f'size="{(x0 + 15.0) / 2!r} 15 0.5" contype="0" conaffinity="1" '
+            'rgba="0.55 0.5 0.4 1"/>'
+            f'<geom name="ground_far" type="box" pos="{(x1 + 15.0) / 2!r} 0 -0.5" '
+            f'size="{(15.0 - x1) / 2!r} 15 0.5" contype="0" conaffinity="1" '
+            'rgba="0.55 0.5 0.4 1"/>'
+            f'<geom name="bin_floor" type="box" pos="{self.x!r} 0 -1.6" size="2.0 3 0.1" '
+            'contype="0" conaffinity="1" rgba="0.45 0.35 0.25 1"/>'
+        )
+
+    def soil_contains(self, x: float, y: float) -> bool:
+        """Whether a point (base frame, m) lies over the soil bin."""
+        return self.name == "soil" and abs(x - self.x) < 2.0 and abs(y) < 3.0
+
+    def soil_force_magnitude(self, depth: float, width: float) -> float:
+        """Fundamental-earthmoving-equation force (N) at tooth depth ``depth`` (m) below the
+        surface for a cutting width ``width`` (m); zero above the surface."""
+        if depth <= 0.0:
+            return 0.0
+        g = 9.80665
+        return width * depth * (self.soil_density * g * depth * self.N_gamma
+                                + self.soil_cohesion * self.N_c)

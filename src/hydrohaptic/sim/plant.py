@@ -1,0 +1,569 @@
+"""The simulated hydraulic machine: MuJoCo multibody physics driven by valve-controlled
+cylinders, with the sensors a real machine has and truth channels it has not.
+
+>>> import numpy as np, hydrohaptic as hh
+>>> from hydrohaptic.sim import Plant
+>>> plant = Plant(hh.load_machine("excavator-20t"), env="block")
+>>> meas = plant.reset(seed=1)
+>>> meas = plant.step(np.zeros(plant.n_valves))
+>>> plant.truth().F_end_B.shape
+(3,)
+
+Units: s, m, rad, N, Pa (absolute). Valve commands are normalised spool commands in
+[-1, 1] in joint order (``Plant.valve_names``); positive extends a cylinder / turns a motor
+in the positive joint direction... up to the cylinder's geometry: ``Plant.valve_sign`` gives
+the sign of the joint motion for a positive command.
+
+Bad commands (wrong length, NaN, infinite, |u| > 1) never reach the hydraulics: the whole
+command is replaced by neutral and a ``command_rejected`` event is recorded.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import mujoco
+import numpy as np
+from numpy.typing import NDArray
+
+from hydrohaptic.chain import FloatArray
+from hydrohaptic.export import to_mjcf
+from hydrohaptic.hydraulics import (
+    EVENT_NAMES,
+    KIND,
+    KIND_LINKAGE,
+    KIND_TENDON,
+    S_ARM,
+    S_F,
+    S_PA,
+    S_PB,
+    S_V,
+    S_X,
+    HydraulicSystem,
+    hydraulic_step,
+)
+from hydrohaptic.kinematics import point_jacobian
+from hydrohaptic.machine import Machine
+from hydrohaptic.sim.environments import EnvironmentSpec
+from hydrohaptic.sim.sensors import Sensors
+
+
+@dataclass
+class Event:
+    """Something the plant reports: ``kind`` (e.g. ``relief_open``), time (s), detail."""
+
+    t: float
+    kind: str
+    detail: str
+
+
+@dataclass
+class Measurement:
+    """What a real machine's controller can read, updated in place every step.
+
+    Attributes
+    ----------
+    t : float
+        Time, s.
+    q : (n,) array
+        Joint angles from the encoders, rad.
+    p_head, p_rod : (n_valves,) arrays
+        Chamber pressures from the transducers, Pa (for a motor: port A and port B).
+    valve_cmd : (n_valves,) array
+        The command the valves received this step (neutral after a rejection).
+    load_cell : (3,) array or None
+        Endpoint load cell (base frame, N) when fitted.
+    """
+
+    t: float
+    q: FloatArray
+    p_head: FloatArray
+    p_rod: FloatArray
+    valve_cmd: FloatArray
+    load_cell: FloatArray | None = None
+
+    def copy(self) -> Measurement:
+        """A snapshot that later steps do not overwrite."""
+        return Measurement(self.t, self.q.copy(), self.p_head.copy(), self.p_rod.copy(),
+                           self.valve_cmd.copy(),
+                           None if self.load_cell is None else self.load_cell.copy())
+
+
+@dataclass
+class Truth:
+    """Ground truth a real machine cannot measure (simulated runs only).
+
+    Attributes
+    ----------
+    t : float
+        Time, s.
+    q, qd : (n,) arrays
+        Exact joint angles (rad) and rates (rad/s).
+    F_end_B : (3,) array
+        Force the environment exerts on the tool link (contacts, soil, grasped payload),
+        base frame, N.
+    tau_ext : (n,) array
+        Joint torques of all external forces on the arm, N m.
+    p_head, p_rod : (n_valves,) arrays
+        Exact chamber pressures, Pa.
+    force : (n_valves,) array
+        Net force each cylinder exerts along its axis (N; for a motor the torque, N m):
+        the pressure force less the seal friction and cushion damping MuJoCo applied.
+    pressure_force : (n_valves,) array
+        p_A A_A - p_B A_B alone (N, or N m).
+    in_contact : bool
+        Whether any arm geom touches the environment.
+    """
+
+    t: float
+    q: FloatArray
+    qd: FloatArray
+    F_end_B: FloatArray
+    tau_ext: FloatArray
+    p_head: FloatArray
+    p_rod: FloatArray
+    force: FloatArray
+    pressure_force: FloatArray
+    in_contact: bool
+
+
+@dataclass
+class Plant:
+    """Simulated machine on a fixed 1 ms step.
+
+    Parameters
+    ----------
+    machine : Machine
+    env : str or EnvironmentSpec
+        Environment name (``none``, ``block``, ``wall``, ``log``, ``soil``) or spec.
+    dt : float
+        Step, s (MuJoCo and hydraulics alike).
+    """
+
+    machine: Machine
+    env: str | EnvironmentSpec = "none"
+    dt: float = 0.001
+    events: list[Event] = field(default_factory=list)
+    rejected_commands: int = 0
+
+    def __post_init__(self) -> None:
+        if isinstance(self.env, str):
+            self.env = EnvironmentSpec(name=self.env)
+        if not (0.0 < self.dt <= 0.01):
+            raise ValueError(f"dt must be in (0, 0.01] s, got {self.dt!r}")
+        env = self.env
+        eq_xml = ""
+        if env.name == "log":
+            eq_xml = ('<connect name="grasp" site1="tool" site2="log_centre" active="false" '
+                      'solref="0.02 1"/>')
+        world = env.worldbody_xml()
+        if env.name == "log":
+            world = world.replace('<freejoint name="log"/>',
+                                  '<freejoint name="log"/><site name="log_centre" size="0.05"/>')
+        xml = to_mjcf(self.machine, timestep=self.dt, world_xml=world, equality_xml=eq_xml,
+                      closed_linkage=False)
+        self.mjcf = xml
+        self.model = mujoco.MjModel.from_xml_string(xml)
+        self.data = mujoco.MjData(self.model)
+        self.hyd = HydraulicSystem.from_machine(self.machine, self.dt)
+        m = self.model
+        index = np.zeros((self.hyd.n, 3), dtype=np.int64)
+        for i, name in enumerate(self.hyd.names):
+            joint = self.machine.joint_names[int(self.hyd.joint_index[i])]
+            index[i, 1] = m.actuator(name).id
+            index[i, 2] = m.joint(joint).qposadr[0]
+            if self.hyd.P[i, KIND] == KIND_TENDON:
+                index[i, 0] = m.tendon(name).id
+            else:
+                index[i, 0] = m.joint(joint).dofadr[0]
+        self._index = index
+        self._qpos_adr = np.array([m.joint(j).qposadr[0] for j in self.machine.joint_names])
+        self._dof_adr = np.array([m.joint(j).dofadr[0] for j in self.machine.joint_names])
+        chain_links = self.machine.chain.link_names
+        fixed = {name: k for name, k, _, _ in self.machine.chain.fixed_links}
+        self._body_chain_index: dict[int, int] = {}
+        for b in range(m.nbody):
+            name = m.body(b).name
+            if name in chain_links:
+                self._body_chain_index[b] = chain_links.index(name)
+            elif name in fixed:
+                self._body_chain_index[b] = fixed[name]
+        self._tool_link = self.machine.chain.tool_index
+        self._grasp_eq = m.equality("grasp").id if env.name == "log" else -1
+        self._tool_body = m.body(self.machine.spec.tool.link).id
+        self._teeth = m.site("tool").id
+        self.sensors = Sensors(self.machine.spec.sensors, self.machine.n, self.hyd.n, self.dt)
+        self._u = np.zeros(self.hyd.n)
+        self._event_total = 0
+        self._last_counts = np.zeros(len(EVENT_NAMES), dtype=np.int64)
+        self._load_cell = self.machine.spec.sensors.load_cell
+        # the measurement's valve_cmd is the plant's own accepted-command array
+        self.measurement = Measurement(0.0, np.zeros(self.machine.n), np.zeros(self.hyd.n),
+                                       np.zeros(self.hyd.n), self._u)
+        # views into MuJoCo memory, fixed for the life of self.data
+        self._ten_length = self.data.ten_length
+        self._ten_velocity = self.data.ten_velocity
+        self._qvel = self.data.qvel
+        self._qpos = self.data.qpos
+        self._ctrl = self.data.ctrl
+        self._ten_friction = self.model.tendon_frictionloss
+        self._ten_damping = self.model.tendon_damping
+        self._dof_friction = self.model.dof_frictionloss
+        self._dof_damping = self.model.dof_damping
+        self._bad = np.full(self.hyd.n, np.nan)
+        self._is_soil = env.name == "soil"
+        self.reset()
+
+    # ------------------------------------------------------------------ properties
+
+    @property
+    def valve_names(self) -> tuple[str, ...]:
+        """Actuators in joint order; ``valve_cmd[i]`` drives ``valve_names[i]``."""
+        return self.hyd.names
+
+    @property
+    def n_valves(self) -> int:
+        """Number of valves (actuators)."""
+        return self.hyd.n
+
+    @property
+    def time(self) -> float:
+        """Simulated time, s."""
+        return float(self.data.time)
+
+    @property
+    def event_counts(self) -> dict[str, int]:
+        """Events so far by kind."""
+        out: dict[str, int] = {}
+        for e in self.events:
+            out[e.kind] = out.get(e.kind, 0) + 1
+        return out
+
+    def valve_sign(self) -> NDArray[np.float64]:
+        """Sign of the joint rate a positive command produces, per valve (at the current
+        pose): +1 for motors, sign(dl/dq) for cylinders."""
+        q = self.data.qpos[self._qpos_adr]
+        out = np.ones(self.hyd.n)
+        for i, name in enumerate(self.hyd.names):
+            if not self.hyd.is_motor[i]:
+                geo = self.machine.cylinders[name]
+                out[i] = math.copysign(1.0, geo.moment_arm(float(q[geo.joint_index])))
+        return out
+
+    # ------------------------------------------------------------------ reset
+
+    def default_pose(self) -> FloatArray:
+        """A working pose in front of the machine: boom slightly up, stick and bucket in."""
+        q = np.zeros(self.machine.n)
+        lo, hi = self.machine.lower, self.machine.upper
+        for i, name in enumerate(self.machine.joint_names):
+            if name in ("swing", "cabin"):
+                q[i] = 0.0
+            else:
+                q[i] = lo[i] + 0.55 * (hi[i] - lo[i])
+        return q
+
+    def reset(self, seed: int = 0, q: FloatArray | None = None) -> Measurement:
+        """Start at rest at joint angles ``q`` (default :meth:`default_pose`), with the chamber
+        pressures that hold the arm against gravity, valves neutral.
+
+        Parameters
+        ----------
+        seed : int
+            Seeds the sensor noise and calibration errors; the run is deterministic for it.
+        q : (n,) array, optional
+            Initial joint angles, rad, within the limits.
+        """
+        m, d = self.model, self.data
+        mujoco.mj_resetData(m, d)
+        q0 = self.default_pose() if q is None else np.asarray(q, dtype=float)
+        if q0.shape != (self.machine.n,) or not np.all(np.isfinite(q0)):
+            raise ValueError(f"q must be {self.machine.n} finite joint angles, got {q0}")
+        if np.any(q0 < self.machine.lower - 1e-9) or np.any(q0 > self.machine.upper + 1e-9):
+            raise ValueError(f"q {q0.tolist()} outside the joint limits "
+                             f"[{self.machine.lower.tolist()}, {self.machine.upper.tolist()}]")
+        d.qpos[self._qpos_adr] = q0
+        if self.env.name == "log":  # type: ignore[union-attr]
+            d.eq_active[self._grasp_eq] = 0
+        mujoco.mj_forward(m, d)
+        # holding pressures: static balance of MuJoCo's own gravity (linkage included)
+        tau_g = self._mujoco_gravity_torque()
+        pA = np.zeros(self.hyd.n)
+        pB = np.zeros(self.hyd.n)
+        for i, name in enumerate(self.hyd.names):
+            j = int(self.hyd.joint_index[i])
+            if self.hyd.is_motor[i]:
+                force = tau_g[j]
+            else:
+                geo = self.machine.cylinders[name]
+                force = tau_g[j] / geo.moment_arm(float(q0[j]))
+            pA[i], pB[i] = self._static_pressures(i, force)
+        self.hyd.reset(pA, pB)
+        self.events.clear()
+        self.rejected_commands = 0
+        self._last_counts[:] = 0
+        self._u[:] = 0.0
+        self._event_total = 0
+        self.sensors.reset(seed)
+        self._fill_measurement()
+        return self.measurement
+
+    def _mujoco_gravity_torque(self) -> FloatArray:
+        """Generalised gravity force at the arm joints from MuJoCo (qfrc_bias at rest)."""
+        return np.asarray(self.data.qfrc_bias[self._dof_adr], dtype=float).copy()
+
+    def _static_pressures(self, i: int, force: float) -> tuple[float, float]:
+        """Chamber pressures for a net force with the closed-centre leakage in balance.
+
+        Solves the steady state of both chambers with the valve closed: land leakage from
+        supply and to tank, piston leakage, force balance (drift velocity unknown too).
+        """
+        P, G = self.hyd.P[i], self.hyd.G
+        from hydrohaptic.hydraulics import A_A, A_B, C_INT, C_LEAK, G_PS, G_PT
+
+        cl, ci, a, b = P[C_LEAK], P[C_INT], P[A_A], P[A_B]
+        ps, pt = G[G_PS], G[G_PT]
+        # unknowns pA, pB, v:  cl(ps+pt-2pA) - ci(pA-pB) - a v = 0
+        #                      cl(ps+pt-2pB) + ci(pA-pB) + b v = 0
+        #                      a pA - b pB = force
+        M = np.array([[-2 * cl - ci, ci, -a], [ci, -2 * cl - ci, b], [a, -b, 0.0]])
+        rhs = np.array([-cl * (ps + pt), -cl * (ps + pt), force])
+        pA, pB, _ = np.linalg.solve(M, rhs)
+        floor = G[4] + 1.0
+        return max(float(pA), floor), max(float(pB), floor)
+
+    # ------------------------------------------------------------------ step
+
+    def step(self, valve_cmd: FloatArray | list[float] | tuple[float, ...]) -> Measurement:
+        """Advance 1 step with the valve commands (normalised spool commands, joint order).
+
+        Returns the measurement (updated in place; ``.copy()`` it to keep it).
+        """
+        u_in = valve_cmd
+        if not (isinstance(u_in, np.ndarray) and u_in.dtype == np.float64
+                and u_in.shape == self._u.shape):
+            u_in = self._coerce(valve_cmd)
+        if self._is_soil:
+            self._apply_soil()
+        m = self.model
+        rejected = hydraulic_step(
+            self.hyd.P, self.hyd.G, self.hyd.S, self.hyd.buf, self.hyd.counters, self._index,
+            self.hyd.tables, u_in, self._u, self._ten_length, self._ten_velocity, self._qpos,
+            self._qvel, self._ctrl, self._ten_friction, self._ten_damping, self._dof_friction,
+            self._dof_damping)
+        if rejected:
+            self.rejected_commands += 1
+            self.events.append(Event(self.time, "command_rejected",
+                                     _describe(valve_cmd, self.hyd.n)))
+        mujoco.mj_step(m, self.data)
+        counts = self.hyd.counters
+        if counts[0] + counts[1] + counts[2] + counts[3] != self._event_total:
+            self._report_hydraulic_events()
+        self._fill_measurement()
+        return self.measurement
+
+    def _coerce(self, valve_cmd: object) -> FloatArray:
+        """Any command as a float array of the right length; NaN-filled when malformed so
+        that the kernel rejects it."""
+        try:
+            arr = np.asarray(valve_cmd, dtype=float).reshape(-1)
+        except (TypeError, ValueError):
+            return self._bad
+        if arr.shape != self._u.shape:
+            return self._bad
+        return arr
+
+    @property
+    def _soil_active(self) -> bool:
+        return self.env.name == "soil"  # type: ignore[union-attr]
+
+    def _fill_measurement(self) -> None:
+        d = self.data
+        meas = self.measurement
+        meas.t = float(d.time)
+        self.sensors.read(d.qpos, self._qpos_adr, self.hyd.S, meas)
+        if self._load_cell:
+            meas.load_cell = self.sensors.load_cell(self.truth().F_end_B)
+
+    def _report_hydraulic_events(self) -> None:
+        counts = self.hyd.counters[: len(EVENT_NAMES)]
+        self._event_total = int(counts.sum())
+        for k, kind in enumerate(EVENT_NAMES):
+            new = int(counts[k] - self._last_counts[k])
+            if new > 0:
+                detail = self._event_detail(kind)
+                self.events.append(Event(self.time, kind, f"{new} new; {detail}"))
+        self._last_counts[:] = counts
+
+    def _event_detail(self, kind: str) -> str:
+        S = self.hyd.S
+        if kind == "end_stop":
+            ends = [f"{nm} x={S[i, S_X]:.4f} m" for i, nm in enumerate(self.hyd.names)
+                    if not self.hyd.is_motor[i]]
+            return ", ".join(ends)
+        return ", ".join(f"{nm} pA={S[i, S_PA] / 1e6:.2f} MPa pB={S[i, S_PB] / 1e6:.2f} MPa"
+                         for i, nm in enumerate(self.hyd.names))
+
+    # ------------------------------------------------------------------ environment
+
+    def _teeth_state(self) -> tuple[FloatArray, FloatArray]:
+        """Position (m) and velocity (m/s) of the tool point, base frame."""
+        m, d = self.model, self.data
+        p = d.site_xpos[self._teeth].copy()
+        vel = np.zeros(6)
+        mujoco.mj_objectVelocity(m, d, mujoco.mjtObj.mjOBJ_SITE, self._teeth, vel, 0)
+        return p, vel[3:].copy()
+
+    def _soil_force(self) -> FloatArray:
+        env = self.env
+        assert isinstance(env, EnvironmentSpec)
+        p, v = self._teeth_state()
+        if not env.soil_contains(float(p[0]), float(p[1])):
+            return np.zeros(3)
+        mag = env.soil_force_magnitude(-float(p[2]), self.machine.spec.tool.width)
+        speed = float(np.linalg.norm(v))
+        if mag == 0.0 or speed < 1e-9:
+            return np.zeros(3)
+        return -mag * math.tanh(speed / env.v_smooth) * v / speed
+
+    def _apply_soil(self) -> None:
+        d = self.data
+        F = self._soil_force()
+        p, _ = self._teeth_state()
+        body = self._tool_body
+        d.xfrc_applied[body, :3] = F
+        d.xfrc_applied[body, 3:] = np.cross(p - d.xipos[body], F)
+
+    def grasp(self) -> bool:
+        """Close the grapple on the log if the tool is within 0.5 m of it (``log`` only).
+
+        Returns whether the grasp closed.
+        """
+        if self._grasp_eq < 0:
+            raise ValueError("grasp() needs the 'log' environment")
+        d = self.data
+        gap = np.linalg.norm(d.site_xpos[self._teeth] - d.site("log_centre").xpos)
+        if gap > 0.5:
+            return False
+        d.eq_active[self._grasp_eq] = 1
+        self.events.append(Event(self.time, "grasp", f"gap {gap:.3f} m"))
+        return True
+
+    def release(self) -> None:
+        """Open the grapple."""
+        if self._grasp_eq >= 0:
+            self.data.eq_active[self._grasp_eq] = 0
+
+    # ------------------------------------------------------------------ truth
+
+    def truth(self) -> Truth:
+        """Ground truth at the current step (computed on demand)."""
+        m, d = self.model, self.data
+        q = d.qpos[self._qpos_adr].copy()
+        qd = d.qvel[self._dof_adr].copy()
+        F_end = np.zeros(3)
+        tau_ext = np.zeros(self.machine.n)
+        in_contact = False
+        f6 = np.zeros(6)
+        for c in range(d.ncon):
+            con = d.contact[c]
+            b1 = int(m.geom_bodyid[con.geom1])
+            b2 = int(m.geom_bodyid[con.geom2])
+            arm1 = b1 in self._body_chain_index
+            arm2 = b2 in self._body_chain_index
+            if arm1 == arm2:
+                continue
+            mujoco.mj_contactForce(m, d, c, f6)
+            frame = con.frame.reshape(3, 3)
+            f_world = frame.T @ f6[:3]  # force on geom2 from geom1, world frame
+            f_on_arm = -f_world if arm1 else f_world
+            link = self._body_chain_index[b1 if arm1 else b2]
+            in_contact = True
+            tau_ext += point_jacobian(self.machine.chain, q, link, con.pos).T @ f_on_arm
+            if link == self._tool_link:
+                F_end += f_on_arm
+        if self._soil_active:
+            F = self._soil_force()
+            if np.any(F):
+                p, _ = self._teeth_state()
+                F_end += F
+                tau_ext += point_jacobian(self.machine.chain, q, self._tool_link, p).T @ F
+                in_contact = True
+        if self._grasp_eq >= 0 and d.eq_active[self._grasp_eq]:
+            F = self._grasp_force()
+            p = d.site_xpos[self._teeth]
+            F_end += F
+            tau_ext += point_jacobian(self.machine.chain, q, self._tool_link, p).T @ F
+            in_contact = True
+        S = self.hyd.S
+        return Truth(
+            t=float(d.time), q=q, qd=qd, F_end_B=F_end, tau_ext=tau_ext,
+            p_head=S[:, S_PA].copy(), p_rod=S[:, S_PB].copy(),
+            force=self._net_force(), pressure_force=S[:, S_F].copy(), in_contact=in_contact,
+        )
+
+    def _net_force(self) -> FloatArray:
+        """Pressure force plus MuJoCo's friction-loss constraint force and damping, per
+        actuator, in actuator units (N along a cylinder, N m for a motor)."""
+        m, d = self.model, self.data
+        S = self.hyd.S
+        out = S[:, S_F].copy()
+        friction_rows: dict[tuple[int, int], float] = {}
+        for r in range(d.nefc):
+            t = int(d.efc_type[r])
+            if t in (mujoco.mjtConstraint.mjCNSTR_FRICTION_DOF,
+                     mujoco.mjtConstraint.mjCNSTR_FRICTION_TENDON):
+                friction_rows[(t, int(d.efc_id[r]))] = float(d.efc_force[r])
+        for i in range(self.hyd.n):
+            src = int(self._index[i, 0])
+            kind = self.hyd.P[i, KIND]
+            if kind == KIND_TENDON:
+                f = friction_rows.get((int(mujoco.mjtConstraint.mjCNSTR_FRICTION_TENDON), src), 0.0)
+                out[i] += f - m.tendon_damping[src] * d.ten_velocity[src]
+            else:
+                f = friction_rows.get((int(mujoco.mjtConstraint.mjCNSTR_FRICTION_DOF), src), 0.0)
+                tau = f - m.dof_damping[src] * d.qvel[src]
+                arm = S[i, S_ARM] if kind == KIND_LINKAGE else 1.0
+                out[i] += tau / arm
+        return out
+
+    def _grasp_force(self) -> FloatArray:
+        """Force the grasped log exerts on the tool (world frame, N), from the equality's
+        constraint force."""
+        m, d = self.model, self.data
+        rows = [r for r in range(d.nefc)
+                if d.efc_type[r] == mujoco.mjtConstraint.mjCNSTR_EQUALITY
+                and d.efc_id[r] == self._grasp_eq]
+        if len(rows) != 3:
+            return np.zeros(3)
+        # connect: residual = site1 - site2 in world frame; the force on body1 (tool) is
+        # -efc_force (the constraint pushes the residual back to zero)
+        return -np.array([d.efc_force[r] for r in rows])
+
+    def state_summary(self) -> dict[str, Any]:
+        """Time, events by kind and rejected commands, for JSON summaries."""
+        return {"t": self.time, "events": self.event_counts,
+                "rejected_commands": self.rejected_commands}
+
+    @property
+    def joint_velocity(self) -> FloatArray:
+        """Exact joint rates, rad/s (truth)."""
+        return self.data.qvel[self._dof_adr].copy()
+
+    @property
+    def actuator_velocity(self) -> FloatArray:
+        """Cylinder rates (m/s) / motor rates (rad/s) of the last step (truth)."""
+        return self.hyd.S[:, S_V].copy()
+
+
+def _describe(cmd: Any, n: int) -> str:
+    try:
+        values = [float(x) for x in cmd]
+    except (TypeError, ValueError):
+        return f"not a sequence of numbers: {cmd!r}"[:200]
+    if len(values) != n:
+        return f"expected {n} values, got {len(values)}"
+    bad = [f"[{i}]={v!r}" for i, v in enumerate(values) if not (-1.0 <= v <= 1.0)]
+    return "out of range or not finite: " + ", ".join(bad)
