@@ -33,10 +33,12 @@ class EnvironmentSpec:
     ----------
     name : str
         One of :data:`ENVIRONMENTS`.
-    x : float
-        Forward distance (m, base frame) of the object's centre from the swing axis.
-    top : float
-        Height (m) of the object's top surface (block, wall plate, soil surface).
+    x : float or None
+        Forward distance (m, base frame) of the object's centre from the swing axis; None
+        puts it under the tool of the machine's working pose.
+    top : float or None
+        Height (m) of the block's or wall plate's top surface; None puts it 0.1 m below the
+        tool (teeth) of the machine's working pose.
     m_l, B_e, K_e : float
         Wall plate mass (kg), damping (N s/m), stiffness (N/m).
     log_mass, log_radius, log_length : float
@@ -46,8 +48,8 @@ class EnvironmentSpec:
     """
 
     name: str = "none"
-    x: float = 6.0
-    top: float = 0.6
+    x: float | None = None
+    top: float | None = None
     m_l: float = 500.0
     B_e: float = 2.0e4
     K_e: float = 2.0e5
@@ -70,6 +72,16 @@ class EnvironmentSpec:
             if not v > 0.0:
                 raise ValueError(f"environment parameter {key} must be > 0, got {v!r}")
 
+    @property
+    def x_m(self) -> float:
+        """Object position, m (6 m when not yet placed)."""
+        return 6.0 if self.x is None else self.x
+
+    @property
+    def top_m(self) -> float:
+        """Object top, m (0.6 m when not yet placed)."""
+        return 0.6 if self.top is None else self.top
+
     def worldbody_xml(self) -> str:
         """Bodies and geoms for ``<worldbody>``. Environment geoms have conaffinity 1."""
         ground = (
@@ -79,15 +91,15 @@ class EnvironmentSpec:
         if self.name == "none":
             return ""
         if self.name == "block":
-            h = self.top / 2.0
+            h = self.top_m / 2.0
             return ground + (
-                f'<body name="block" pos="{self.x!r} 0 {h!r}"><geom name="block" type="box" '
+                f'<body name="block" pos="{self.x_m!r} 0 {h!r}"><geom name="block" type="box" '
                 f'size="0.6 1.0 {h!r}" contype="0" conaffinity="1" friction="0.8" '
                 'rgba="0.5 0.5 0.55 1"/></body>'
             )
         if self.name == "wall":
             return ground + (
-                f'<body name="wall" pos="{self.x!r} 0 {self.top - 0.1!r}" gravcomp="1">'
+                f'<body name="wall" pos="{self.x_m!r} 0 {self.top_m - 0.1!r}" gravcomp="1">'
                 f'<joint name="wall" type="slide" axis="0 0 1" stiffness="{self.K_e!r}" '
                 f'damping="{self.B_e!r}" range="-0.5 0.5"/>'
                 f'<inertial pos="0 0 0" mass="{self.m_l!r}" diaginertia="50 50 50"/>'
@@ -97,7 +109,7 @@ class EnvironmentSpec:
         if self.name == "log":
             r, half = self.log_radius, self.log_length / 2.0
             return ground + (
-                f'<body name="log" pos="{self.x!r} 0 {r!r}"><freejoint name="log"/>'
+                f'<body name="log" pos="{self.x_m!r} 0 {r!r}"><freejoint name="log"/>'
                 f'<inertial pos="0 0 0" mass="{self.log_mass!r}" '
                 f'diaginertia="{self.log_mass * r * r / 2!r} '
                 f'{self.log_mass * (3 * r * r + 4 * half * half) / 12!r} '
@@ -107,7 +119,7 @@ class EnvironmentSpec:
                 ' mass="0"/></body>'
             )
         # soil: ground outside the bin, the bin's floor 1.5 m down
-        x0, x1 = self.x - 2.0, self.x + 2.0
+        x0, x1 = self.x_m - 2.0, self.x_m + 2.0
         return (
             f'<geom name="ground_near" type="box" pos="{(x0 - 15.0) / 2!r} 0 -0.5" '
             f'size="{(x0 + 15.0) / 2!r} 15 0.5" contype="0" conaffinity="1" '
@@ -115,13 +127,13 @@ class EnvironmentSpec:
             f'<geom name="ground_far" type="box" pos="{(x1 + 15.0) / 2!r} 0 -0.5" '
             f'size="{(15.0 - x1) / 2!r} 15 0.5" contype="0" conaffinity="1" '
             'rgba="0.55 0.5 0.4 1"/>'
-            f'<geom name="bin_floor" type="box" pos="{self.x!r} 0 -1.6" size="2.0 3 0.1" '
+            f'<geom name="bin_floor" type="box" pos="{self.x_m!r} 0 -1.6" size="2.0 3 0.1" '
             'contype="0" conaffinity="1" rgba="0.45 0.35 0.25 1"/>'
         )
 
     def soil_contains(self, x: float, y: float) -> bool:
         """Whether a point (base frame, m) lies over the soil bin."""
-        return self.name == "soil" and abs(x - self.x) < 2.0 and abs(y) < 3.0
+        return self.name == "soil" and abs(x - self.x_m) < 2.0 and abs(y) < 3.0
 
     def soil_force_magnitude(self, depth: float, width: float) -> float:
         """Fundamental-earthmoving-equation force (N) at tooth depth ``depth`` (m) below the

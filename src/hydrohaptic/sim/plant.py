@@ -20,6 +20,7 @@ command is replaced by neutral and a ``command_rejected`` event is recorded.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -151,6 +152,12 @@ class Plant:
     def __post_init__(self) -> None:
         if isinstance(self.env, str):
             self.env = EnvironmentSpec(name=self.env)
+        if self.env.x is None or self.env.top is None:
+            # put the object 0.1 m under the tool of the working pose
+            p_tip = self.machine.forward_kinematics(working_pose(self.machine))
+            x = float(p_tip[0]) if self.env.x is None else self.env.x
+            top = float(p_tip[2]) - 0.1 - TEETH_RADIUS if self.env.top is None else self.env.top
+            self.env = dataclasses.replace(self.env, x=x, top=top)
         if not (0.0 < self.dt <= 0.01):
             raise ValueError(f"dt must be in (0, 0.01] s, got {self.dt!r}")
         env = self.env
@@ -255,15 +262,9 @@ class Plant:
     # ------------------------------------------------------------------ reset
 
     def default_pose(self) -> FloatArray:
-        """A working pose in front of the machine: boom slightly up, stick and bucket in."""
-        q = np.zeros(self.machine.n)
-        lo, hi = self.machine.lower, self.machine.upper
-        for i, name in enumerate(self.machine.joint_names):
-            if name in ("swing", "cabin"):
-                q[i] = 0.0
-            else:
-                q[i] = lo[i] + 0.55 * (hi[i] - lo[i])
-        return q
+        """A working pose: tool about 60 % of the reach out and 1.5 m above the ground, the
+        tool link pointing down (see :func:`working_pose`)."""
+        return working_pose(self.machine)
 
     def reset(self, seed: int = 0, q: FloatArray | None = None) -> Measurement:
         """Start at rest at joint angles ``q`` (default :meth:`default_pose`), with the chamber
@@ -532,7 +533,7 @@ class Plant:
     def _grasp_force(self) -> FloatArray:
         """Force the grasped log exerts on the tool (world frame, N), from the equality's
         constraint force."""
-        m, d = self.model, self.data
+        d = self.data
         rows = [r for r in range(d.nefc)
                 if d.efc_type[r] == mujoco.mjtConstraint.mjCNSTR_EQUALITY
                 and d.efc_id[r] == self._grasp_eq]
@@ -556,6 +557,51 @@ class Plant:
     def actuator_velocity(self) -> FloatArray:
         """Cylinder rates (m/s) / motor rates (rad/s) of the last step (truth)."""
         return self.hyd.S[:, S_V].copy()
+
+
+_POSES: dict[str, FloatArray] = {}
+#: Radius of the teeth capsule in the MJCF export, m.
+TEETH_RADIUS = 0.06
+
+
+def working_pose(machine: Machine, reach_fraction: float = 0.6, height: float = 1.5,
+                 grid: int = 15) -> FloatArray:
+    """Joint angles (rad) putting the tool at ``reach_fraction`` of the maximum reach and
+    ``height`` m above the ground, pointing down, with the joints away from their limits.
+
+    A grid search over the planar joints (swing and other joints at 0 or mid-range),
+    scoring the tool-position error, the tool link's angle from straight down and the
+    distance of every joint from the middle of its range. Cached per machine name.
+    """
+    key = f"{machine.name}:{reach_fraction}:{height}"
+    if key in _POSES:
+        return _POSES[key].copy()
+    from hydrohaptic.envelope import envelope
+
+    reach = envelope(machine, per_joint=9).max_reach
+    target = np.array([reach_fraction * reach, height])
+    idx = machine.planar_index or tuple(range(1, machine.n))
+    lo, hi = machine.lower, machine.upper
+    mid = 0.5 * (lo + hi)
+    q_base = np.where((lo <= 0.0) & (hi >= 0.0), 0.0, mid)
+    grid = grid if len(idx) <= 3 else 9
+    grids = [np.linspace(lo[i] + 0.1 * (hi[i] - lo[i]), hi[i] - 0.1 * (hi[i] - lo[i]), grid)
+             for i in idx]
+    best, best_q = np.inf, q_base
+    for combo in np.array(np.meshgrid(*grids, indexing="ij")).reshape(len(idx), -1).T:
+        q = q_base.copy()
+        q[list(idx)] = combo
+        frames = machine.link_frames(q)
+        p = frames["tool"][1]
+        R_tool = frames["tool"][0]
+        pitch = math.atan2(float(R_tool[2, 0]), float(R_tool[0, 0]))  # x axis elevation
+        err = math.hypot(float(p[0]) - target[0], float(p[2]) - target[1])
+        centred = float(np.sum(((q - mid) / (hi - lo)) ** 2))
+        score = err + 0.5 * abs(pitch + math.pi / 2) + 0.5 * centred
+        if score < best:
+            best, best_q = score, q
+    _POSES[key] = best_q
+    return best_q.copy()
 
 
 def _describe(cmd: Any, n: int) -> str:

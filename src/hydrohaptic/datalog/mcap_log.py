@@ -1,0 +1,239 @@
+"""MCAP recorder and reader for hydrohaptic runs (design.md section 6).
+
+Every message is a JSON object with ``t`` (s) and the topic's fields; each topic has one
+JSON schema. Arrays are lists in joint (or valve) order, or x/y/z. The file's metadata
+record ``hydrohaptic`` holds the machine name and every parameter of the run as JSON
+strings, so a run can be replayed.
+
+Topics: ``/machine/joint_state`` {q, qd}, ``/machine/pressures`` {p_head, p_rod} (Pa per
+cylinder), ``/machine/valve_cmd`` {u}, ``/master/state`` {x, xd, f_cmd, stiffness},
+``/operator/intent`` {x_des, target_force}, ``/truth/endpoint_force`` {f},
+``/truth/joint_state`` {q, qd}, ``/estimate/endpoint_force`` {f}, ``/runtime/events``
+{kind, detail}.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+
+class LogError(ValueError):
+    """A log file is missing, unreadable or lacks what was asked of it."""
+
+
+def _array(desc: str) -> dict[str, Any]:
+    return {"type": "array", "items": {"type": "number"}, "description": desc}
+
+
+def _schema(title: str, props: dict[str, Any]) -> dict[str, Any]:
+    return {
+        "title": title,
+        "type": "object",
+        "properties": {"t": {"type": "number", "description": "time, s"}, **props},
+        "required": ["t", *props],
+    }
+
+
+SCHEMAS: dict[str, dict[str, Any]] = {
+    "/machine/joint_state": _schema("hydrohaptic.JointState", {
+        "q": _array("joint angles from the encoders, rad, joint order"),
+        "qd": _array("joint rates, rad/s (filtered from the encoders)")}),
+    "/truth/joint_state": _schema("hydrohaptic.JointState", {
+        "q": _array("exact joint angles, rad (simulation only)"),
+        "qd": _array("exact joint rates, rad/s (simulation only)")}),
+    "/machine/pressures": _schema("hydrohaptic.Pressures", {
+        "p_head": _array("head-side (port A) chamber pressure, Pa absolute, valve order"),
+        "p_rod": _array("rod-side (port B) chamber pressure, Pa absolute, valve order")}),
+    "/machine/valve_cmd": _schema("hydrohaptic.ValveCommand", {
+        "u": _array("normalised spool command -1..1, valve order")}),
+    "/master/state": _schema("hydrohaptic.MasterState", {
+        "x": _array("handle position, m or rad per axis"),
+        "xd": _array("handle velocity"),
+        "f_cmd": _array("force or torque commanded to the handle, N or N m"),
+        "stiffness": _array("rendered stiffness per axis, N/m or N m/rad")}),
+    "/operator/intent": _schema("hydrohaptic.OperatorIntent", {
+        "x_des": _array("where the hand wants the handle"),
+        "target_force": {"type": "number", "description": "force the operator aims at, N"}}),
+    "/truth/endpoint_force": _schema("hydrohaptic.EndpointForce", {
+        "f": _array("force of the environment on the tool, base frame, N (simulation)")}),
+    "/estimate/endpoint_force": _schema("hydrohaptic.EndpointForce", {
+        "f": _array("estimated force of the environment on the tool, base frame, N")}),
+    "/runtime/events": _schema("hydrohaptic.Event", {
+        "kind": {"type": "string"}, "detail": {"type": "string"}}),
+}
+
+
+class LogWriter:
+    """Write a run to an MCAP file.
+
+    Parameters
+    ----------
+    path : str or Path
+        Output file; its folder must exist.
+    metadata : dict
+        Run description (machine name, parameters); stored as the ``hydrohaptic`` metadata
+        record, each value JSON-encoded.
+
+    Example
+    -------
+    >>> import tempfile, os
+    >>> from hydrohaptic.datalog import LogWriter, read_log
+    >>> path = os.path.join(tempfile.mkdtemp(), "run.mcap")
+    >>> with LogWriter(path, {"machine": "excavator-20t"}) as log:
+    ...     log.write("/machine/valve_cmd", 0.0, u=[0.0, 0.1])
+    >>> read_log(path).topic("/machine/valve_cmd")["u"].shape
+    (1, 2)
+    """
+
+    def __init__(self, path: str | Path, metadata: dict[str, Any]) -> None:
+        from mcap.writer import CompressionType, Writer
+
+        self.path = Path(path)
+        if not self.path.parent.exists():
+            raise LogError(f"{self.path}: folder {self.path.parent} does not exist")
+        self._fh: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+        try:
+            import zstandard  # noqa: F401
+
+            compression = CompressionType.ZSTD
+        except ImportError:  # pragma: no cover
+            compression = CompressionType.NONE
+        self._writer = Writer(self._fh, compression=compression)
+        self._writer.start(profile="", library="hydrohaptic")
+        self._channels: dict[str, int] = {}
+        self._seq = 0
+        self._writer.add_metadata(
+            "hydrohaptic", {k: json.dumps(v, default=_jsonable) for k, v in metadata.items()})
+        self._closed = False
+
+    def _channel(self, topic: str) -> int:
+        ch = self._channels.get(topic)
+        if ch is None:
+            schema = SCHEMAS.get(topic)
+            if schema is None:
+                raise LogError(f"unknown topic {topic!r}; known: {sorted(SCHEMAS)}")
+            sid = self._writer.register_schema(
+                name=schema["title"], encoding="jsonschema",
+                data=json.dumps(schema).encode())
+            ch = self._writer.register_channel(topic=topic, message_encoding="json",
+                                               schema_id=sid)
+            self._channels[topic] = ch
+        return ch
+
+    def write(self, topic: str, t: float, **fields: Any) -> None:
+        """Write one message on ``topic`` at time ``t`` (s)."""
+        ch = self._channel(topic)
+        msg = {"t": float(t)}
+        for k, v in fields.items():
+            msg[k] = _jsonable(v)
+        ns = int(round(t * 1e9))
+        self._seq += 1
+        self._writer.add_message(ch, log_time=ns, publish_time=ns,
+                                 data=json.dumps(msg).encode(), sequence=self._seq)
+
+    def close(self) -> None:
+        """Finish the file (idempotent)."""
+        if not self._closed:
+            self._writer.finish()
+            self._fh.close()
+            self._closed = True
+
+    def __enter__(self) -> LogWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _jsonable(v: Any) -> Any:
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    if isinstance(v, np.floating | np.integer):
+        return v.item()
+    if isinstance(v, list | tuple):
+        return [_jsonable(x) for x in v]
+    if isinstance(v, dict):
+        return {k: _jsonable(x) for k, x in v.items()}
+    return v
+
+
+@dataclass
+class LogData:
+    """A log read into memory: metadata and, per topic, the list of messages."""
+
+    path: Path
+    metadata: dict[str, Any]
+    messages: dict[str, list[dict[str, Any]]] = field(default_factory=dict)
+
+    @property
+    def topics(self) -> list[str]:
+        """Topics present in the log."""
+        return sorted(self.messages)
+
+    def topic(self, name: str) -> dict[str, NDArray[np.float64]]:
+        """Numeric fields of a topic as arrays: ``t`` (N,) and each field (N, ...).
+
+        Raises
+        ------
+        LogError
+            If the topic is not in the log.
+        """
+        msgs = self.messages.get(name)
+        if not msgs:
+            raise LogError(f"{self.path}: no messages on {name!r}; topics: {self.topics}")
+        out: dict[str, NDArray[np.float64]] = {}
+        for key in msgs[0]:
+            values = [m[key] for m in msgs]
+            if isinstance(values[0], str):
+                continue
+            out[key] = np.asarray(values, dtype=float)
+        return out
+
+    def events(self) -> list[dict[str, Any]]:
+        """The ``/runtime/events`` messages."""
+        return list(self.messages.get("/runtime/events", []))
+
+
+def read_log(path: str | Path, topics: Sequence[str] | None = None) -> LogData:
+    """Read an MCAP log written by :class:`LogWriter` (or any JSON-encoded MCAP).
+
+    Raises
+    ------
+    LogError
+        If the file is missing or not a readable MCAP file.
+    """
+    from mcap.reader import make_reader
+
+    p = Path(path)
+    if not p.is_file():
+        raise LogError(f"{p}: no such log file")
+    try:
+        with open(p, "rb") as fh:
+            reader = make_reader(fh)
+            meta: dict[str, Any] = {}
+            for record in reader.iter_metadata():
+                if record.name == "hydrohaptic":
+                    meta = {k: json.loads(v) for k, v in record.metadata.items()}
+            data = LogData(p, meta)
+            for _schema, channel, message in reader.iter_messages(topics=topics):
+                data.messages.setdefault(channel.topic, []).append(json.loads(message.data))
+    except LogError:
+        raise
+    except Exception as exc:  # mcap raises several types for corrupt files
+        raise LogError(f"{p}: not a readable MCAP log: {exc}") from None
+    return data
+
+
+def write_messages(writer: LogWriter, topic: str, rows: Iterable[dict[str, Any]]) -> None:
+    """Write many messages (each a dict with ``t``) on one topic."""
+    for row in rows:
+        row = dict(row)
+        t = row.pop("t")
+        writer.write(topic, t, **row)
