@@ -198,6 +198,7 @@ def demo(
 
 # --- commands registered by feature modules (one line each, keep sorted) ---
 from hydrohaptic.analysis.cli import stability; app.command()(stability)  # noqa: E402, E702, I001
+from hydrohaptic.sim.cli import simulate; app.command()(simulate)  # noqa: E402, E702, I001
 # e.g. from hydrohaptic.analysis.cli import stability; app.command()(stability)
 
 

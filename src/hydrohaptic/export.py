@@ -257,6 +257,7 @@ def to_mjcf(
         if equality_xml:
             out.append("    " + equality_xml)
         out.append("  </equality>")
+    if lk is not None:
         out.append("  <contact>")
         driven = machine.chain.link_names[machine.joint_names.index(lk.joint)]
         out.append(f'    <exclude body1="rocker" body2={quoteattr(driven)}/>')

@@ -57,7 +57,7 @@ try:  # numba is optional: without it the same kernel runs as plain Python
     import numba
 
     def _jit(fn: F) -> F:
-        return numba.njit(cache=True, fastmath=False)(fn)  # type: ignore[no-any-return]
+        return numba.njit(cache=True, fastmath=False)(fn)  # type: ignore[return-value]
 
     HAVE_NUMBA = True
 except ImportError:  # pragma: no cover - exercised only where numba is missing
@@ -502,7 +502,11 @@ def predicted_lag(machine: Machine, hyd: HydraulicSystem, i: int,
     the time to 63 % of the new velocity, ``T_d + tau_s + 1 / omega_h``.
 
     ``T_d`` (transport delay) and ``tau_s`` (spool) give the valve's own 63 % point; the oil
-    column and the load add about one over the hydraulic natural frequency.
+    column and the load add about one over the hydraulic natural frequency. Measured on
+    the excavator (``tests/sim/test_plant.py``) for steps of 0.15 at three poses, both
+    directions: within 10 % for boom, stick and bucket. Larger steps respond faster
+    (stick at 0.3: 11-14 % early) and smaller ones slower (the chambers must first build
+    pressure through a small opening).
     """
     h = machine.spec.hydraulics
     return h.transport_delay + h.spool_time_constant + 1.0 / hydraulic_natural_frequency(

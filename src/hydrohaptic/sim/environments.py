@@ -5,7 +5,9 @@
 - ``wall``: seed 000's 1-D environment f_e = m_l x'' + B_e x' + K_e x: a plate of mass m_l
   on a vertical slide with stiffness K_e and damping B_e, above the ground, for the bucket
   to press down on (gravity compensated so that x = 0 is its rest height).
-- ``log``: a log (free body) on the ground; ``Plant.grasp()`` welds it to the tool.
+- ``log``: a log (free body) lying on the ground, or hanging with its grasp point at
+  height ``top`` when given; ``Plant.grasp()`` ties its grasp point (0.25 m above the
+  bark, the jaws) to the tool with a ball-joint equality, so it hangs like a log in a grapple.
 - ``soil``: a soil bin in front of the machine; below its surface the bucket teeth meet the
   resistive force of a simplified fundamental earthmoving equation (Reece 1964;
   McKyes, *Soil Cutting and Tillage*, 1985)::
@@ -23,6 +25,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 ENVIRONMENTS = ("none", "block", "wall", "log", "soil")
+#: Gap between the grasp point and the top of the log, m (keeps the teeth off the bark).
+GRASP_CLEARANCE = 0.25
 
 
 @dataclass(frozen=True)
@@ -43,6 +47,8 @@ class EnvironmentSpec:
         Wall plate mass (kg), damping (N s/m), stiffness (N/m).
     log_mass, log_radius, log_length : float
         Log payload, kg and m.
+    log_damping : float
+        Damping of the log's free motion (air, bark on the jaws), N s/m and N m s/rad.
     soil_density, soil_cohesion, N_gamma, N_c, v_smooth : float
         Soil parameters (see module docstring).
     """
@@ -54,6 +60,7 @@ class EnvironmentSpec:
     B_e: float = 2.0e4
     K_e: float = 2.0e5
     log_mass: float = 1500.0
+    log_damping: float = 2000.0
     log_radius: float = 0.3
     log_length: float = 3.0
     soil_density: float = 1800.0
@@ -108,8 +115,11 @@ class EnvironmentSpec:
             )
         if self.name == "log":
             r, half = self.log_radius, self.log_length / 2.0
+            z = r if self.top is None else self.top - r - GRASP_CLEARANCE
             return ground + (
-                f'<body name="log" pos="{self.x_m!r} 0 {r!r}"><freejoint name="log"/>'
+                f'<body name="log" pos="{self.x_m!r} 0 {z!r}"><joint name="log" type="free" '
+                f'damping="{self.log_damping!r}"/>'
+                f'<site name="log_centre" pos="0 0 {r + GRASP_CLEARANCE!r}" size="0.05"/>'
                 f'<inertial pos="0 0 0" mass="{self.log_mass!r}" '
                 f'diaginertia="{self.log_mass * r * r / 2!r} '
                 f'{self.log_mass * (3 * r * r + 4 * half * half) / 12!r} '

@@ -152,11 +152,13 @@ class Plant:
     def __post_init__(self) -> None:
         if isinstance(self.env, str):
             self.env = EnvironmentSpec(name=self.env)
-        if self.env.x is None or self.env.top is None:
+        if self.env.x is None or (self.env.top is None and self.env.name != "log"):
             # put the object 0.1 m under the tool of the working pose
             p_tip = self.machine.forward_kinematics(working_pose(self.machine))
             x = float(p_tip[0]) if self.env.x is None else self.env.x
-            top = float(p_tip[2]) - 0.1 - TEETH_RADIUS if self.env.top is None else self.env.top
+            top = self.env.top
+            if top is None and self.env.name != "log":
+                top = float(p_tip[2]) - 0.1 - TEETH_RADIUS
             self.env = dataclasses.replace(self.env, x=x, top=top)
         if not (0.0 < self.dt <= 0.01):
             raise ValueError(f"dt must be in (0, 0.01] s, got {self.dt!r}")
@@ -166,9 +168,6 @@ class Plant:
             eq_xml = ('<connect name="grasp" site1="tool" site2="log_centre" active="false" '
                       'solref="0.02 1"/>')
         world = env.worldbody_xml()
-        if env.name == "log":
-            world = world.replace('<freejoint name="log"/>',
-                                  '<freejoint name="log"/><site name="log_centre" size="0.05"/>')
         xml = to_mjcf(self.machine, timestep=self.dt, world_xml=world, equality_xml=eq_xml,
                       closed_linkage=False)
         self.mjcf = xml
@@ -539,9 +538,9 @@ class Plant:
                 and d.efc_id[r] == self._grasp_eq]
         if len(rows) != 3:
             return np.zeros(3)
-        # connect: residual = site1 - site2 in world frame; the force on body1 (tool) is
-        # -efc_force (the constraint pushes the residual back to zero)
-        return -np.array([d.efc_force[r] for r in rows])
+        # connect rows are world-frame translations; efc_force is the force on body1 (the
+        # tool), checked in tests/sim against a hanging payload's weight
+        return np.array([d.efc_force[r] for r in rows])
 
     def state_summary(self) -> dict[str, Any]:
         """Time, events by kind and rejected commands, for JSON summaries."""

@@ -1,0 +1,90 @@
+"""``hydrohaptic simulate``: run the simulated machine open-loop or in the teleoperation loop."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+from hydrohaptic.machines import MachineError
+from hydrohaptic.sim.environments import ENVIRONMENTS
+from hydrohaptic.sim.inputs import INPUTS
+
+err = Console(stderr=True)
+
+
+def _fail(message: str) -> None:
+    err.print(f"[red]error:[/red] {message}", highlight=False)
+    raise typer.Exit(code=2)
+
+
+def simulate(
+    machine: Annotated[str, typer.Argument(help="Bundled machine name or TOML file.")],
+    duration: Annotated[float, typer.Option(help="Simulated time, s.")] = 10.0,
+    env: Annotated[str, typer.Option(help=f"Environment: {', '.join(ENVIRONMENTS)}.")] = "none",
+    input_name: Annotated[str, typer.Option(
+        "--input", help=f"Open-loop valve input: {', '.join(INPUTS)}.")] = "steps",
+    scheme: Annotated[str | None, typer.Option(
+        help="Teleoperation scheme (closed loop with a simulated operator) instead of an "
+             "open-loop input.")] = None,
+    operator: Annotated[str, typer.Option(
+        help="Simulated operator task for --scheme runs.")] = "force-target",
+    delay: Annotated[float, typer.Option(help="One-way link delay for --scheme runs, s.")] = 0.0,
+    seed: Annotated[int, typer.Option(help="Seed of sensor noise and inputs.")] = 0,
+    log: Annotated[Path | None, typer.Option(help="Write an MCAP log here.")] = None,
+    log_rate: Annotated[float, typer.Option(help="Logged samples per second.")] = 200.0,
+    as_json: Annotated[bool, typer.Option("--json", help="Print a JSON summary.")] = False,
+) -> None:
+    """Simulate a machine: hydraulics, MuJoCo contact, sensors; optionally log to MCAP."""
+    import hydrohaptic as hh
+
+    try:
+        m = hh.load_machine(machine)
+    except MachineError as exc:
+        _fail(str(exc))
+    if env not in ENVIRONMENTS:
+        _fail(f"--env must be one of {', '.join(ENVIRONMENTS)}, got {env!r}")
+    if scheme is None and input_name not in INPUTS:
+        _fail(f"--input must be one of {', '.join(INPUTS)}, got {input_name!r}")
+    if not duration > 0.0:
+        _fail(f"--duration must be > 0 s, got {duration}")
+    if log is not None and not log.parent.exists():
+        _fail(f"--log folder {log.parent} does not exist")
+    progress = Progress(TextColumn("[bold]simulating"), BarColumn(),
+                        TextColumn("{task.percentage:>3.0f}%"), TimeRemainingColumn(),
+                        console=err, disable=as_json or not err.is_terminal)
+    with progress:
+        task = progress.add_task("sim", total=duration)
+
+        def tick(t: float) -> None:
+            progress.update(task, completed=t)
+
+        try:
+            if scheme is not None:
+                from hydrohaptic.closedloop import run_closed_loop
+
+                summary = run_closed_loop(m, scheme=scheme, operator=operator, env=env,
+                                          duration=duration, delay=delay, seed=seed,
+                                          log_path=log, log_rate=log_rate, progress=tick)
+            else:
+                from hydrohaptic.sim.run import run_open_loop
+
+                summary = run_open_loop(m, env=env, input_name=input_name, duration=duration,
+                                        seed=seed, log_path=log, log_rate=log_rate,
+                                        progress=tick)
+        except ValueError as exc:
+            _fail(str(exc))
+    if as_json:
+        sys.stdout.write(json.dumps(summary, indent=2) + "\n")
+        return
+    Console().print(
+        f"{summary['machine']}: {summary['sim_time_s']:.2f} s simulated in "
+        f"{summary['wall_time_s']:.2f} s ({summary['real_time_factor']:.0f}x real time); "
+        f"events {summary['events']}"
+        + (f"; log {summary['log']}" if summary.get("log") else "")
+    )
