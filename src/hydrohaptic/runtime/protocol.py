@@ -1,0 +1,325 @@
+"""Versioned binary messages between the operator and machine stations.
+
+Every datagram is one frame::
+
+    header  <2s B B I I d B H>   magic "HH", version, type, session id, sequence number,
+                                 send time (s, sender's monotonic clock), rolling counter,
+                                 payload length (bytes)
+    payload (type-specific, little-endian)
+    crc     <I>                  CRC-32 (zlib) of header and payload
+
+The *sequence number* is incremented by the sender for every frame it sends (all types);
+the receiver rejects a frame whose sequence is not above the last one it accepted
+(duplicated or reordered). The *rolling counter* (0-255) is the alive counter of the
+sender's control task: it advances once per control period, so a hung task whose last
+frame keeps being re-sent is caught as a frozen counter.
+
+Example
+-------
+>>> from hydrohaptic.runtime.protocol import Command, encode, decode
+>>> raw = encode(Command(v=(0.1, 0.0, 0.0), handle=(0.2, 0.0, 0.0), enable=True),
+...              session=7, seq=1, t=0.5, counter=3)
+>>> frame = decode(raw)
+>>> frame.session, frame.seq, frame.counter, frame.msg.enable
+(7, 1, 3, True)
+"""
+
+from __future__ import annotations
+
+import struct
+import zlib
+from dataclasses import dataclass, field
+
+MAGIC = b"HH"
+VERSION = 1
+
+# message types
+T_HELLO = 1
+T_HELLO_ACK = 2
+T_COMMAND = 3
+T_FEEDBACK = 4
+T_HEARTBEAT = 5
+
+HEADER = struct.Struct("<2sBBIIdBH")
+CRC = struct.Struct("<I")
+MAX_AXES = 8
+"""Largest joint/valve count a feedback frame carries."""
+MAX_FRAME = 512
+"""Largest frame accepted, bytes."""
+
+# command flags
+F_ENABLE = 0x01
+F_ESTOP = 0x02
+F_RESET = 0x04
+F_POSITION = 0x08
+
+# machine state flags (feedback, heartbeat)
+S_ACTIVE = 0x01
+S_ESTOP = 0x02
+S_WATCHDOG = 0x04
+S_NEED_CENTRE = 0x08
+S_NEED_ENABLE = 0x10
+
+# force sources
+FORCE_PRESSURE = 0
+FORCE_ESTIMATOR = 1
+FORCE_PLACEHOLDER = 2
+FORCE_NAMES = {FORCE_PRESSURE: "pressure-torques", FORCE_ESTIMATOR: "estimator",
+               FORCE_PLACEHOLDER: "placeholder-zero"}
+
+
+class ProtocolError(ValueError):
+    """A datagram is not a valid frame; ``reason`` names why (for the rejection counts)."""
+
+    def __init__(self, reason: str, detail: str = "") -> None:
+        super().__init__(f"{reason}: {detail}" if detail else reason)
+        self.reason = reason
+
+
+@dataclass(frozen=True)
+class Hello:
+    """Operator -> machine: ask to pair (the session id is in the header)."""
+
+    name: str = "operator"
+
+    _fmt = struct.Struct("<B")
+
+
+@dataclass(frozen=True)
+class HelloAck:
+    """Machine -> operator: pairing accepted.
+
+    Attributes
+    ----------
+    machine : str
+        Machine description name.
+    n_joints : int
+    control_hz : float
+        Rate of the machine-side controller, Hz.
+    """
+
+    machine: str
+    n_joints: int
+    control_hz: float
+
+
+@dataclass(frozen=True)
+class Command:
+    """Operator -> machine, once per operator control period.
+
+    Attributes
+    ----------
+    v : tuple of 3 float
+        Rate mode: tip velocity, cabin frame, m/s. Position mode: tip displacement
+        reference from the pose where motion was enabled, cabin frame, m.
+    handle : tuple of 3 float
+        Handle position as a fraction of its range, -1..1 per axis (centring check).
+    enable : bool
+        Deadman / enable switch held.
+    estop : bool
+        Software emergency stop pressed.
+    reset : bool
+        Explicit e-stop reset requested.
+    position : bool
+        Position mode (else rate mode).
+    """
+
+    v: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    handle: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    enable: bool = False
+    estop: bool = False
+    reset: bool = False
+    position: bool = False
+
+    _fmt = struct.Struct("<B3d3d")
+
+
+@dataclass(frozen=True)
+class Feedback:
+    """Machine -> operator, once per machine control period.
+
+    Attributes
+    ----------
+    state : int
+        ``S_*`` flags.
+    f_e : tuple of 3 float
+        Endpoint force (machine on environment), cabin frame, N.
+    force_source : int
+        ``FORCE_*``: where ``f_e`` comes from (a placeholder is flagged, never hidden).
+    p_tip : tuple of 3 float
+        Tip position, cabin-aligned base frame, m.
+    q : tuple of float
+        Joint angles, rad.
+    u : tuple of float
+        Valve commands applied, -1..1.
+    echo_t : float
+        Send time of the last accepted command (s, operator clock), for the round trip.
+    """
+
+    state: int
+    f_e: tuple[float, float, float]
+    force_source: int
+    p_tip: tuple[float, float, float]
+    q: tuple[float, ...] = field(default_factory=tuple)
+    u: tuple[float, ...] = field(default_factory=tuple)
+    echo_t: float = 0.0
+
+
+@dataclass(frozen=True)
+class Heartbeat:
+    """Both ways, at a low rate, independent of the control traffic.
+
+    Attributes
+    ----------
+    role : int
+        0 operator, 1 machine.
+    state : int
+        ``S_*`` flags (machine) or 0.
+    """
+
+    role: int
+    state: int = 0
+
+
+Message = Hello | HelloAck | Command | Feedback | Heartbeat
+
+
+@dataclass(frozen=True)
+class Frame:
+    """A decoded frame: header fields and the message."""
+
+    type: int
+    session: int
+    seq: int
+    t: float
+    counter: int
+    msg: Message
+
+
+_FB_HEAD = struct.Struct("<BB3d3dBBd")
+
+
+def _payload(msg: Message) -> tuple[int, bytes]:
+    if isinstance(msg, Command):
+        flags = ((F_ENABLE if msg.enable else 0) | (F_ESTOP if msg.estop else 0)
+                 | (F_RESET if msg.reset else 0) | (F_POSITION if msg.position else 0))
+        return T_COMMAND, Command._fmt.pack(flags, *msg.v, *msg.handle)
+    if isinstance(msg, Feedback):
+        n, k = len(msg.q), len(msg.u)
+        if n > MAX_AXES or k > MAX_AXES:
+            raise ValueError(f"at most {MAX_AXES} joints/valves, got {n}/{k}")
+        head = _FB_HEAD.pack(msg.state, msg.force_source, *msg.f_e, *msg.p_tip, n, k,
+                             msg.echo_t)
+        return T_FEEDBACK, head + struct.pack(f"<{n}d{k}d", *msg.q, *msg.u)
+    if isinstance(msg, Heartbeat):
+        return T_HEARTBEAT, struct.pack("<BB", msg.role, msg.state)
+    if isinstance(msg, HelloAck):
+        name = msg.machine.encode()[:64]
+        return T_HELLO_ACK, struct.pack("<BBd", len(name), msg.n_joints, msg.control_hz) + name
+    if isinstance(msg, Hello):
+        name = msg.name.encode()[:64]
+        return T_HELLO, struct.pack("<B", len(name)) + name
+    raise TypeError(f"not a message: {msg!r}")
+
+
+def encode(msg: Message, *, session: int, seq: int, t: float, counter: int) -> bytes:
+    """Encode one frame.
+
+    Parameters
+    ----------
+    msg : Message
+    session : int
+        Session id, 0..2^32-1.
+    seq : int
+        Sequence number, 0..2^32-1.
+    t : float
+        Send time, s.
+    counter : int
+        Rolling counter, taken modulo 256.
+    """
+    kind, payload = _payload(msg)
+    head = HEADER.pack(MAGIC, VERSION, kind, session & 0xFFFFFFFF, seq & 0xFFFFFFFF,
+                       float(t), counter & 0xFF, len(payload))
+    body = head + payload
+    return body + CRC.pack(zlib.crc32(body))
+
+
+def _decode_payload(kind: int, p: bytes) -> Message:
+    try:
+        if kind == T_COMMAND:
+            if len(p) != Command._fmt.size:
+                raise ProtocolError("bad_length", f"command payload {len(p)} bytes")
+            flags, *vals = Command._fmt.unpack(p)
+            return Command(v=(vals[0], vals[1], vals[2]), handle=(vals[3], vals[4], vals[5]),
+                           enable=bool(flags & F_ENABLE), estop=bool(flags & F_ESTOP),
+                           reset=bool(flags & F_RESET), position=bool(flags & F_POSITION))
+        if kind == T_FEEDBACK:
+            h = _FB_HEAD.unpack_from(p)
+            n, k = h[8], h[9]
+            if n > MAX_AXES or k > MAX_AXES or len(p) != _FB_HEAD.size + 8 * (n + k):
+                raise ProtocolError("bad_length", f"feedback payload {len(p)} bytes")
+            arr = struct.unpack_from(f"<{n}d{k}d", p, _FB_HEAD.size)
+            return Feedback(state=h[0], force_source=h[1], f_e=(h[2], h[3], h[4]),
+                            p_tip=(h[5], h[6], h[7]), q=tuple(arr[:n]), u=tuple(arr[n:]),
+                            echo_t=h[10])
+        if kind == T_HEARTBEAT:
+            if len(p) != 2:
+                raise ProtocolError("bad_length", f"heartbeat payload {len(p)} bytes")
+            role, state = struct.unpack("<BB", p)
+            return Heartbeat(role, state)
+        if kind == T_HELLO_ACK:
+            ln, nj, hz = struct.unpack_from("<BBd", p)
+            if len(p) != 10 + ln:
+                raise ProtocolError("bad_length", f"hello-ack payload {len(p)} bytes")
+            return HelloAck(p[10:].decode(), nj, hz)
+        if kind == T_HELLO:
+            (ln,) = struct.unpack_from("<B", p)
+            if len(p) != 1 + ln:
+                raise ProtocolError("bad_length", f"hello payload {len(p)} bytes")
+            return Hello(p[1:].decode())
+    except (struct.error, UnicodeDecodeError) as exc:
+        raise ProtocolError("bad_payload", str(exc)) from None
+    raise ProtocolError("bad_type", f"type {kind}")
+
+
+def decode(raw: bytes) -> Frame:
+    """Decode and check one frame.
+
+    Raises
+    ------
+    ProtocolError
+        With ``reason`` one of ``too_short``, ``too_long``, ``bad_magic``,
+        ``bad_version``, ``bad_length``, ``bad_crc``, ``bad_type``, ``bad_payload``.
+    """
+    if len(raw) < HEADER.size + CRC.size:
+        raise ProtocolError("too_short", f"{len(raw)} bytes")
+    if len(raw) > MAX_FRAME:
+        raise ProtocolError("too_long", f"{len(raw)} bytes")
+    magic, version, kind, session, seq, t, counter, ln = HEADER.unpack_from(raw)
+    if magic != MAGIC:
+        raise ProtocolError("bad_magic", repr(magic))
+    if len(raw) != HEADER.size + ln + CRC.size:
+        raise ProtocolError("bad_length", f"{len(raw)} bytes for payload {ln}")
+    (crc,) = CRC.unpack_from(raw, HEADER.size + ln)
+    if crc != zlib.crc32(raw[: HEADER.size + ln]):
+        raise ProtocolError("bad_crc")
+    if version != VERSION:
+        raise ProtocolError("bad_version", f"version {version}, this build speaks {VERSION}")
+    msg = _decode_payload(kind, raw[HEADER.size: HEADER.size + ln])
+    return Frame(kind, session, seq, t, counter, msg)
+
+
+def message_table() -> list[tuple[str, str, str]]:
+    """(field, type, meaning) rows of the header, for the docs."""
+    return [
+        ("magic", "2 bytes", '"HH"'),
+        ("version", "uint8", f"protocol version ({VERSION})"),
+        ("type", "uint8", "1 hello, 2 hello-ack, 3 command, 4 feedback, 5 heartbeat"),
+        ("session", "uint32", "session id chosen by the operator station"),
+        ("seq", "uint32", "sender's frame sequence number"),
+        ("t", "float64", "send time, s (sender's monotonic clock)"),
+        ("counter", "uint8", "rolling alive counter of the sender's control task"),
+        ("length", "uint16", "payload length, bytes"),
+        ("payload", "length bytes", "per type"),
+        ("crc", "uint32", "CRC-32 of all preceding bytes"),
+    ]

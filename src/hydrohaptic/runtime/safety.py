@@ -1,0 +1,431 @@
+"""Machine-side and operator-side safety logic of the live runtime.
+
+Machine side (:class:`MachineSafety`):
+
+* **pairing** — the first operator that says hello owns the session; frames with another
+  session id or from another address are rejected. Another operator can pair only after
+  the link has been lost for ``unpair_after`` s and the machine is not moving.
+* **frame checks** — undecodable frames (length, magic, version, CRC, type), duplicated
+  or reordered sequence numbers, stale frames (age above ``max_age`` relative to the
+  smallest one-way delay seen), frozen or jumping rolling counters: rejected.
+* **value checks** — a command with NaN, inf or a value out of range is rejected and the
+  command becomes neutral at once: nothing is clamped to a limit.
+* **watchdog** — no valid command for ``watchdog`` s (200 ms) -> motion disabled, valves
+  neutral at the next control tick, event logged; motion resumes only when the operator
+  releases and presses enable again with the handle centred.
+* **enable / centring** — motion needs the enable (deadman) switch held; arming needs a
+  rising edge of enable while the handle is centred (also at start).
+* **e-stop** — a software e-stop (from the operator or the station) latches until an
+  explicit reset, which is accepted only with enable released and the handle centred.
+
+Every rejection and trip is counted (:attr:`MachineSafety.counts`) and reported through
+the ``on_event(t, kind, detail)`` callback; rejection *events* are rate-limited per
+reason (counts stay exact), so a flood of garbage cannot stall the loop with logging.
+
+Operator side (:class:`ForceGuard`): the reflected force is bounded by the device
+maximum; when feedback stops, the force ramps to zero within ``grace + ramp`` = 100 ms.
+
+This is software. A real machine needs a wired emergency-stop chain that cuts the pilot
+pressure / valve power outside any software (see docs/runtime.md).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+from hydrohaptic.runtime.protocol import (
+    S_ACTIVE,
+    S_ESTOP,
+    S_NEED_CENTRE,
+    S_NEED_ENABLE,
+    S_WATCHDOG,
+    T_COMMAND,
+    T_HEARTBEAT,
+    T_HELLO,
+    Command,
+    Frame,
+    ProtocolError,
+    decode,
+)
+
+EventSink = Callable[[float, str, str], None]
+
+
+def _no_event(t: float, kind: str, detail: str) -> None:
+    return None
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    """Machine-side safety parameters.
+
+    Attributes
+    ----------
+    watchdog : float
+        Command watchdog, s (200 ms).
+    max_age : float
+        Largest accepted frame age above the smallest one-way delay seen, s.
+    counter_max_step : int
+        Largest accepted advance of the rolling counter (losses skip values).
+    v_max : float
+        Largest accepted tip-velocity component (rate mode), m/s.
+    p_max : float
+        Largest accepted tip-displacement component (position mode), m.
+    centre_tol : float
+        Handle counted as centred when every axis is within this fraction of its range.
+    unpair_after : float
+        Link-loss time after which another operator may pair, s.
+    events_per_reason_per_s : int
+        Rejection events logged per reason and second (counts are always exact).
+    """
+
+    watchdog: float = 0.2
+    max_age: float = 0.1
+    counter_max_step: int = 64
+    v_max: float = 1.0
+    p_max: float = 5.0
+    centre_tol: float = 0.05
+    unpair_after: float = 2.0
+    events_per_reason_per_s: int = 20
+
+    def __post_init__(self) -> None:
+        for name in ("watchdog", "max_age", "v_max", "p_max", "centre_tol", "unpair_after"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0.0):
+                raise ValueError(f"SafetyConfig.{name} must be finite and > 0, got {v}")
+        if not 1 <= self.counter_max_step <= 127:
+            raise ValueError("SafetyConfig.counter_max_step must be in 1..127")
+
+
+def _finite(v: Sequence[float]) -> bool:
+    return all(math.isfinite(x) for x in v)
+
+
+@dataclass
+class Accepted:
+    """The frame just accepted, or None; ``reply`` asks the station to answer a hello."""
+
+    frame: Frame
+    reply_hello: bool = False
+
+
+@dataclass
+class MachineSafety:
+    """Command gate of the machine station.
+
+    Parameters
+    ----------
+    config : SafetyConfig
+    on_event : callable(t, kind, detail)
+        Receives every trip and (rate-limited) rejection.
+
+    Example
+    -------
+    >>> from hydrohaptic.runtime.protocol import Hello, Command, encode
+    >>> s = MachineSafety()
+    >>> addr = ("127.0.0.1", 9)
+    >>> _ = s.receive(encode(Hello(), session=5, seq=1, t=0.0, counter=0), addr, 0.0)
+    >>> _ = s.receive(encode(Command(enable=False), session=5, seq=2, t=0.01, counter=1),
+    ...               addr, 0.01)
+    >>> _ = s.receive(encode(Command(v=(0.1, 0, 0), enable=True), session=5, seq=3, t=0.02,
+    ...               counter=2), addr, 0.02)
+    >>> s.tick(0.02), s.motion(0.02)
+    (True, ('rate', (0.1, 0.0, 0.0)))
+    >>> s.tick(0.3)   # no command for 280 ms: the watchdog trips
+    False
+    """
+
+    config: SafetyConfig = field(default_factory=SafetyConfig)
+    on_event: EventSink = _no_event
+
+    def __post_init__(self) -> None:
+        self.counts: dict[str, int] = {}
+        self.session: int | None = None
+        self.peer: tuple[str, int] | None = None
+        self.last_seq = -1
+        self.last_counter: int | None = None
+        self.offset: float = math.inf
+        self.last_valid = -math.inf
+        self.watchdog_tripped = False
+        self.estop_latched = False
+        self.active = False
+        self.prev_enable = True  # arming needs a rising edge of enable
+        self.centred = False
+        self.enable = False
+        self.command: Command | None = None
+        self._event_window: dict[str, tuple[int, int]] = {}
+
+    # ------------------------------------------------------------------ bookkeeping
+
+    def _count(self, kind: str) -> None:
+        self.counts[kind] = self.counts.get(kind, 0) + 1
+
+    def _trip(self, t: float, kind: str, detail: str) -> None:
+        self._count(kind)
+        self.on_event(t, kind, detail)
+
+    def reject(self, t: float, reason: str, detail: str = "") -> None:
+        """Count a rejection (and log it, rate-limited per reason)."""
+        self._count("rejected")
+        self._count("rejected:" + reason)
+        second = int(math.floor(t)) if math.isfinite(t) else 0
+        w_sec, n = self._event_window.get(reason, (second, 0))
+        if w_sec != second:
+            if n > self.config.events_per_reason_per_s:
+                self.on_event(t, "rejections_suppressed",
+                              f"{reason}: {n - self.config.events_per_reason_per_s} "
+                              f"more in second {w_sec}")
+            w_sec, n = second, 0
+        n += 1
+        self._event_window[reason] = (w_sec, n)
+        if n <= self.config.events_per_reason_per_s:
+            self.on_event(t, "rejected", f"{reason}: {detail}" if detail else reason)
+
+    @property
+    def rejected_total(self) -> int:
+        """All rejections so far."""
+        return self.counts.get("rejected", 0)
+
+    def state_flags(self) -> int:
+        """``S_*`` flags for feedback and heartbeats."""
+        f = 0
+        if self.active:
+            f |= S_ACTIVE
+        if self.estop_latched:
+            f |= S_ESTOP
+        if self.watchdog_tripped:
+            f |= S_WATCHDOG
+        if not self.active and not self.centred:
+            f |= S_NEED_CENTRE
+        if not self.active:
+            f |= S_NEED_ENABLE
+        return f
+
+    # ------------------------------------------------------------------ control
+
+    def estop(self, t: float, reason: str) -> None:
+        """Latch the software e-stop (from the station itself, e.g. a sensor fault)."""
+        if not self.estop_latched:
+            self.estop_latched = True
+            self._trip(t, "estop", reason)
+        self._disarm()
+
+    def _disarm(self) -> None:
+        self.active = False
+        self.command = None
+        self.prev_enable = True
+
+    def tick(self, t: float) -> bool:
+        """Run the watchdog at time ``t`` (s); True when motion is allowed."""
+        if (self.session is not None and not self.watchdog_tripped
+                and t - self.last_valid > self.config.watchdog):
+            self.watchdog_tripped = True
+            was = self.active
+            self._disarm()
+            self._trip(t, "watchdog",
+                       f"no valid command for {t - self.last_valid:.3f} s "
+                       f"(limit {self.config.watchdog:.3f} s); valves neutral"
+                       + ("" if was else " (was not moving)"))
+        return self.active and not self.estop_latched
+
+    def motion(self, t: float) -> tuple[str, tuple[float, float, float]] | None:
+        """The command to execute at ``t``: ("rate" | "position", vector) or None (neutral)."""
+        if not self.tick(t) or self.command is None:
+            return None
+        mode = "position" if self.command.position else "rate"
+        return mode, self.command.v
+
+    # ------------------------------------------------------------------ input
+
+    def receive(self, raw: bytes, addr: tuple[str, int], t: float) -> Accepted | None:
+        """Check one datagram received at ``t`` (s, machine clock). Never raises.
+
+        Returns
+        -------
+        Accepted or None
+            None when the datagram was rejected (and counted).
+        """
+        try:
+            frame = decode(raw)
+        except ProtocolError as exc:
+            self.reject(t, exc.reason, str(exc))
+            return None
+        except Exception as exc:  # pragma: no cover - decode raises ProtocolError only
+            self.reject(t, "bad_frame", repr(exc))
+            return None
+        if frame.type not in (T_HELLO, T_COMMAND, T_HEARTBEAT):
+            self.reject(t, "unexpected_type", f"type {frame.type}")
+            return None
+        if not math.isfinite(frame.t):
+            self.reject(t, "bad_time", "non-finite send time")
+            return None
+        if frame.type == T_HELLO:
+            return self._hello(frame, addr, t)
+        if self.session is None:
+            self.reject(t, "not_paired", f"session {frame.session}")
+            return None
+        if frame.session != self.session:
+            self.reject(t, "wrong_session", f"session {frame.session}, paired {self.session}")
+            return None
+        if addr != self.peer:
+            self.reject(t, "wrong_source", f"{addr}, paired {self.peer}")
+            return None
+        if frame.seq <= self.last_seq:
+            self.reject(t, "duplicate" if frame.seq == self.last_seq else "reordered",
+                        f"seq {frame.seq}, last {self.last_seq}")
+            return None
+        delay = t - frame.t
+        if delay < self.offset:
+            self.offset = delay
+        age = delay - self.offset
+        if age > self.config.max_age:
+            self.reject(t, "stale", f"age {age * 1e3:.1f} ms")
+            return None
+        if frame.type == T_HEARTBEAT:
+            self.last_seq = frame.seq
+            return Accepted(frame)
+        return self._command(frame, t)
+
+    def _hello(self, frame: Frame, addr: tuple[str, int], t: float) -> Accepted | None:
+        if self.session == frame.session and addr == self.peer:
+            return Accepted(frame, reply_hello=True)  # repeated hello: answer again
+        lost_for = t - self.last_valid
+        if self.session is not None and not (
+                lost_for > self.config.unpair_after and not self.active):
+            self.reject(t, "pairing_refused",
+                        f"session {frame.session} from {addr}; paired {self.session}")
+            return None
+        self.session = frame.session
+        self.peer = addr
+        self.last_seq = frame.seq
+        self.last_counter = None
+        self.offset = t - frame.t
+        self.last_valid = t
+        self.watchdog_tripped = False
+        self._disarm()
+        self._trip(t, "paired", f"session {frame.session} from {addr[0]}:{addr[1]}")
+        return Accepted(frame, reply_hello=True)
+
+    def _command(self, frame: Frame, t: float) -> Accepted | None:
+        cmd = frame.msg
+        assert isinstance(cmd, Command)
+        if self.last_counter is not None:
+            step = (frame.counter - self.last_counter) % 256
+            if step == 0:
+                self.last_seq = frame.seq
+                self.reject(t, "frozen_counter", f"counter {frame.counter}")
+                return None
+            if step > self.config.counter_max_step:
+                self.last_seq = frame.seq
+                self.last_counter = frame.counter
+                self.reject(t, "counter_jump", f"counter {frame.counter} after step {step}")
+                return None
+        self.last_seq = frame.seq
+        self.last_counter = frame.counter
+        lim = self.config.p_max if cmd.position else self.config.v_max
+        if not (_finite(cmd.v) and _finite(cmd.handle)):
+            self.command = None  # neutral at once, never a clamped value
+            self.reject(t, "not_finite", f"v={cmd.v} handle={cmd.handle}")
+            return None
+        if any(abs(x) > lim for x in cmd.v) or any(abs(h) > 1.0 for h in cmd.handle):
+            self.command = None
+            self.reject(t, "out_of_range", f"v={cmd.v} (limit {lim}) handle={cmd.handle}")
+            return None
+        # a valid command
+        self.last_valid = t
+        if self.watchdog_tripped:
+            self.watchdog_tripped = False
+            self._trip(t, "link_restored", "valid commands again; re-enable to move")
+        self.centred = all(abs(h) <= self.config.centre_tol for h in cmd.handle)
+        self.enable = cmd.enable
+        if cmd.estop:
+            self.estop(t, "operator e-stop")
+        if cmd.reset and self.estop_latched:
+            if not cmd.enable and self.centred:
+                self.estop_latched = False
+                self._trip(t, "estop_reset", "reset by the operator; re-enable to move")
+            else:
+                self._trip(t, "reset_refused", "release enable and centre the handle to reset")
+        if self.estop_latched:
+            self._disarm()
+            return Accepted(frame)
+        if not cmd.enable:
+            if self.active:
+                self._trip(t, "deadman", "enable released; valves neutral")
+            self.active = False
+            self.command = None
+            self.prev_enable = False
+            return Accepted(frame)
+        if not self.active:
+            if not self.prev_enable and self.centred:
+                self.active = True
+                self._trip(t, "armed", "enable pressed with the handle centred")
+            else:
+                self._count("arm_refused")
+                self.prev_enable = True
+                return Accepted(frame)
+        self.prev_enable = True
+        self.command = cmd
+        return Accepted(frame)
+
+
+class ForceGuard:
+    """Operator-side force bound and link-loss ramp.
+
+    Parameters
+    ----------
+    f_max : float or sequence of float
+        Device force limit per axis, N (scalar: every axis).
+    n : int
+        Number of axes.
+    grace : float
+        Feedback gap tolerated at full force, s.
+    ramp : float
+        Linear ramp from full force to zero after the grace, s (grace + ramp = 100 ms).
+
+    Example
+    -------
+    >>> g = ForceGuard(10.0, 2)
+    >>> g.apply([50.0, -3.0], age=0.0)
+    [10.0, -3.0]
+    >>> g.apply([5.0, 5.0], age=0.1)
+    [0.0, 0.0]
+    """
+
+    def __init__(self, f_max: float | Sequence[float], n: int, grace: float = 0.03,
+                 ramp: float = 0.07) -> None:
+        fm = [float(f_max)] * n if isinstance(f_max, int | float) else [float(v) for v in f_max]
+        if len(fm) != n or not all(math.isfinite(v) and v > 0.0 for v in fm):
+            raise ValueError(f"f_max must be {n} finite values > 0, got {f_max}")
+        if not (grace >= 0.0 and ramp > 0.0):
+            raise ValueError("grace must be >= 0 and ramp > 0")
+        self.f_max = fm
+        self.n = n
+        self.grace = grace
+        self.ramp = ramp
+        self.limited = 0
+        self.rejected = 0
+
+    def scale(self, age: float) -> float:
+        """Force scale 0..1 for a feedback age (s since the last valid feedback)."""
+        if not math.isfinite(age) or age >= self.grace + self.ramp:
+            return 0.0
+        if age <= self.grace:
+            return 1.0
+        return 1.0 - (age - self.grace) / self.ramp
+
+    def apply(self, f: Sequence[float], age: float) -> list[float]:
+        """Bounded, ramped force per axis, N; non-finite input gives zero force."""
+        if len(f) != self.n or not _finite(f):
+            self.rejected += 1
+            return [0.0] * self.n
+        s = self.scale(age)
+        out = []
+        for v, fm in zip(f, self.f_max, strict=True):
+            if v > fm or v < -fm:
+                self.limited += 1
+                v = fm if v > 0.0 else -fm
+            out.append(v * s)
+        return out
