@@ -1,0 +1,45 @@
+"""Endpoint force from cylinder pressures, model identification and contact detection.
+
+- :mod:`.endpoint`: actuator forces and torques from pressures, ``tau_ext``, ``F_end_B``.
+- :mod:`.filters`: causal and zero-phase joint-rate / acceleration filters.
+- :mod:`.identification`: gravity (rho_G, seed 000 a-d), dynamic base parameters,
+  friction; weighted least squares with standard errors.
+- :mod:`.excitation`: Fourier-series exciting trajectories optimised for the condition
+  number, runnable on the simulated plant.
+- :mod:`.contact`: residual threshold with hysteresis and minimum duration.
+- :mod:`.pipeline`: logs -> samples -> identification / estimate (the CLI's work).
+"""
+
+from hydrohaptic.estimation.contact import ContactDetector, detect_contact, reflected_torque
+from hydrohaptic.estimation.endpoint import (
+    Actuators,
+    actuator_force,
+    endpoint_force,
+    external_torque,
+    joint_torque_from_pressures,
+)
+from hydrohaptic.estimation.filters import (
+    CausalDifferentiator,
+    causal_derivatives,
+    causal_lag,
+    zero_phase_derivatives,
+)
+from hydrohaptic.estimation.identification import (
+    MODELS,
+    Identification,
+    identify_torques,
+    model_parameters,
+    model_regressor,
+    planar_base_parameters,
+    planar_dynamic_regressor,
+    static_mask,
+    wls,
+)
+
+__all__ = [
+    "MODELS", "Actuators", "CausalDifferentiator", "ContactDetector", "Identification",
+    "actuator_force", "causal_derivatives", "causal_lag", "detect_contact", "endpoint_force",
+    "external_torque", "identify_torques", "joint_torque_from_pressures", "model_parameters",
+    "model_regressor", "planar_base_parameters", "planar_dynamic_regressor",
+    "reflected_torque", "static_mask", "wls", "zero_phase_derivatives",
+]
