@@ -74,7 +74,7 @@ N_PARAM = 15
 # Actuator kinds: a cylinder on a MuJoCo tendon, a motor on a joint, a cylinder acting through
 # a linkage (its length and moment arm tabulated against the driven joint's angle).
 KIND_TENDON, KIND_MOTOR, KIND_LINKAGE = 0, 1, 2
-TABLE_POINTS = 2001
+TABLE_POINTS = 801
 # Global parameters G.
 (G_BETA, G_PS, G_PT, G_PRELIEF, G_PFLOOR, G_DT, G_SPOOL_ALPHA, G_OVERLAP, G_QPUMP, G_DPLAM,
  G_KRELIEF, G_VS, G_VEPS, G_LCUSH, G_CCUSH) = range(15)
@@ -321,6 +321,21 @@ def _hydraulic_step_py(
 hydraulic_step = _jit(_hydraulic_step_py)
 
 
+def _linkage_table(machine: Machine, name: str, lo: float, hi: float) -> NDArray[np.float64]:
+    """Length (m) and moment arm (m/rad) of a linkage cylinder on TABLE_POINTS angles in
+    [lo, hi], cached on the machine object (the geometry is immutable)."""
+    cache: dict[tuple[str, float, float], NDArray[np.float64]] = machine.__dict__.setdefault(
+        "_linkage_tables", {})
+    key = (name, lo, hi)
+    if key not in cache:
+        geo = machine.cylinders[name]
+        table = np.zeros((2, TABLE_POINTS))
+        for k, qk in enumerate(np.linspace(lo, hi, TABLE_POINTS)):
+            table[0, k], table[1, k] = geo.length_and_arm(float(qk))
+        cache[key] = table
+    return cache[key]
+
+
 @dataclass
 class HydraulicSystem:
     """All actuators of a machine: packed parameters and state for the kernel.
@@ -381,8 +396,7 @@ class HydraulicSystem:
                 hi = float(machine.upper[geo.joint_index])
                 row[TAB_Q0] = lo
                 row[TAB_DQ] = (hi - lo) / (TABLE_POINTS - 1)
-                for k, qk in enumerate(np.linspace(lo, hi, TABLE_POINTS)):
-                    table[0, k], table[1, k] = geo.length_and_arm(float(qk))
+                table = _linkage_table(machine, cyl.name, lo, hi)
             else:
                 row[KIND] = KIND_TENDON
                 row[TAB_DQ] = 1.0

@@ -15,7 +15,7 @@ from hydrohaptic.machines import MachineError
 from hydrohaptic.sim.environments import ENVIRONMENTS
 from hydrohaptic.sim.inputs import INPUTS
 
-err = Console(stderr=True)
+err = Console(stderr=True, soft_wrap=True)
 
 
 def _fail(message: str) -> None:
