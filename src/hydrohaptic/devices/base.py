@@ -1,0 +1,204 @@
+"""One abstract base for hardware, a registry, and the reading types.
+
+Two roles share :class:`Device`: a :class:`HandleDevice` is what the operator holds
+(virtual script, gamepad, keyboard, simulated operator on a master model) and a
+:class:`MachineDevice` is the machine's I/O (simulated plant, CAN bus). Backends register
+under a name with :func:`register_device` and are built with :func:`make_device`, as
+python-can does with ``BusABC`` and its interfaces.
+
+Example
+-------
+>>> from hydrohaptic.devices import make_device, available_devices
+>>> "virtual" in available_devices("handle")
+True
+>>> dev = make_device("virtual")
+>>> dev.open(); r = dev.read(0.0); dev.close()
+>>> len(r.x), r.enable
+(3, False)
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any, TypeVar
+
+import numpy as np
+from numpy.typing import NDArray
+
+
+class DeviceError(RuntimeError):
+    """A device cannot be opened or has failed."""
+
+
+@dataclass
+class HandleReading:
+    """One sample of an operator handle.
+
+    Attributes
+    ----------
+    x : list of 3 float
+        Handle position as a fraction of its range, -1..1 per axis (x fwd, y left, z up).
+    xd : list of 3 float
+        Its rate, 1/s.
+    enable : bool
+        Deadman / enable switch held.
+    estop : bool
+        E-stop button pressed.
+    reset : bool
+        Reset button pressed.
+    quit : bool
+        The user asked to leave (keyboard 'q', window closed).
+    """
+
+    x: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    xd: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    enable: bool = False
+    estop: bool = False
+    reset: bool = False
+    quit: bool = False
+
+
+@dataclass
+class MachineReading:
+    """One sample of the machine's sensors.
+
+    Attributes
+    ----------
+    t : float
+        Time of the sample, s (device clock).
+    q : (n,) array
+        Joint angles, rad.
+    p_head, p_rod : (n_valves,) arrays
+        Chamber pressures, Pa absolute.
+    u : (n_valves,) array
+        Valve commands last applied, -1..1.
+    fresh : bool
+        False when the device has no recent valid sample (the station must go neutral).
+    """
+
+    t: float
+    q: NDArray[np.float64]
+    p_head: NDArray[np.float64]
+    p_rod: NDArray[np.float64]
+    u: NDArray[np.float64]
+    fresh: bool = True
+
+
+class Device(ABC):  # noqa: B024 - roles add the abstract methods
+    """Common life cycle: :meth:`open`, :meth:`close`, context manager, counters."""
+
+    role: str = ""
+    name: str = ""
+
+    def __init__(self) -> None:
+        self.is_open = False
+        self.rejected = 0
+
+    def open(self) -> None:
+        """Acquire the device (idempotent)."""
+        self.is_open = True
+
+    def close(self) -> None:
+        """Release the device (idempotent); a machine device leaves its valves neutral."""
+        self.is_open = False
+
+    def __enter__(self) -> Device:
+        self.open()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class HandleDevice(Device):
+    """What the operator holds."""
+
+    role = "handle"
+
+    @abstractmethod
+    def read(self, t: float) -> HandleReading:
+        """Sample the handle at station time ``t`` (s)."""
+
+    def render(self, f: Sequence[float], stiffness: Sequence[float] | None) -> None:  # noqa: B027
+        """Render the feedback force (N per axis, already bounded) and stiffness cue.
+
+        The default does nothing (a device without actuators).
+        """
+
+    @property
+    def force_max(self) -> float:
+        """Largest force the device renders per axis, N."""
+        return 10.0
+
+    def feedback(self, p_tip: Sequence[float], f_e: Sequence[float]) -> None:  # noqa: B027
+        """Machine feedback (tip position, m; endpoint force, N; cabin frame), for devices
+        that model an operator who looks at the machine. Default: ignored."""
+
+
+class MachineDevice(Device):
+    """The machine's sensors and valves."""
+
+    role = "machine"
+    joint_names: tuple[str, ...] = ()
+    valve_names: tuple[str, ...] = ()
+
+    @abstractmethod
+    def read(self) -> MachineReading:
+        """Latest sensor sample."""
+
+    @abstractmethod
+    def write_valves(self, u: NDArray[np.float64]) -> None:
+        """Command the valves (-1..1, valve order). Bad values must never reach a valve:
+        implementations replace the whole command by neutral."""
+
+    def neutral(self) -> None:
+        """All valves to neutral."""
+        self.write_valves(np.zeros(len(self.valve_names)))
+
+    def step(self) -> None:  # noqa: B027
+        """Advance a simulated machine by one base tick (real hardware: nothing)."""
+
+
+D = TypeVar("D", bound=type[Device])
+_REGISTRY: dict[str, type[Device]] = {}
+
+
+def register_device(name: str) -> Callable[[D], D]:
+    """Class decorator registering a backend under ``name``."""
+
+    def deco(cls: D) -> D:
+        if name in _REGISTRY and _REGISTRY[name] is not cls:
+            raise ValueError(f"device {name!r} already registered by {_REGISTRY[name]}")
+        cls.name = name
+        _REGISTRY[name] = cls
+        return cls
+
+    return deco
+
+
+def _load_builtin() -> None:
+    # importing the modules registers their backends
+    from hydrohaptic.devices import can_bus, gamepad, keyboard, virtual  # noqa: F401
+
+
+def available_devices(role: str | None = None) -> list[str]:
+    """Registered backend names, optionally of one role (``"handle"`` or ``"machine"``)."""
+    _load_builtin()
+    return sorted(n for n, c in _REGISTRY.items() if role is None or c.role == role)
+
+
+def make_device(name: str, **kwargs: Any) -> Any:
+    """Build the backend registered as ``name``.
+
+    Raises
+    ------
+    DeviceError
+        For an unknown name.
+    """
+    _load_builtin()
+    cls = _REGISTRY.get(name)
+    if cls is None:
+        raise DeviceError(f"unknown device {name!r}; available: {available_devices()}")
+    return cls(**kwargs)

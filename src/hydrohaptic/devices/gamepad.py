@@ -1,0 +1,152 @@
+"""Gamepad / joystick handle through pygame (SDL2): axes, buttons, rumble as a stiffness cue.
+
+Default mapping (an XInput-style pad): left stick y (axis 1, up = forward) -> x, left
+stick x (axis 0, left = +y) -> y, right stick y (axis 3, up = +z) -> z; enable (deadman)
+= left shoulder (button 4) held; e-stop = button 1 (B); reset = button 7 (start). Axis
+values inside ``deadzone`` read 0. Rumble intensity follows the rendered stiffness
+between ``k_low`` and ``k_high`` (a gamepad cannot render force; rumble is the cue).
+
+Tests run with ``SDL_VIDEODRIVER=dummy``; a real pad is needed for the hardware test.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from hydrohaptic.devices.base import DeviceError, HandleDevice, HandleReading, register_device
+
+
+@dataclass(frozen=True)
+class GamepadMap:
+    """Axis and button mapping.
+
+    Attributes
+    ----------
+    axes : tuple of 3 (int, float)
+        Per handle axis x/y/z: pygame axis index and sign.
+    enable, estop, reset : int
+        Button indices.
+    deadzone : float
+        Stick deadzone, fraction of range.
+    """
+
+    axes: tuple[tuple[int, float], ...] = ((1, -1.0), (0, -1.0), (3, -1.0))
+    enable: int = 4
+    estop: int = 1
+    reset: int = 7
+    deadzone: float = 0.08
+
+
+@register_device("gamepad")
+class GamepadHandle(HandleDevice):
+    """pygame joystick as a handle.
+
+    Parameters
+    ----------
+    index : int
+        Joystick index.
+    mapping : GamepadMap
+    joystick : object, optional
+        Anything with pygame's ``Joystick`` methods (``get_axis``, ``get_button``,
+        ``get_numaxes``, ``get_numbuttons``, ``rumble``); default the pad at ``index``.
+    k_low, k_high : float
+        Stiffness mapped to no and full rumble, N/m.
+    """
+
+    def __init__(self, index: int = 0, mapping: GamepadMap | None = None,
+                 joystick: Any | None = None, k_low: float = 300.0,
+                 k_high: float = 3000.0) -> None:
+        super().__init__()
+        self.index = index
+        self.map = mapping or GamepadMap()
+        self.joy: Any = joystick
+        self._own = joystick is None
+        self.k_low, self.k_high = k_low, k_high
+        self._prev_x = [0.0, 0.0, 0.0]
+        self._prev_t: float | None = None
+        self.rumble_level = 0.0
+
+    def open(self) -> None:
+        """Initialise pygame's joystick module and the pad; DeviceError if none."""
+        if self.is_open:
+            return
+        if self._own:
+            os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
+            import pygame
+
+            pygame.display.init()  # joystick events need the video subsystem
+            pygame.joystick.init()
+            n = pygame.joystick.get_count()
+            if self.index >= n:
+                raise DeviceError(f"no joystick {self.index} (pygame sees {n})")
+            self.joy = pygame.joystick.Joystick(self.index)
+        j = self.joy
+        need_axes = max(a for a, _ in self.map.axes) + 1
+        need_buttons = max(self.map.enable, self.map.estop, self.map.reset) + 1
+        if j.get_numaxes() < need_axes or j.get_numbuttons() < need_buttons:
+            raise DeviceError(f"joystick has {j.get_numaxes()} axes, {j.get_numbuttons()} "
+                              f"buttons; mapping needs {need_axes} and {need_buttons}")
+        super().open()
+
+    def close(self) -> None:
+        """Stop rumble and release pygame."""
+        if self.is_open and self.joy is not None:
+            try:
+                self.joy.stop_rumble()
+            except Exception:  # noqa: BLE001 - rumble is optional
+                pass
+            if self._own:
+                import pygame
+
+                pygame.joystick.quit()
+        super().close()
+
+    def _axis(self, idx: int, sign: float) -> float:
+        v = float(self.joy.get_axis(idx)) * sign
+        if not math.isfinite(v):
+            self.rejected += 1
+            return 0.0
+        v = max(-1.0, min(1.0, v))
+        dz = self.map.deadzone
+        if abs(v) <= dz:
+            return 0.0
+        return math.copysign((abs(v) - dz) / (1.0 - dz), v)
+
+    def read(self, t: float) -> HandleReading:
+        """Pump SDL events and sample the pad."""
+        if not self.is_open:
+            raise DeviceError("gamepad not open")
+        if self._own:
+            import pygame
+
+            pygame.event.pump()
+        j = self.joy
+        x = [self._axis(a, s) for a, s in self.map.axes]
+        if self._prev_t is None or t <= self._prev_t:
+            xd = [0.0, 0.0, 0.0]
+        else:
+            dt = t - self._prev_t
+            xd = [(a - b) / dt for a, b in zip(x, self._prev_x, strict=True)]
+        self._prev_x, self._prev_t = x, t
+        return HandleReading(x=x, xd=xd, enable=bool(j.get_button(self.map.enable)),
+                             estop=bool(j.get_button(self.map.estop)),
+                             reset=bool(j.get_button(self.map.reset)))
+
+    def render(self, f: Sequence[float], stiffness: Sequence[float] | None) -> None:
+        """Rumble in proportion to the stiffness cue (or the force magnitude)."""
+        if stiffness is not None and len(stiffness) > 0:
+            k = max(float(v) for v in stiffness)
+            level = (k - self.k_low) / (self.k_high - self.k_low)
+        else:
+            level = math.sqrt(sum(float(v) ** 2 for v in f)) / self.force_max
+        level = 0.0 if not math.isfinite(level) else max(0.0, min(1.0, level))
+        if abs(level - self.rumble_level) > 0.02 and self.joy is not None:
+            self.rumble_level = level
+            try:
+                self.joy.rumble(level, level, 200)
+            except Exception:  # noqa: BLE001 - pads without rumble
+                pass

@@ -1,0 +1,205 @@
+"""Virtual backends: a scripted handle, a simulated operator on a master model, and the
+simulated machine (:class:`hydrohaptic.sim.Plant`) as a :class:`MachineDevice`.
+
+Example
+-------
+>>> h = VirtualHandle()
+>>> h.read(0.1).enable, h.read(1.0).enable
+(False, True)
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from hydrohaptic.devices.base import (
+    HandleDevice,
+    HandleReading,
+    MachineDevice,
+    MachineReading,
+    register_device,
+)
+
+
+@register_device("virtual")
+class VirtualHandle(HandleDevice):
+    """Scripted handle: centred with enable released for ``t_enable`` s, then enable held
+    and a smooth motion (sines on x and z, fraction of range).
+
+    Parameters
+    ----------
+    t_enable : float
+        When enable is pressed, s.
+    t_move : float
+        When the motion starts, s (after ``t_enable``).
+    amplitude : tuple of 3 float
+        Motion amplitude per axis, fraction of range.
+    frequency : float
+        Hz.
+    """
+
+    def __init__(self, t_enable: float = 0.3, t_move: float = 0.5,
+                 amplitude: tuple[float, float, float] = (0.6, 0.0, 0.4),
+                 frequency: float = 0.25) -> None:
+        super().__init__()
+        if not (0.0 <= t_enable <= t_move):
+            raise ValueError("need 0 <= t_enable <= t_move")
+        self.t_enable = t_enable
+        self.t_move = t_move
+        self.amplitude = amplitude
+        self.frequency = frequency
+
+    def read(self, t: float) -> HandleReading:
+        """Sample the script at ``t`` (s)."""
+        r = HandleReading(enable=t >= self.t_enable)
+        if t >= self.t_move:
+            w = 2.0 * math.pi * self.frequency
+            s, c = math.sin(w * (t - self.t_move)), math.cos(w * (t - self.t_move))
+            r.x = [a * s for a in self.amplitude]
+            r.xd = [a * w * c for a in self.amplitude]
+        return r
+
+
+@register_device("sim-operator")
+class SimOperatorHandle(HandleDevice):
+    """A simulated operator (:class:`~hydrohaptic.operator.ReachOperator`) with a passive
+    hand on a 3-DOF maglev master model, reaching ``offset`` (m, cabin frame) from the
+    tip's first reported position by sight, in rate mode.
+
+    Parameters
+    ----------
+    offset : tuple of 3 float
+        Target relative to the first tip position seen, m.
+    subject : str
+        Name in :data:`hydrohaptic.operator.SUBJECTS`.
+    seed : int
+    """
+
+    def __init__(self, offset: tuple[float, float, float] = (0.8, 0.0, -0.4),
+                 subject: str = "nominal", seed: int = 0) -> None:
+        super().__init__()
+        from hydrohaptic.master import MaglevMaster
+        from hydrohaptic.operator import PassiveHand
+        from hydrohaptic.operator import subject as make_subject
+
+        self.master = MaglevMaster(3)
+        self.state = self.master.initial_state()
+        self.hand = PassiveHand()
+        self.subj = make_subject(subject)
+        self.offset = offset
+        self.seed = seed
+        self.range = [lim.upper for lim in self.master.limits]
+        self.op: Any = None
+        self.p_tip: list[float] | None = None
+        self.f_fb = [0.0, 0.0, 0.0]
+        self.t_enable = 0.3
+        self._t = 0.0
+
+    @property
+    def force_max(self) -> float:
+        """Maglev force limit, N."""
+        return float(self.master.limits[0].force_max)
+
+    def feedback(self, p_tip: Sequence[float], f_e: Sequence[float]) -> None:
+        """Tip position seen by the operator, m."""
+        if len(p_tip) == 3 and all(math.isfinite(v) for v in p_tip):
+            self.p_tip = [float(v) for v in p_tip]
+            if self.op is None:
+                from hydrohaptic.operator import ReachOperator
+
+                target = [a + b for a, b in zip(self.p_tip, self.offset, strict=True)]
+                self.op = ReachOperator(self.subj, target, seed=self.seed,
+                                        x_max=0.8 * self.range[0], dt=self.master.dt)
+
+    def render(self, f: Sequence[float], stiffness: Sequence[float] | None) -> None:
+        """The feedback force acts on the master model."""
+        self.f_fb = [float(v) for v in f]
+        if stiffness is not None:
+            for i, k in enumerate(stiffness):
+                self.master.set_stiffness_axis(i, float(k))
+
+    def read(self, t: float) -> HandleReading:
+        """Advance the operator and master to ``t`` (1 ms steps) and sample the handle."""
+        from hydrohaptic.operator import Observation
+
+        st = self.state
+        done = False
+        while self._t < t - 1e-9:
+            self._t += self.master.dt
+            if self.op is not None and self._t >= self.t_enable:
+                intent = self.op.step(Observation(list(st.x), list(st.xd), f_felt=self.f_fb,
+                                                  p_tip=self.p_tip))
+                x_des, xd_des, done = intent.x_des, intent.xd_des, intent.done
+            else:
+                x_des, xd_des = [0.0] * 3, [0.0] * 3
+            f_hand = self.hand.force(x_des, xd_des, st.x, st.xd)
+            self.master.step(st, f_hand, self.f_fb)
+        x = [v / r for v, r in zip(st.x, self.range, strict=True)]
+        xd = [v / r for v, r in zip(st.xd, self.range, strict=True)]
+        enable = self.op is not None and t >= self.t_enable and not done
+        return HandleReading(x=x, xd=xd, enable=enable)
+
+
+@register_device("sim")
+class SimMachine(MachineDevice):
+    """The simulated machine as a machine device; :meth:`step` advances the plant by its
+    1 ms step with the last valve command.
+
+    Parameters
+    ----------
+    machine : str
+        Machine description name.
+    env : str
+        Plant environment.
+    seed : int
+    """
+
+    def __init__(self, machine: str = "excavator-20t", env: str = "block", seed: int = 0) -> None:
+        super().__init__()
+        import hydrohaptic as hh
+        from hydrohaptic.sim import Plant
+
+        self.machine = hh.load_machine(machine)
+        self.plant = Plant(self.machine, env=env)
+        self.seed = seed
+        self.joint_names = tuple(self.machine.joint_names)
+        self.valve_names = tuple(self.plant.valve_names)
+        self._u = np.zeros(self.plant.n_valves)
+        self.meas = self.plant.reset(seed=seed)
+
+    def open(self) -> None:
+        """Reset the plant and compile its kernels (first step is slow)."""
+        self.meas = self.plant.reset(seed=self.seed)
+        self.plant.step(np.zeros(self.plant.n_valves))
+        self.meas = self.plant.reset(seed=self.seed)
+        self._u[:] = 0.0
+        super().open()
+
+    def close(self) -> None:
+        """Valves neutral."""
+        self._u[:] = 0.0
+        super().close()
+
+    def read(self) -> MachineReading:
+        """Latest measurement (copies)."""
+        m = self.meas
+        return MachineReading(m.t, m.q.copy(), m.p_head.copy(), m.p_rod.copy(),
+                              m.valve_cmd.copy())
+
+    def write_valves(self, u: NDArray[np.float64]) -> None:
+        """Set the command used by the next :meth:`step`; bad values -> neutral."""
+        a = np.asarray(u, dtype=float)
+        if a.shape != self._u.shape or not np.all(np.isfinite(a)) or np.any(np.abs(a) > 1.0):
+            self.rejected += 1
+            self._u[:] = 0.0
+            return
+        self._u[:] = a
+
+    def step(self) -> None:
+        """One plant step (1 ms)."""
+        self.meas = self.plant.step(self._u)
