@@ -22,7 +22,7 @@ True
 >>> MultiRateLoop(0.001, [Task("bad", 0.0015, lambda t: None)])  # doctest: +IGNORE_EXCEPTION_DETAIL
 Traceback (most recent call last):
 ...
-hydrohaptic.runtime.loop.LoopConfigError: task 'bad': period 0.0015 s is not an integer multiple of the base tick 0.001 s (ratio 1.5)
+hydrohaptic.runtime.loop.LoopConfigError: task 'bad': period 0.0015 s is not ...
 """
 
 from __future__ import annotations
@@ -198,3 +198,21 @@ class MultiRateLoop:
         stats.errors = self._errors[:n_rec].copy()
         stats.task_max = task_max
         return stats
+
+
+def run_ticks(base_period: float, tasks: list[Task], n_ticks: int, start_tick: int = 0,
+              before_tick: Callable[[float], None] | None = None) -> None:
+    """Run tasks in simulated time (no sleeping): ticks ``start_tick .. start_tick+n-1``.
+
+    The same tasks as :class:`MultiRateLoop`, deterministic, for tests and replays.
+    ``before_tick(t)`` is called before each tick (e.g. to set a fake clock).
+    """
+    for task in tasks:
+        task.every = compute_n_ticks(task.period, base_period)
+    for k in range(start_tick, start_tick + n_ticks):
+        t = k * base_period
+        if before_tick is not None:
+            before_tick(t)
+        for task in tasks:
+            if k % task.every == 0:
+                task.fn(t)

@@ -212,6 +212,14 @@ class MachineSafety:
             self._trip(t, "estop", reason)
         self._disarm()
 
+    def fault(self, t: float, kind: str, detail: str) -> None:
+        """A station-side fault (e.g. stale sensors): disarm and log; re-enable to move."""
+        if self.active or self.command is not None:
+            self._trip(t, kind, detail)
+        else:
+            self._count(kind)
+        self._disarm()
+
     def _disarm(self) -> None:
         self.active = False
         self.command = None

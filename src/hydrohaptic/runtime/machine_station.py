@@ -1,0 +1,414 @@
+"""The machine station: UDP commands in, valve commands out, feedback back.
+
+Tasks of the wall-clock loop (base tick 1 ms):
+
+* every tick: receive and check datagrams (:class:`~hydrohaptic.runtime.safety.MachineSafety`),
+  run the watchdog, put the valves neutral at once when motion is not allowed, step a
+  simulated machine;
+* every control period (10 ms): read the sensors, coordinated control of the accepted
+  command (:class:`~hydrohaptic.teleop.CoordinatedController`), endpoint force from the
+  force source, feedback to the operator, log;
+* every heartbeat period (100 ms): heartbeat to the paired operator.
+
+Bad input never reaches a valve: rejected frames leave the last *valid* command only
+until the watchdog; a frame with bad values makes the command neutral at once; every
+valve command passes a finite/range check before the device, which neutralises it again.
+
+Example
+-------
+>>> st = MachineStation(MachineStationConfig(listen=("127.0.0.1", 0)))
+>>> st.open(); st.run_simulated(0.05); st.close()
+>>> st.safety.session is None, float(abs(st.u).max())
+(True, 0.0)
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from hydrohaptic.devices.base import MachineDevice, MachineReading
+from hydrohaptic.runtime.link import Address, UdpLink
+from hydrohaptic.runtime.loop import LoopStats, MultiRateLoop, Task, compute_n_ticks, run_ticks
+from hydrohaptic.runtime.protocol import (
+    FORCE_PLACEHOLDER,
+    FORCE_PRESSURE,
+    Feedback,
+    Heartbeat,
+    HelloAck,
+    Message,
+    encode,
+)
+from hydrohaptic.runtime.safety import MachineSafety, SafetyConfig
+
+
+class ForceSource(Protocol):
+    """Endpoint force for the feedback: ``code`` is a ``FORCE_*`` flag sent with it."""
+
+    code: int
+
+    def __call__(self, q: NDArray[np.float64], reading: MachineReading) -> NDArray[np.float64]:
+        """Force of the machine on the environment, base frame, N, (3,)."""
+        ...
+
+
+class ZeroForce:
+    """Placeholder: no force (flagged ``FORCE_PLACEHOLDER`` in every feedback frame)."""
+
+    code = FORCE_PLACEHOLDER
+
+    def __call__(self, q: NDArray[np.float64], reading: MachineReading) -> NDArray[np.float64]:
+        """Zeros, N."""
+        return np.zeros(3)
+
+
+class PressureForce:
+    """Endpoint force from the chamber pressures (static, rigid model).
+
+    Cylinder force F = p_head A_head − p_rod A_rod, joint torque τ = F · moment arm, less
+    the model's gravity torque; the endpoint force solves J_cᵀ f = τ_c in least squares
+    over the cylinder joints. No friction or inertia model: a stand-in until the
+    estimator (``hydrohaptic.estimation``) is plugged in; flagged ``FORCE_PRESSURE``.
+
+    Parameters
+    ----------
+    machine : Machine
+    valve_names : tuple of str
+        Valve order of the pressure arrays.
+    """
+
+    code = FORCE_PRESSURE
+
+    def __init__(self, machine: Any, valve_names: tuple[str, ...]) -> None:
+        self.machine = machine
+        self.rows: list[tuple[int, int, Any]] = []
+        for i, name in enumerate(valve_names):
+            geo = machine.cylinders.get(name)
+            if geo is not None:
+                self.rows.append((i, int(geo.joint_index), geo))
+        self.joints = [j for _, j, _ in self.rows]
+        self._pin: tuple[Any, Any, Any] | None = None
+        try:  # pinocchio's gravity is ~1 us; the chain's Python version ~1 ms
+            import pinocchio as pin
+
+            model = pin.buildModelFromXML(machine.to_urdf())
+            if model.nq == machine.n:
+                self._pin = (pin, model, model.createData())
+        except Exception:  # noqa: BLE001 - fall back to the chain model
+            self._pin = None
+
+    def gravity(self, q: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Joint torques balancing gravity, N m."""
+        if self._pin is not None:
+            pin, model, data = self._pin
+            return np.asarray(pin.computeGeneralizedGravity(model, data, q), dtype=float)
+        return np.asarray(self.machine.gravity_torque(q), dtype=float)
+
+    def __call__(self, q: NDArray[np.float64], reading: MachineReading) -> NDArray[np.float64]:
+        """Force of the machine on the environment, base frame, N."""
+        if not self.rows:
+            return np.zeros(3)
+        tau = np.zeros(self.machine.n)
+        for i, j, geo in self.rows:
+            f_cyl = reading.p_head[i] * geo.area_head - reading.p_rod[i] * geo.area_rod
+            tau[j] += f_cyl * geo.moment_arm(float(q[j]))
+        tau_ext = tau - self.gravity(q)
+        J = self.machine.jacobian(q)[:, self.joints]
+        f, *_ = np.linalg.lstsq(J.T, tau_ext[self.joints], rcond=None)
+        return np.asarray(f, dtype=float)
+
+
+@dataclass
+class MachineStationConfig:
+    """Machine station settings.
+
+    Attributes
+    ----------
+    machine : str
+        Machine description.
+    plant : {"sim", "can"}
+        Machine backend.
+    listen : (str, int)
+        UDP address, loopback by default.
+    base_period, control_period, heartbeat_period : float
+        s; control and heartbeat integer multiples of the base tick.
+    env : str
+        Environment of the simulated plant.
+    safety : SafetyConfig
+    v_tip_max : float
+        Tip-speed clip of coordinated control, m/s.
+    K_servo : float
+        Tip position servo gain for position schemes, 1/s.
+    """
+
+    machine: str = "excavator-20t"
+    plant: str = "sim"
+    listen: Address = ("127.0.0.1", 47800)
+    base_period: float = 0.001
+    control_period: float = 0.01
+    heartbeat_period: float = 0.1
+    env: str = "block"
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
+    v_tip_max: float = 1.0
+    K_servo: float = 1.0
+
+    def validate(self) -> None:
+        """Raise ValueError naming the first bad setting (before any bus is opened)."""
+        import hydrohaptic as hh
+
+        if self.plant not in ("sim", "can"):
+            raise ValueError(f"--plant must be 'sim' or 'can', got {self.plant!r}")
+        hh.load_machine(self.machine)  # MachineError (a ValueError) names the problem
+        compute_n_ticks(self.control_period, self.base_period)
+        compute_n_ticks(self.heartbeat_period, self.base_period)
+        if self.control_period > self.safety.watchdog / 2:
+            raise ValueError("control period must be at most half the watchdog")
+        host, port = self.listen
+        if not (0 <= port <= 65535) or not host:
+            raise ValueError(f"bad listen address {self.listen}")
+
+
+def make_machine_device(cfg: MachineStationConfig) -> MachineDevice:
+    """The backend for ``cfg.plant`` (``can`` uses the virtual bus with a simulated ECU)."""
+    from hydrohaptic.devices.can_bus import CanMachine
+    from hydrohaptic.devices.virtual import SimMachine
+
+    if cfg.plant == "sim":
+        return SimMachine(cfg.machine, env=cfg.env)
+    return CanMachine(cfg.machine, simulate_ecu=True)
+
+
+class MachineStation:
+    """Machine-side runtime.
+
+    Parameters
+    ----------
+    config : MachineStationConfig
+    device : MachineDevice, optional
+        Default :func:`make_machine_device`.
+    log : LogWriter, optional
+    force_source : ForceSource, optional
+        Default :class:`PressureForce`.
+    on_event : callable(t, kind, detail), optional
+        Also receives every event.
+    """
+
+    def __init__(self, config: MachineStationConfig, device: MachineDevice | None = None,
+                 log: Any | None = None, force_source: ForceSource | None = None,
+                 on_event: Callable[[float, str, str], None] | None = None) -> None:
+        config.validate()
+        import hydrohaptic as hh
+        from hydrohaptic.kinematics import joint_poses
+        from hydrohaptic.teleop import CoordinatedController
+
+        self.cfg = config
+        self.machine = hh.load_machine(config.machine)
+        self.device = device if device is not None else make_machine_device(config)
+        self.log = log
+        self._user_event = on_event
+        self.events: deque[tuple[float, str, str]] = deque(maxlen=10000)
+        self.safety = MachineSafety(config.safety, self._event)
+        self.ctl = CoordinatedController(self.machine, v_tip_max=config.v_tip_max)
+        self._joint_poses = joint_poses
+        names = self.device.valve_names
+        self.force_source: ForceSource = (force_source if force_source is not None
+                                          else PressureForce(self.machine, names))
+        self.n_valves = len(names)
+        self.u = np.zeros(self.n_valves)          # command applied to the valves
+        self._u_ctl = np.zeros(self.n_valves)     # last coordinated-control output
+        self.link: UdpLink | None = None
+        self.seq = 0
+        self.counter = 0
+        self.anchor: NDArray[np.float64] | None = None
+        self.p_tip_C = np.zeros(3)
+        self.f_e_C = np.zeros(3)
+        self.last_cmd_t = 0.0
+        self.reading: MachineReading | None = None
+        self.loop: MultiRateLoop | None = None
+        self.neutral_since: float | None = 0.0
+        self.moved = False
+
+    # ------------------------------------------------------------------ plumbing
+
+    def _event(self, t: float, kind: str, detail: str) -> None:
+        self.events.append((t, kind, detail))
+        if self.log is not None:
+            self.log.write("/runtime/events", t, kind=kind, detail=detail)
+        if self._user_event is not None:
+            self._user_event(t, kind, detail)
+
+    def open(self) -> None:
+        """Open the device and bind the socket."""
+        self.device.open()
+        self.device.neutral()
+        self.link = UdpLink(self.cfg.listen)
+        self.reading = self.device.read()
+        self._event(0.0, "station_start",
+                    f"machine {self.cfg.machine} plant {self.cfg.plant} on "
+                    f"{self.link.address[0]}:{self.link.address[1]}; force source "
+                    f"{type(self.force_source).__name__}")
+
+    def close(self) -> None:
+        """Valves neutral, close everything (idempotent)."""
+        try:
+            self.u[:] = 0.0
+            self.device.neutral()
+        finally:
+            self.device.close()
+            if self.link is not None:
+                self.link.close()
+                self.link = None
+
+    def _send(self, msg: Message) -> None:
+        if self.link is None or self.safety.peer is None or self.safety.session is None:
+            return
+        self.seq += 1
+        self.link.send(encode(msg, session=self.safety.session, seq=self.seq,
+                              t=self._now, counter=self.counter), self.safety.peer)
+
+    _now = 0.0
+
+    # ------------------------------------------------------------------ tasks
+
+    def tasks(self) -> list[Task]:
+        """The loop's tasks (base, control, heartbeat)."""
+        c = self.cfg
+        return [Task("base", c.base_period, self.base_tick),
+                Task("control", c.control_period, self.control_tick),
+                Task("heartbeat", c.heartbeat_period, self.heartbeat_tick)]
+
+    def base_tick(self, t: float) -> None:
+        """Receive, watchdog, neutral if needed, step a simulated machine."""
+        self._now = t
+        if self.link is not None:
+            for raw, addr in self.link.receive():
+                acc = self.safety.receive(raw, addr, t)
+                if acc is not None:
+                    if acc.reply_hello:
+                        self._send(HelloAck(self.cfg.machine, self.machine.n,
+                                            1.0 / self.cfg.control_period))
+                    if acc.frame.type == 3:
+                        self.last_cmd_t = acc.frame.t
+        allowed = self.safety.tick(t) and self.safety.command is not None
+        if not allowed:
+            if np.any(self.u != 0.0):
+                self.u[:] = 0.0
+                self._u_ctl[:] = 0.0
+                self.device.write_valves(self.u)
+                self.neutral_since = t
+                self._event(t, "valves_neutral", "motion not allowed")
+        self.device.step()
+
+    def _cabin(self, q: NDArray[np.float64]) -> NDArray[np.float64]:
+        R_B, _ = self._joint_poses(self.machine.chain, q)
+        return np.asarray(R_B[0], dtype=float)
+
+    def control_tick(self, t: float) -> None:
+        """Sensors, coordinated control of the accepted command, feedback, log."""
+        self._now = t
+        self.counter = (self.counter + 1) & 0xFF
+        r = self.device.read()
+        self.reading = r
+        q = r.q
+        sensors_ok = r.fresh and bool(np.all(np.isfinite(q))) and bool(
+            np.all(np.isfinite(r.p_head))) and bool(np.all(np.isfinite(r.p_rod)))
+        if not sensors_ok:
+            self.safety.fault(t, "sensor_fault", "stale or non-finite sensor data")
+        R_C = self._cabin(q) if sensors_ok else np.eye(3)
+        if sensors_ok:
+            self.p_tip_C = R_C.T @ self.machine.forward_kinematics(q)
+            try:
+                f_B = self.force_source(q, r)
+            except Exception as exc:  # noqa: BLE001 - a force bug must not stop the loop
+                f_B = np.zeros(3)
+                self._event(t, "force_source_error", repr(exc))
+            self.f_e_C = R_C.T @ f_B if np.all(np.isfinite(f_B)) else np.zeros(3)
+        motion = self.safety.motion(t) if sensors_ok else None
+        if motion is None:
+            self.anchor = None
+            u = np.zeros(self.n_valves)
+        else:
+            mode, vec = motion
+            if mode == "position":
+                if self.anchor is None:
+                    self.anchor = self.p_tip_C.copy()
+                from hydrohaptic.teleop import tip_servo
+
+                p_ref = [a + b for a, b in zip(self.anchor, vec, strict=True)]
+                v = tip_servo(p_ref, list(self.p_tip_C), self.cfg.K_servo, self.cfg.v_tip_max)
+            else:
+                self.anchor = None
+                v = list(vec)
+            out = self.ctl.step(q.tolist(), v)
+            u = np.array([out.u.get(name, 0.0) for name in self.device.valve_names])
+        if u.shape != self.u.shape or not np.all(np.isfinite(u)) or np.any(np.abs(u) > 1.0):
+            self.safety.reject(t, "controller_output", f"u={u.tolist()}")
+            u = np.zeros(self.n_valves)
+        self._u_ctl = u
+        self.u[:] = u
+        self.device.write_valves(self.u)
+        if np.any(u != 0.0):
+            self.moved = True
+            self.neutral_since = None
+        elif self.neutral_since is None:
+            self.neutral_since = t
+        self._send(Feedback(state=self.safety.state_flags(),
+                            f_e=(float(self.f_e_C[0]), float(self.f_e_C[1]),
+                                 float(self.f_e_C[2])),
+                            force_source=self.force_source.code,
+                            p_tip=(float(self.p_tip_C[0]), float(self.p_tip_C[1]),
+                                   float(self.p_tip_C[2])),
+                            q=tuple(float(v) for v in q[:8]),
+                            u=tuple(float(v) for v in self.u[:8]),
+                            echo_t=self.last_cmd_t))
+        if self.log is not None:
+            self.log.write("/machine/valve_cmd", t, u=self.u)
+            self.log.write("/machine/joint_state", t, q=q, qd=[0.0] * q.size)
+            self.log.write("/machine/pressures", t, p_head=r.p_head, p_rod=r.p_rod)
+            self.log.write("/estimate/endpoint_force", t, f=self.f_e_C)
+
+    def heartbeat_tick(self, t: float) -> None:
+        """Heartbeat to the paired operator."""
+        self._now = t
+        self._send(Heartbeat(role=1, state=self.safety.state_flags()))
+
+    # ------------------------------------------------------------------ running
+
+    def run(self, duration: float | None = None) -> LoopStats:
+        """Run in wall-clock time (until ``duration`` s or :meth:`stop`)."""
+        self.loop = MultiRateLoop(self.cfg.base_period, self.tasks())
+        try:
+            return self.loop.run(duration=duration)
+        finally:
+            self.u[:] = 0.0
+            self.device.neutral()
+
+    def stop(self) -> None:
+        """Stop a running loop after the current tick."""
+        if self.loop is not None:
+            self.loop.stop()
+
+    def run_simulated(self, duration: float, start: float = 0.0,
+                      before_tick: Callable[[float], None] | None = None) -> None:
+        """Run the same tasks in simulated time (no sleeping), from ``start`` s."""
+        base = self.cfg.base_period
+        run_ticks(base, self.tasks(), int(round(duration / base)),
+                  start_tick=int(round(start / base)), before_tick=before_tick)
+
+    def summary(self) -> dict[str, Any]:
+        """Counts for the CLI's JSON output."""
+        out: dict[str, Any] = {
+            "machine": self.cfg.machine, "plant": self.cfg.plant,
+            "paired_session": self.safety.session,
+            "counts": dict(sorted(self.safety.counts.items())),
+            "device_rejected": self.device.rejected, "moved": self.moved,
+        }
+        if self.loop is not None:
+            out["loop"] = self.loop.stats.summary()
+        return out
+

@@ -1,0 +1,327 @@
+"""The operator station: handle in, commands to the machine, feedback force out.
+
+Tasks (base tick 1 ms):
+
+* every tick: receive and check machine frames, read the handle, run the teleoperation
+  scheme (:func:`hydrohaptic.teleop.make_scheme`), bound the feedback force and ramp it to
+  zero when feedback stops (:class:`~hydrohaptic.runtime.safety.ForceGuard`), render;
+* every command period (10 ms): send a hello until paired, then the command (with the
+  rolling alive counter of this task);
+* every heartbeat period (100 ms): heartbeat; log the master state.
+
+The handle is a fraction of its range (-1..1); the scheme sees it scaled to the master's
+range (``x_range``, m; 5 mm, the maglev master's).
+"""
+
+from __future__ import annotations
+
+import math
+import secrets
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from hydrohaptic.devices.base import HandleDevice, HandleReading
+from hydrohaptic.runtime.link import Address, Impairment, UdpLink
+from hydrohaptic.runtime.loop import LoopStats, MultiRateLoop, Task, compute_n_ticks, run_ticks
+from hydrohaptic.runtime.protocol import (
+    S_ACTIVE,
+    T_FEEDBACK,
+    T_HEARTBEAT,
+    T_HELLO_ACK,
+    Command,
+    Feedback,
+    Heartbeat,
+    Hello,
+    HelloAck,
+    Message,
+    ProtocolError,
+    decode,
+    encode,
+)
+from hydrohaptic.runtime.safety import ForceGuard
+
+
+@dataclass
+class OperatorStationConfig:
+    """Operator station settings.
+
+    Attributes
+    ----------
+    connect : (str, int)
+        Machine station address.
+    scheme : str
+        Teleoperation scheme name.
+    base_period, command_period, heartbeat_period : float
+        s, integer multiples of the base tick.
+    x_range : float
+        Master half-range the handle fraction maps to, m.
+    link_timeout : float
+        No feedback for this long: link lost (force already ramped to zero), s.
+    """
+
+    connect: Address = ("127.0.0.1", 47800)
+    scheme: str = "rate-force"
+    base_period: float = 0.001
+    command_period: float = 0.01
+    heartbeat_period: float = 0.1
+    x_range: float = 0.005
+    link_timeout: float = 0.1
+
+    def validate(self) -> None:
+        """Raise ValueError naming the first bad setting."""
+        from hydrohaptic.teleop import SCHEME_NAMES
+
+        if self.scheme not in SCHEME_NAMES:
+            raise ValueError(f"unknown scheme {self.scheme!r}; known: {list(SCHEME_NAMES)}")
+        compute_n_ticks(self.command_period, self.base_period)
+        compute_n_ticks(self.heartbeat_period, self.base_period)
+        if not (math.isfinite(self.x_range) and self.x_range > 0.0):
+            raise ValueError("x_range must be finite and > 0")
+        host, port = self.connect
+        if not host or not (1 <= port <= 65535):
+            raise ValueError(f"bad machine address {self.connect}")
+
+
+class OperatorStation:
+    """Operator-side runtime.
+
+    Parameters
+    ----------
+    config : OperatorStationConfig
+    device : HandleDevice
+    log : LogWriter, optional
+    impairment : Impairment, optional
+        Applied to this station's outgoing datagrams (tests).
+    session : int, optional
+        Session id; default random.
+    """
+
+    def __init__(self, config: OperatorStationConfig, device: HandleDevice,
+                 log: Any | None = None, impairment: Impairment | None = None,
+                 session: int | None = None,
+                 on_event: Callable[[float, str, str], None] | None = None) -> None:
+        config.validate()
+        from hydrohaptic.teleop import make_scheme
+
+        self.cfg = config
+        self.device = device
+        self.log = log
+        self.scheme = make_scheme(config.scheme)
+        self.guard = ForceGuard(device.force_max, self.scheme.n)
+        self.session = session if session is not None else (secrets.randbits(32) | 1)
+        self.impairment = impairment
+        self.link: UdpLink | None = None
+        self.seq = 0
+        self.counter = 0
+        self.paired: HelloAck | None = None
+        self.machine_state = 0
+        self.last_feedback = -math.inf
+        self.last_rx_seq = -1
+        self.f_e_C = [0.0, 0.0, 0.0]
+        self.p_tip: list[float] | None = None
+        self.force_source = -1
+        self.reading = HandleReading()
+        self.command = [0.0, 0.0, 0.0]
+        self.f_out = [0.0] * self.scheme.n
+        self.stiffness: list[float] | None = None
+        self.rtt: float | None = None
+        self._last_echo = 0.0
+        self.counts: dict[str, int] = {}
+        self.events: deque[tuple[float, str, str]] = deque(maxlen=10000)
+        self._user_event = on_event
+        self.link_lost = True
+        self.loop: MultiRateLoop | None = None
+        self.sending = True
+        self._now = 0.0
+        self.quit = False
+
+    def _event(self, t: float, kind: str, detail: str) -> None:
+        self.counts[kind] = self.counts.get(kind, 0) + 1
+        self.events.append((t, kind, detail))
+        if self.log is not None:
+            self.log.write("/runtime/events", t, kind=kind, detail=detail)
+        if self._user_event is not None:
+            self._user_event(t, kind, detail)
+
+    def open(self) -> None:
+        """Open the handle and the socket."""
+        self.device.open()
+        self.link = UdpLink(("127.0.0.1" if self.cfg.connect[0] == "127.0.0.1" else "0.0.0.0",
+                             0), impairment=self.impairment, clock=lambda: self._now)
+        self._event(0.0, "station_start", f"session {self.session} scheme {self.cfg.scheme} "
+                    f"device {self.device.name} -> {self.cfg.connect[0]}:{self.cfg.connect[1]}")
+
+    def close(self) -> None:
+        """Zero force, close."""
+        try:
+            self.device.render([0.0] * self.scheme.n, None)
+        finally:
+            self.device.close()
+            if self.link is not None:
+                self.link.close()
+                self.link = None
+
+    def _send(self, msg: Message) -> None:
+        if self.link is None or not self.sending:
+            return
+        self.seq += 1
+        self.link.send(encode(msg, session=self.session, seq=self.seq, t=self._now,
+                              counter=self.counter), self.cfg.connect)
+
+    def _reject(self, t: float, reason: str) -> None:
+        self.counts["rejected"] = self.counts.get("rejected", 0) + 1
+        key = "rejected:" + reason
+        self.counts[key] = self.counts.get(key, 0) + 1
+        if self.counts[key] <= 20:
+            self.events.append((t, "rejected", reason))
+            if self.log is not None:
+                self.log.write("/runtime/events", t, kind="rejected", detail=reason)
+
+    def _receive(self, t: float) -> None:
+        if self.link is None:
+            return
+        for raw, addr in self.link.receive():
+            try:
+                fr = decode(raw)
+            except ProtocolError as exc:
+                self._reject(t, exc.reason)
+                continue
+            if fr.session != self.session:
+                self._reject(t, "wrong_session")
+                continue
+            if addr[1] != self.cfg.connect[1]:
+                self._reject(t, "wrong_source")
+                continue
+            if fr.seq <= self.last_rx_seq:
+                self._reject(t, "duplicate" if fr.seq == self.last_rx_seq else "reordered")
+                continue
+            self.last_rx_seq = fr.seq
+            msg = fr.msg
+            if fr.type == T_HELLO_ACK and isinstance(msg, HelloAck):
+                if self.paired is None:
+                    self._event(t, "paired", f"machine {msg.machine}, {msg.n_joints} joints, "
+                                f"control {msg.control_hz:g} Hz")
+                self.paired = msg
+            elif fr.type == T_FEEDBACK and isinstance(msg, Feedback):
+                if not all(math.isfinite(v) for v in (*msg.f_e, *msg.p_tip)):
+                    self._reject(t, "not_finite")
+                    continue
+                self.f_e_C = list(msg.f_e)
+                self.p_tip = list(msg.p_tip)
+                self.force_source = msg.force_source
+                self.machine_state = msg.state
+                self.last_feedback = t
+                if msg.echo_t > self._last_echo and t >= msg.echo_t:
+                    self._last_echo = msg.echo_t
+                    self.rtt = t - msg.echo_t
+                if self.link_lost:
+                    self.link_lost = False
+                    self._event(t, "link_up", "feedback received")
+                self.device.feedback(self.p_tip, self.f_e_C)
+            elif fr.type == T_HEARTBEAT and isinstance(msg, Heartbeat):
+                self.machine_state = msg.state
+            else:
+                self._reject(t, "unexpected_type")
+
+    # ------------------------------------------------------------------ tasks
+
+    def tasks(self) -> list[Task]:
+        """The loop's tasks (base, command, heartbeat)."""
+        c = self.cfg
+        return [Task("base", c.base_period, self.base_tick),
+                Task("command", c.command_period, self.command_tick),
+                Task("heartbeat", c.heartbeat_period, self.heartbeat_tick)]
+
+    def base_tick(self, t: float) -> None:
+        """Receive, read the handle, scheme, bounded and ramped force, render."""
+        self._now = t
+        self._receive(t)
+        try:
+            r = self.device.read(t)
+        except Exception as exc:  # noqa: BLE001 - a failing handle means no enable
+            r = HandleReading()
+            self._event(t, "device_error", repr(exc))
+        if not (len(r.x) == 3 and all(math.isfinite(v) for v in (*r.x, *r.xd))):
+            self._reject(t, "handle_not_finite")
+            r = HandleReading(estop=r.estop)
+        self.reading = r
+        if r.quit:
+            self.quit = True
+            self.stop()
+        age = t - self.last_feedback
+        if age > self.cfg.link_timeout and not self.link_lost:
+            self.link_lost = True
+            self._event(t, "link_lost", f"no feedback for {age:.3f} s; force ramped to zero")
+        xr = self.cfg.x_range
+        n = self.scheme.n
+        x_m = [v * xr for v in r.x[:n]]
+        xd_m = [v * xr for v in r.xd[:n]]
+        f_e = self.f_e_C if not self.link_lost else [0.0, 0.0, 0.0]
+        out = self.scheme.step(x_m, xd_m, f_e)
+        self.command = list(out.command)
+        self.f_out = self.guard.apply(out.f_fb, age)
+        self.stiffness = out.stiffness
+        self.device.render(self.f_out, self.stiffness)
+
+    def command_tick(self, t: float) -> None:
+        """Hello until paired, then the command."""
+        self._now = t
+        self.counter = (self.counter + 1) & 0xFF
+        if self.paired is None:
+            if int(round(t / self.cfg.command_period)) % 10 == 0:
+                self._send(Hello("operator"))
+            return
+        r = self.reading
+        hx = (max(-1.0, min(1.0, r.x[0])), max(-1.0, min(1.0, r.x[1])),
+              max(-1.0, min(1.0, r.x[2])))
+        c = self.command
+        self._send(Command(v=(c[0], c[1], c[2]), handle=hx, enable=r.enable, estop=r.estop,
+                           reset=r.reset, position=self.scheme.mode == "position"))
+
+    def heartbeat_tick(self, t: float) -> None:
+        """Heartbeat and log."""
+        self._now = t
+        if self.paired is not None:
+            self._send(Heartbeat(role=0))
+        if self.log is not None:
+            xr = self.cfg.x_range
+            K = self.stiffness if self.stiffness is not None else [0.0] * self.scheme.n
+            self.log.write("/master/state", t, x=[v * xr for v in self.reading.x],
+                           xd=[v * xr for v in self.reading.xd], f_cmd=self.f_out,
+                           stiffness=K)
+
+    @property
+    def machine_active(self) -> bool:
+        """The machine reports motion enabled."""
+        return bool(self.machine_state & S_ACTIVE)
+
+    # ------------------------------------------------------------------ running
+
+    def run(self, duration: float | None = None) -> LoopStats:
+        """Run in wall-clock time."""
+        self.loop = MultiRateLoop(self.cfg.base_period, self.tasks())
+        return self.loop.run(duration=duration)
+
+    def stop(self) -> None:
+        """Stop a running loop after this tick."""
+        if self.loop is not None:
+            self.loop.stop()
+
+    def run_simulated(self, duration: float, start: float = 0.0) -> None:
+        """The same tasks in simulated time."""
+        base = self.cfg.base_period
+        run_ticks(base, self.tasks(), int(round(duration / base)),
+                  start_tick=int(round(start / base)))
+
+    def summary(self) -> dict[str, Any]:
+        """Counts for the CLI's JSON output."""
+        out: dict[str, Any] = {"session": self.session, "scheme": self.cfg.scheme,
+                               "paired": self.paired is not None,
+                               "counts": dict(sorted(self.counts.items())),
+                               "force_limited": self.guard.limited,
+                               "rtt_s": self.rtt}
+        if self.loop is not None:
+            out["loop"] = self.loop.stats.summary()
+        return out
