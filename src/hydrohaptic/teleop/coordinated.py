@@ -36,7 +36,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -116,6 +116,12 @@ class CoordinatedController:
         Tip speed clip, m/s.
     limit_margin : float
         Joint-limit holding margin, rad.
+    kinematics : object, optional
+        Provider of ``tip_velocity_to_joint_rates(q, v, frame=, rows=, limit_margin=)`` and
+        ``cylinder_rates(q, qd)`` with the :class:`~hydrohaptic.machine.Machine` signatures
+        (default the machine itself). A faster, verified backend can be plugged in here,
+        e.g. :class:`hydrohaptic.closedloop.FastKinematics` (pinocchio Jacobian, tabulated
+        moment arms).
     """
 
     def __init__(
@@ -127,8 +133,10 @@ class CoordinatedController:
         frame: str = "cabin",
         v_tip_max: float = 1.0,
         limit_margin: float = 0.02,
+        kinematics: Any = None,
     ) -> None:
         self.machine = machine
+        self.kinematics = machine if kinematics is None else kinematics
         self.valves = default_valves(machine) if valves is None else dict(valves)
         missing = set(machine.cylinders) - set(self.valves)
         if missing:
@@ -184,14 +192,15 @@ class CoordinatedController:
         norm = math.sqrt(sum(c * c for c in v))
         if norm > self.v_tip_max:
             v = [c * self.v_tip_max / norm for c in v]
-        rm = m.tip_velocity_to_joint_rates(qa, np.array(v), frame=self.frame,
-                                           rows=self.rows, limit_margin=self.limit_margin)
+        kin = self.kinematics
+        rm = kin.tip_velocity_to_joint_rates(qa, np.array(v), frame=self.frame,
+                                             rows=self.rows, limit_margin=self.limit_margin)
         qd = [float(x) for x in rm.qd]
         scale = 1.0
         for j, w in enumerate(qd):
             if abs(w) * scale > self.qd_max[j]:
                 scale = self.qd_max[j] / abs(w)
-        v_cyl = m.cylinder_rates(qa, np.array(qd))
+        v_cyl = kin.cylinder_rates(qa, np.array(qd))
         for name, vc in v_cyl.items():
             geo = m.cylinders[name]
             need = flow_ratio(vc, geo.area_head, geo.area_rod, self.valves[name],
