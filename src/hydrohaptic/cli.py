@@ -201,6 +201,7 @@ from hydrohaptic.runtime.cli import machine_station; app.command("machine-statio
 from hydrohaptic.runtime.cli import operator_station; app.command("operator-station")(operator_station)  # noqa: E402, E501, E702, I001
 from hydrohaptic.analysis.cli import stability; app.command()(stability)  # noqa: E402, E702, I001
 from hydrohaptic.sim.cli import simulate; app.command()(simulate)  # noqa: E402, E702, I001
+from hydrohaptic.experiments.cli import sweep; app.command()(sweep)  # noqa: E402, E702, I001
 # e.g. from hydrohaptic.analysis.cli import stability; app.command()(stability)
 
 

@@ -1,0 +1,1 @@
+"""Experiments: force-target trials, scheme comparison, torque compensation, sweeps."""

@@ -1,0 +1,281 @@
+"""Parameter sweeps over schemes x gains x delays x subjects, on Dask.
+
+Each cell is one closed-loop run of seed 000's 1-D master/slave system
+(:func:`hydrohaptic.onedim.simulate`, exact delay) with the cell's scheme, feedback-gain
+multiplier, machine transport delay and the hand of a named simulated subject pushing the
+handle towards a fixed target. A cell reports whether the loop stayed stable (the peak
+endpoint force over the last 2 s did not grow against the 2 s before it, and stayed
+finite), the final endpoint force, its overshoot and the time to settle within 5 %.
+
+Sweeps run on a ``dask.distributed`` cluster: a local one using every core by default,
+or an existing scheduler (``scheduler="tcp://host:port"``). Results stream into a CSV as
+cells finish; a sweep started again with the same output skips the cells already there
+(resumable).
+
+>>> from hydrohaptic.experiments.sweep import Cell, run_cell
+>>> row = run_cell(Cell("rate-stiffness", 1.0, 0.0, "nominal", duration=4.0))
+>>> row["stable"]
+True
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import time
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hydrohaptic.onedim import SCHEMES, OneDimParams, simulate
+
+#: Columns of the results table, in order.
+COLUMNS = ("key", "scheme", "gain", "delay", "subject", "duration", "stable", "growth",
+           "f_final_N", "overshoot", "settle_s", "wall_s")
+
+#: Handle target the hand pushes towards, m (5 mm on the wrist's +-10 mm travel).
+X_DES = 0.005
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One sweep cell.
+
+    Attributes
+    ----------
+    scheme : str
+        One of :data:`hydrohaptic.onedim.SCHEMES`.
+    gain : float
+        Multiplier on the scheme's nominal feedback gain (K_for, or K_r for stiffness
+        feedback).
+    delay : float
+        Machine transport delay, s.
+    subject : str
+        Named subject of :data:`hydrohaptic.operator.SUBJECTS` (its hand's K_h, B_h, m_h).
+    duration : float
+        Simulated time, s.
+    """
+
+    scheme: str
+    gain: float
+    delay: float
+    subject: str
+    duration: float = 10.0
+
+    @property
+    def key(self) -> str:
+        """Unique text key of the cell (used to resume)."""
+        return (f"{self.scheme}|g={self.gain:.6g}|d={self.delay:.6g}|{self.subject}"
+                f"|T={self.duration:.6g}")
+
+
+def cell_params(cell: Cell) -> OneDimParams:
+    """1-D parameters of a cell: the defaults with the subject's hand, the delay and the
+    scaled gain."""
+    from hydrohaptic.operator import subject
+
+    hand = subject(cell.subject).hand
+    base = OneDimParams()
+    changes: dict[str, Any] = {"K_h": hand.K_h, "B_h": hand.B_h, "m_h": hand.m_h,
+                               "delay": cell.delay}
+    if cell.scheme == "rate-stiffness":
+        changes["K_r"] = base.K_r * cell.gain
+    else:
+        changes["K_for"] = base.K_for * cell.gain
+    return base.with_(**changes)
+
+
+def run_cell(cell: Cell) -> dict[str, Any]:
+    """Simulate one cell and summarise it (a row of :data:`COLUMNS`)."""
+    if cell.scheme not in SCHEMES:
+        raise ValueError(f"unknown scheme {cell.scheme!r}; expected one of {', '.join(SCHEMES)}")
+    t0 = time.perf_counter()
+    with np.errstate(all="ignore"):  # an unstable cell overflows: that is its result
+        res = simulate(cell_params(cell), cell.scheme, duration=cell.duration, x_des=X_DES,
+                       decimate=10)
+    f = np.asarray(res.f_e, dtype=float)
+    t = np.asarray(res.t, dtype=float)
+    finite = bool(np.all(np.isfinite(f)))
+    window = min(2.0, cell.duration / 4.0)
+    if finite:
+        last = t > t[-1] - window
+        prev = (t > t[-1] - 2 * window) & ~last
+        swing_last = float(np.ptp(f[last]))
+        swing_prev = float(np.ptp(f[prev]))
+        growth = swing_last / max(swing_prev, 1e-9 * max(1.0, float(np.abs(f).max())))
+    else:
+        growth = math.inf
+    f_final = float(np.mean(f[t > t[-1] - window])) if finite else math.nan
+    stable = finite and (growth <= 1.0 or float(np.ptp(f[t > t[-1] - window])) <
+                         0.01 * max(abs(f_final), 1.0))
+    if not stable:
+        f_final = math.nan  # an unstable loop has no final force
+    overshoot = math.nan
+    settle = math.nan
+    if finite and abs(f_final) > 1e-9:
+        overshoot = float(np.max(np.sign(f_final) * f) / abs(f_final) - 1.0)
+        outside = np.abs(f - f_final) > 0.05 * abs(f_final)
+        settle = float(t[np.flatnonzero(outside)[-1]]) if outside.any() else 0.0
+    return {
+        "key": cell.key, "scheme": cell.scheme, "gain": cell.gain, "delay": cell.delay,
+        "subject": cell.subject, "duration": cell.duration, "stable": bool(stable),
+        "growth": growth, "f_final_N": f_final, "overshoot": overshoot, "settle_s": settle,
+        "wall_s": time.perf_counter() - t0,
+    }
+
+
+def grid(schemes: Sequence[str], gains: Sequence[float], delays: Sequence[float],
+         subjects: Sequence[str], duration: float = 10.0) -> list[Cell]:
+    """All combinations, validated (unknown scheme or subject raises ValueError)."""
+    from hydrohaptic.operator import SUBJECTS
+
+    for s in schemes:
+        if s not in SCHEMES:
+            raise ValueError(f"unknown scheme {s!r}; expected one of {', '.join(SCHEMES)}")
+    for s in subjects:
+        if s not in SUBJECTS:
+            raise ValueError(f"unknown subject {s!r}; known: {', '.join(SUBJECTS)}")
+    for g in gains:
+        if not (g >= 0.0 and math.isfinite(g)):
+            raise ValueError(f"gains must be finite and >= 0, got {g!r}")
+    for d in delays:
+        if not (d >= 0.0 and math.isfinite(d)):
+            raise ValueError(f"delays must be finite and >= 0 s, got {d!r}")
+    if not duration > 0.0:
+        raise ValueError(f"duration must be > 0 s, got {duration!r}")
+    return [Cell(sc, float(g), float(d), su, duration)
+            for sc in schemes for g in gains for d in delays for su in subjects]
+
+
+def read_results(path: Path) -> list[dict[str, Any]]:
+    """Rows of an existing results CSV (empty if there is none)."""
+    if not path.exists():
+        return []
+    with open(path, newline="", encoding="utf-8") as fh:
+        rows = list(csv.DictReader(fh))
+    for r in rows:
+        for k in ("gain", "delay", "duration", "growth", "f_final_N", "overshoot", "settle_s",
+                  "wall_s"):
+            r[k] = float(r[k])
+        r["stable"] = r["stable"] == "True"
+    return rows
+
+
+def run_sweep(
+    cells: Iterable[Cell],
+    out_csv: Path,
+    *,
+    scheduler: str | None = None,
+    n_workers: int | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> dict[str, Any]:
+    """Run every cell not yet in ``out_csv`` on a Dask cluster; append rows as they finish.
+
+    Parameters
+    ----------
+    cells : iterable of Cell
+    out_csv : Path
+        Results table (created, or resumed).
+    scheduler : str, optional
+        Address of a running Dask scheduler; default a local cluster.
+    n_workers : int, optional
+        Workers of the local cluster (default: one per core).
+    progress : callable(done, total), optional
+
+    Returns
+    -------
+    dict
+        ``cells`` (total), ``skipped`` (already done), ``ran``, ``wall_s``, ``workers``.
+    """
+    from dask.distributed import Client, LocalCluster, as_completed
+
+    cells = list(cells)
+    done = {r["key"] for r in read_results(out_csv)}
+    todo = [c for c in cells if c.key not in done]
+    t0 = time.perf_counter()
+    cluster = None
+    if scheduler is None:
+        import os
+
+        workers = n_workers or os.cpu_count() or 1
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                               dashboard_address=None, host="127.0.0.1")
+        client = Client(cluster)
+    else:
+        client = Client(scheduler, timeout=30)
+    try:
+        client.wait_for_workers(1, timeout=60)
+        n_w = len(client.scheduler_info()["workers"])
+        new_file = not out_csv.exists()
+        with open(out_csv, "a", newline="", encoding="utf-8") as fh:
+            writer = csv.DictWriter(fh, fieldnames=COLUMNS)
+            if new_file:
+                writer.writeheader()
+            futures = client.map(run_cell, todo, pure=False)
+            for k, fut in enumerate(as_completed(futures), start=1):
+                writer.writerow(fut.result())
+                fh.flush()
+                if progress is not None:
+                    progress(len(done) + k, len(cells))
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+    return {"cells": len(cells), "skipped": len(cells) - len(todo), "ran": len(todo),
+            "wall_s": time.perf_counter() - t0, "workers": n_w}
+
+
+def heatmaps(rows: Sequence[dict[str, Any]], out_dir: Path) -> list[Path]:
+    """One figure per scheme: stability and final force over gain x delay (subjects pooled:
+    a cell counts as stable when every subject's run was). Returns the PNG paths."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    paths = []
+    for scheme in sorted({r["scheme"] for r in rows}):
+        sub = [r for r in rows if r["scheme"] == scheme]
+        gains = sorted({r["gain"] for r in sub})
+        delays = sorted({r["delay"] for r in sub})
+        S = np.full((len(delays), len(gains)), np.nan)
+        F = np.full_like(S, np.nan)
+        for i, d in enumerate(delays):
+            for j, g in enumerate(gains):
+                cell = [r for r in sub if r["gain"] == g and r["delay"] == d]
+                if cell:
+                    S[i, j] = np.mean([r["stable"] for r in cell])
+                    finals = [r["f_final_N"] for r in cell if math.isfinite(r["f_final_N"])]
+                    F[i, j] = np.mean(finals) if finals else np.nan
+        fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
+        im = axes[0].imshow(S, origin="lower", aspect="auto", vmin=0, vmax=1, cmap="RdYlGn")
+        axes[1].imshow(F, origin="lower", aspect="auto", cmap="viridis")
+        for ax, title in zip(axes, ("fraction of subjects stable", "final endpoint force [N]"),
+                             strict=True):
+            ax.set_xticks(range(len(gains)), [f"{g:g}" for g in gains])
+            ax.set_yticks(range(len(delays)), [f"{d:g}" for d in delays])
+            ax.set_xlabel("feedback gain multiplier")
+            ax.set_ylabel("delay [s]")
+            ax.set_title(f"{scheme}: {title}")
+        fig.colorbar(im, ax=axes[0])
+        fig.colorbar(axes[1].images[0], ax=axes[1])
+        fig.tight_layout()
+        p = out_dir / f"sweep_{scheme}.png"
+        fig.savefig(p, dpi=100)
+        plt.close(fig)
+        paths.append(p)
+    return paths
+
+
+def cell_from_row(row: dict[str, Any]) -> Cell:
+    """The cell a results row came from."""
+    return Cell(row["scheme"], float(row["gain"]), float(row["delay"]), row["subject"],
+                float(row["duration"]))
+
+
+def cell_dict(cell: Cell) -> dict[str, Any]:
+    """Plain dict of a cell."""
+    return asdict(cell)
