@@ -374,48 +374,38 @@ class HydraulicSystem:
         spec = machine.spec
         h = spec.hydraulics
         rows: list[tuple[int, str, bool, list[float], NDArray[np.float64]]] = []
+
+        def row_of(area_a: float, area_b: float, stroke: float, v0: float, q_rated: float,
+                   f_c: float, f_s: float, b: float, kind: int) -> list[float]:
+            row = [0.0] * N_PARAM
+            row[A_A], row[A_B], row[STROKE] = area_a, area_b, stroke
+            row[V0_A] = row[V0_B] = v0
+            row[K_V] = q_rated / math.sqrt(h.pressure_drop_rated)
+            row[C_LEAK], row[C_INT] = h.land_leakage, h.internal_leakage
+            row[F_C], row[F_S], row[B_VISC] = f_c, f_s, b
+            row[KIND] = kind
+            row[TAB_DQ] = 1.0
+            return row
+
         for cyl in spec.cylinders:
             geo = machine.cylinders[cyl.name]
-            row = [0.0] * N_PARAM
-            row[A_A] = geo.area_head
-            row[A_B] = geo.area_rod
-            row[STROKE] = cyl.stroke
-            row[V0_A] = cyl.hose_volume
-            row[V0_B] = cyl.hose_volume
-            row[K_V] = cyl.rated_flow / math.sqrt(h.pressure_drop_rated)
-            row[C_LEAK] = h.land_leakage
-            row[C_INT] = h.internal_leakage
-            row[F_C] = cyl.friction_coulomb
-            row[F_S] = cyl.friction_static
-            row[B_VISC] = cyl.friction_viscous
+            kind = KIND_TENDON if geo.linkage is None else KIND_LINKAGE
+            row = row_of(geo.area_head, geo.area_rod, cyl.stroke, cyl.hose_volume,
+                         cyl.rated_flow, cyl.friction_coulomb, cyl.friction_static,
+                         cyl.friction_viscous, kind)
             row[L_MIN] = geo.length_min
             table = np.zeros((2, TABLE_POINTS))
             if geo.linkage is not None:
-                row[KIND] = KIND_LINKAGE
                 lo = float(machine.lower[geo.joint_index])
                 hi = float(machine.upper[geo.joint_index])
                 row[TAB_Q0] = lo
                 row[TAB_DQ] = (hi - lo) / (TABLE_POINTS - 1)
                 table = _linkage_table(machine, cyl.name, lo, hi)
-            else:
-                row[KIND] = KIND_TENDON
-                row[TAB_DQ] = 1.0
             rows.append((geo.joint_index, cyl.name, False, row, table))
         for mot in spec.motors:
-            row = [0.0] * N_PARAM
-            row[A_A] = mot.displacement
-            row[A_B] = mot.displacement
-            row[STROKE] = 0.0
-            row[V0_A] = mot.chamber_volume
-            row[V0_B] = mot.chamber_volume
-            row[K_V] = mot.rated_flow / math.sqrt(h.pressure_drop_rated)
-            row[C_LEAK] = h.land_leakage
-            row[C_INT] = h.internal_leakage
-            row[F_C] = mot.friction_coulomb
-            row[F_S] = mot.friction_static
-            row[B_VISC] = mot.friction_viscous
-            row[KIND] = KIND_MOTOR
-            row[TAB_DQ] = 1.0
+            row = row_of(mot.displacement, mot.displacement, 0.0, mot.chamber_volume,
+                         mot.rated_flow, mot.friction_coulomb, mot.friction_static,
+                         mot.friction_viscous, KIND_MOTOR)
             rows.append((machine.joint_names.index(mot.joint), mot.name, True, row,
                          np.zeros((2, TABLE_POINTS))))
         rows.sort(key=lambda r: r[0])
