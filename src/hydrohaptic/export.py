@@ -104,7 +104,23 @@ def to_urdf(machine: Machine) -> str:
     return "\n".join(out)
 
 
-def _box_inertia_site(name: str, pos: FloatArray) -> str:
+def _bar_body(name: str, pos: FloatArray, length: float, mass: float, axis: FloatArray,
+              indent: str) -> list[str]:
+    """Opening of a slender-bar body on a hinge: inertial (bar about its middle), joint and
+    a visual capsule along its x axis; the caller closes the ``<body>``."""
+    I = mass * length**2 / 12.0 + 1e-3
+    ind = indent + "  "
+    return [
+        f"{indent}<body name={quoteattr(name)} pos=\"{_fmt(pos)}\">",
+        f'{ind}<inertial pos="{length / 2!r} 0 0" mass="{mass!r}" '
+        f'diaginertia="1e-2 {I!r} {I!r}"/>',
+        f'{ind}<joint name={quoteattr(name)} type="hinge" axis="{_fmt(axis)}"/>',
+        f'{ind}<geom type="capsule" fromto="0 0 0 {length!r} 0 0" size="0.04" contype="0" '
+        'conaffinity="0" rgba="0.3 0.3 0.3 1" mass="0"/>',
+    ]
+
+
+def _site(name: str, pos: FloatArray) -> str:
     return f'<site name={quoteattr(name)} pos="{_fmt(pos)}" size="0.04"/>'
 
 
@@ -145,13 +161,13 @@ def to_mjcf(
     for cyl in spec.cylinders:
         if cyl.base.link != "linkage":
             sites[cyl.base.link].append(
-                _box_inertia_site(f"{cyl.name}_base", np.asarray(cyl.base.xyz))
+                _site(f"{cyl.name}_base", np.asarray(cyl.base.xyz))
             )
         if cyl.rod_end.link != "linkage":
             sites[cyl.rod_end.link].append(
-                _box_inertia_site(f"{cyl.name}_rod", np.asarray(cyl.rod_end.xyz))
+                _site(f"{cyl.name}_rod", np.asarray(cyl.rod_end.xyz))
             )
-    sites[spec.tool.link].append(_box_inertia_site("tool", np.asarray(spec.tool.xyz)))
+    sites[spec.tool.link].append(_site("tool", np.asarray(spec.tool.xyz)))
     lk = spec.linkage if closed_linkage else None
     rod_on_linkage = [c.name for c in spec.cylinders if c.rod_end.link == "linkage"]
 
@@ -199,33 +215,12 @@ def to_mjcf(
         if lk is not None and i + 1 < len(spec.links) and spec.links[i + 1].joint.name == lk.joint:
             A = np.asarray(lk.rocker_pivot_xyz, dtype=float)
             ax = machine.chain.axis[machine.joint_names.index(lk.joint)]
-            lines.append(f'{ind}<body name="rocker" pos="{_fmt(A)}">')
-            r_mass = lk.rocker_mass
-            r_I = r_mass * lk.rocker_length**2 / 12.0 + 1e-3
-            lines.append(
-                f'{ind}  <inertial pos="{lk.rocker_length / 2!r} 0 0" mass="{r_mass!r}" '
-                f'diaginertia="1e-2 {r_I!r} {r_I!r}"/>'
-            )
-            lines.append(f'{ind}  <joint name="rocker" type="hinge" axis="{_fmt(ax)}"/>')
-            lines.append(
-                f'{ind}  <geom type="capsule" fromto="0 0 0 {lk.rocker_length!r} 0 0" '
-                'size="0.04" contype="0" conaffinity="0" rgba="0.3 0.3 0.3 1" mass="0"/>'
-            )
+            lines.extend(_bar_body("rocker", A, lk.rocker_length, lk.rocker_mass, ax, ind))
             for cname in rod_on_linkage:
                 lines.append(f'{ind}  <site name="{cname}_rod" pos="{lk.rocker_length!r} 0 0" '
                              'size="0.04"/>')
-            lines.append(f'{ind}  <body name="coupler" pos="{lk.rocker_length!r} 0 0">')
-            c_mass = lk.coupler_mass
-            c_I = c_mass * lk.coupler_length**2 / 12.0 + 1e-3
-            lines.append(
-                f'{ind}    <inertial pos="{lk.coupler_length / 2!r} 0 0" mass="{c_mass!r}" '
-                f'diaginertia="1e-2 {c_I!r} {c_I!r}"/>'
-            )
-            lines.append(f'{ind}    <joint name="coupler" type="hinge" axis="{_fmt(ax)}"/>')
-            lines.append(
-                f'{ind}    <geom type="capsule" fromto="0 0 0 {lk.coupler_length!r} 0 0" '
-                'size="0.04" contype="0" conaffinity="0" rgba="0.3 0.3 0.3 1" mass="0"/>'
-            )
+            lines.extend(_bar_body("coupler", np.array([lk.rocker_length, 0.0, 0.0]),
+                                   lk.coupler_length, lk.coupler_mass, ax, ind + "  "))
             lines.append(f'{ind}    <site name="coupler_end" pos="{lk.coupler_length!r} 0 0" '
                          'size="0.03"/>')
             lines.append(f"{ind}  </body>")
