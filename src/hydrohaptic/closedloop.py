@@ -986,3 +986,70 @@ def run_closed_loop(
                       seed=seed, **options)
     loop.run(duration, log_path=log_path, log_rate=log_rate, progress=progress)
     return loop.summary()
+
+
+def deadband_entry(loop: ClosedLoop, axis: int | None = None, tol: float = 0.02
+                   ) -> float | None:
+    """Time (s) from which the handle stays inside the rate deadband (``|x_m| <= x_db (1 +
+    tol)`` on ``axis``, default the task axis) to the end of the run; None if it is outside
+    at the end. Seed 000 section 3.2.2: stiffness feedback is stable if the handle enters
+    the deadband in finite time."""
+    a = int(loop.options["task_axis"]) if axis is None else axis
+    x_db = float(loop.scheme_params["x_db"])
+    t = loop.trace.array("t")
+    x = np.abs(loop.trace.array("x_m")[:, a])
+    outside = x > x_db * (1.0 + tol)
+    if t.size == 0 or outside[-1]:
+        return None
+    if not outside.any():
+        return float(t[0])
+    last = int(np.flatnonzero(outside)[-1])
+    return float(t[last + 1])
+
+
+def impedance_matching_response(
+    params: Any, *, f_max: float = 2.0, duration: float = 20.0, dt: float = 1e-3,
+    x_des: float = 2.0e-3,
+) -> dict[str, Any]:
+    """Force response of position control with impedance matching in the 1-D model of
+    seed 000, measured in the time domain (issue 4: flat within 5 % up to 2 Hz).
+
+    The master is set by eq. 3.6 (:func:`hydrohaptic.analysis.transparency.impedance_matched`)
+    and :func:`hydrohaptic.onedim.simulate` (scheme ``position-force``, exact delay) is run
+    from a step of the hand target; the frequency response from the hand force to the
+    feedback force is the ratio of the spectra of their increments (both decay to zero,
+    so the ratio is the transfer function of the loop at rest), read at the FFT bins up to
+    ``f_max``.
+
+    Parameters
+    ----------
+    params : OneDimParams
+        Unmatched parameters (``K_pos``, ``K_for``, environment, machine order, delay).
+    f_max : float
+        Highest frequency, Hz.
+    duration, dt : float
+        Run length and step, s.
+    x_des : float
+        Hand target step, m.
+
+    Returns
+    -------
+    dict
+        ``f_Hz`` (bins), ``ratio`` (|f_fb / f_hand| per bin), ``ratio_0`` (the lowest
+        bin's), ``max_deviation`` (max |ratio/ratio_0 - 1|), ``flat_5pct`` (bool).
+    """
+    from hydrohaptic.analysis.transparency import impedance_matched
+    from hydrohaptic.onedim import simulate
+
+    p = impedance_matched(params)
+    r = simulate(p, "position-force", duration=duration, dt=dt, x_des=x_des)
+    d_fb = np.diff(r.f_fb)
+    d_h = np.diff(r.f_hand)
+    F_fb = np.fft.rfft(d_fb)
+    F_h = np.fft.rfft(d_h)
+    f = np.fft.rfftfreq(d_fb.size, dt)
+    keep = (f > 0.0) & (f <= f_max)
+    ratio = np.abs(F_fb[keep] / F_h[keep])
+    dev = float(np.max(np.abs(ratio / ratio[0] - 1.0)))
+    return {"f_Hz": f[keep].tolist(), "ratio": ratio.tolist(), "ratio_0": float(ratio[0]),
+            "max_deviation": dev, "flat_5pct": dev <= 0.05}
