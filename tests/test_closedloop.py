@@ -1,0 +1,228 @@
+"""Closed-loop simulation: operator, master, scheme, link, controller, estimator, plant."""
+
+from __future__ import annotations
+
+import random
+
+import numpy as np
+import pytest
+
+import hydrohaptic as hh
+from hydrohaptic.closedloop import (
+    ClosedLoop,
+    FastKinematics,
+    Link,
+    deadband_entry,
+    impedance_matching_response,
+    n_ticks,
+    run_closed_loop,
+)
+from hydrohaptic.onedim import OneDimParams
+
+
+@pytest.fixture(scope="module")
+def exc() -> hh.Machine:
+    return hh.load_machine("excavator-20t")
+
+
+def _press(machine: hh.Machine, scheme: str, duration: float, **kw: object) -> ClosedLoop:
+    loop = ClosedLoop(machine, scheme=scheme, operator="press", env="wall", window=2.0, **kw)
+    return loop.run(duration)
+
+
+def _unstable(loop: ClosedLoop) -> bool:
+    o = loop.oscillation()
+    return not (o["p2p_last_N"] <= 0.1 * abs(o["mean_last_N"]) and abs(o["mean_last_N"]) > 0)
+
+
+# ------------------------------------------------------------------ behaviour
+
+
+def test_force_target_rate_stiffness_reaches_target(exc: hh.Machine) -> None:
+    loop = ClosedLoop(exc, scheme="rate-stiffness", operator="force-target", env="wall",
+                      target_force=-1.0e4, K_r=0.05, seed=0)
+    loop.run(10.0)
+    s = loop.summary()
+    assert s["first_contact_s"] is not None
+    t = loop.trace.array("t")
+    f = loop.trace.array("f_true")[:, 2]
+    late = t > 6.0
+    # the force is applied (pressing down: f_e_z < 0) and held around the target, within
+    # the stiffness Weber fraction's reach (23 %) plus the machine's lag overshoot
+    assert np.mean(f[late]) == pytest.approx(-1.0e4, rel=0.3)
+    assert s["task"]["done"]
+    assert s["task"]["achieved_force_N"] == pytest.approx(-1.0e4, rel=0.3)
+    # the estimate it felt came from pressures and tracks the truth
+    assert abs(s["task"]["estimated_force_N"] - s["task"]["achieved_force_N"]) < 1.5e3
+
+
+def test_rate_force_high_gain_oscillates_low_gain_settles(exc: hh.Machine) -> None:
+    low = _press(exc, "rate-force", 8.0, K_for=2.0e-5, x_db=0.0)
+    high = _press(exc, "rate-force", 8.0, K_for=3.0e-4, x_db=0.0)
+    assert not _unstable(low)
+    assert _unstable(high)
+    # the settled force is the hand force over K_for (f_fb = f_hand at x_m = 0)
+    assert low.oscillation()["mean_last_N"] == pytest.approx(-0.4 / 2.0e-5, rel=0.1)
+
+
+def test_delay_changes_the_outcome(exc: hh.Machine) -> None:
+    no_delay = _press(exc, "rate-force", 10.0, K_for=5.0e-5, x_db=0.0)
+    delayed = _press(exc, "rate-force", 10.0, K_for=5.0e-5, x_db=0.0, delay=0.2)
+    assert not _unstable(no_delay)
+    assert _unstable(delayed)
+
+
+def test_rate_stiffness_stable_where_rate_force_is_not(exc: hh.Machine) -> None:
+    loop = _press(exc, "rate-stiffness", 10.0, K_r=0.05, delay=0.2)
+    assert not _unstable(loop)
+    t_db = deadband_entry(loop, tol=0.05)
+    assert t_db is not None and t_db < 10.0
+
+
+def test_deterministic_by_seed(exc: hh.Machine) -> None:
+    kw = dict(scheme="rate-stiffness", operator="force-target", env="wall", duration=1.5,
+              jitter=0.01, loss=0.05)
+    a = ClosedLoop(exc, seed=3, **{k: v for k, v in kw.items() if k != "duration"})
+    b = ClosedLoop(exc, seed=3, **{k: v for k, v in kw.items() if k != "duration"})
+    c = ClosedLoop(exc, seed=4, **{k: v for k, v in kw.items() if k != "duration"})
+    for loop in (a, b, c):
+        loop.run(1.5)
+    assert a.trace.x_m == b.trace.x_m and a.trace.f_est == b.trace.f_est
+    assert a.uplink.stats == b.uplink.stats
+    assert a.trace.x_m != c.trace.x_m
+
+
+def test_reach_operator_moves_the_tip(exc: hh.Machine) -> None:
+    loop = ClosedLoop(exc, scheme="rate-none", operator="reach", env="none",
+                      reach_offset=(0.5, 0.0, 0.3))
+    loop.run(4.0)
+    d0 = float(np.hypot(0.5, 0.3))
+    assert loop.summary()["task"]["distance_m"] < 0.7 * d0
+
+
+def test_position_impedance_runs_and_renders_impedance(exc: hh.Machine) -> None:
+    loop = ClosedLoop(exc, scheme="position-impedance", operator="reach", env="none",
+                      reach_offset=(0.3, 0.0, 0.0))
+    loop.run(2.0)
+    s = loop.summary()
+    # eq. 3.6 with the registry's environment: K_c = K_pos K_for K_e = 200 * 1e-4 * 1e5
+    assert loop.master.stiffness[0] == pytest.approx(2000.0)
+    assert s["rejected"]["plant"] == 0 and s["sim_time_s"] == 2.0
+
+
+# ------------------------------------------------------------------ errors and rates
+
+
+def test_bad_names_give_clear_errors(exc: hh.Machine) -> None:
+    with pytest.raises(ValueError, match="unknown scheme 'rate-bogus'.*rate-stiffness"):
+        run_closed_loop(exc, scheme="rate-bogus", duration=0.01)
+    with pytest.raises(ValueError, match="unknown operator 'juggler'.*force-target"):
+        run_closed_loop(exc, scheme="rate-none", operator="juggler", duration=0.01)
+    with pytest.raises(ValueError, match="unknown option.*K_bogus"):
+        run_closed_loop(exc, scheme="rate-none", duration=0.01, K_bogus=1.0)
+    with pytest.raises(ValueError, match="duration"):
+        run_closed_loop(exc, scheme="rate-none", duration=-1.0)
+
+
+def test_periods_must_be_multiples_of_the_tick(exc: hh.Machine) -> None:
+    assert n_ticks(0.005, 0.001) == 5
+    with pytest.raises(ValueError, match="not an integer multiple"):
+        n_ticks(0.0015, 0.001)
+    with pytest.raises(ValueError, match="controller period.*refusing to start"):
+        ClosedLoop(exc, scheme="rate-none", controller_rate=300.0)
+    with pytest.raises(ValueError, match="master"):
+        ClosedLoop(exc, scheme="rate-none", master_rate=500.0)
+    with pytest.raises(ValueError, match="log period"):
+        ClosedLoop(exc, scheme="rate-none").run(0.01, log_rate=300.0)
+
+
+def test_link_delay_loss_and_reordering() -> None:
+    link = Link(0.005, 0.0, 0.0, 0.001, random.Random(0))
+    link.send(0, "a")
+    assert link.receive(4) is None
+    assert link.receive(5) == "a"
+    lossy = Link(0.0, 0.0, 0.5, 0.001, random.Random(1))
+    for k in range(1000):
+        lossy.send(k, k)
+    assert 400 < lossy.stats.lost < 600
+    jit = Link(0.0, 0.02, 0.0, 0.001, random.Random(2))
+    got = []
+    for k in range(200):
+        jit.send(k, k)
+        r = jit.receive(k)
+        if r is not None:
+            got.append(r)
+    assert got == sorted(got)  # never goes back in time
+    assert jit.stats.stale > 0
+    with pytest.raises(ValueError, match="loss"):
+        Link(0.0, 0.0, 1.0, 0.001, random.Random(0))
+
+
+def test_link_timeout_neutralises_valves(exc: hh.Machine) -> None:
+    loop = ClosedLoop(exc, scheme="rate-none", operator="hands-off", loss=0.999, seed=1,
+                      watchdog=0.05)
+    loop.run(0.5)
+    assert loop.events().get("link_timeout", 0) >= 1
+
+
+# ------------------------------------------------------------------ fast paths vs reference
+
+
+def test_fast_kinematics_matches_reference(exc: hh.Machine) -> None:
+    from hydrohaptic.estimation.endpoint import endpoint_force
+
+    kin = FastKinematics(exc)
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        q = exc.lower + rng.uniform(0.1, 0.9, exc.n) * (exc.upper - exc.lower)
+        v = rng.normal(size=3) * 0.3
+        ref = exc.tip_velocity_to_joint_rates(q, v, frame="cabin", rows=(0, 1, 2),
+                                              limit_margin=0.02)
+        fast = kin.tip_velocity_to_joint_rates(q, v, frame="cabin", rows=(0, 1, 2),
+                                               limit_margin=0.02)
+        np.testing.assert_allclose(fast.qd, ref.qd, rtol=1e-8, atol=1e-10)
+        assert fast.limited == ref.limited
+        qd = rng.normal(size=exc.n)
+        ref_v = exc.cylinder_rates(q, qd)
+        for name, val in kin.cylinder_rates(q, qd).items():
+            assert val == pytest.approx(ref_v[name], rel=1e-4, abs=1e-7)
+        F = rng.normal(size=3) * 1e4
+        tau = exc.jacobian(q).T @ F
+        np.testing.assert_allclose(np.linalg.lstsq(kin.jacobian(q).T, tau, rcond=1e-10)[0],
+                                   endpoint_force(exc, q, tau, method="point"), rtol=1e-8)
+
+
+def test_estimate_from_pressures_tracks_truth_in_static_contact(exc: hh.Machine) -> None:
+    loop = _press(exc, "rate-force", 8.0, K_for=2.0e-5, x_db=0.0)
+    f_est = loop.trace.array("f_est")[-50:, 2]
+    f_true = loop.trace.array("f_true")[-50:, 2]
+    assert np.mean(f_true) < -1.0e4
+    assert abs(np.mean(f_est) - np.mean(f_true)) < 0.1 * abs(np.mean(f_true))
+
+
+def test_log_has_loop_topics(exc: hh.Machine, tmp_path: object) -> None:
+    from pathlib import Path
+
+    from hydrohaptic.datalog import read_log
+
+    path = Path(str(tmp_path)) / "run.mcap"
+    s = run_closed_loop(exc, scheme="rate-stiffness", operator="force-target", env="wall",
+                        duration=0.3, log_path=path, log_rate=100.0)
+    assert s["log"] == str(path)
+    data = read_log(path)
+    for topic in ("/master/state", "/operator/intent", "/estimate/endpoint_force",
+                  "/machine/joint_state", "/machine/pressures", "/truth/endpoint_force"):
+        assert topic in data.topics
+    assert data.topic("/master/state")["stiffness"].shape == (30, 3)
+    assert set(s) >= {"sim_time_s", "wall_time_s", "real_time_factor", "events", "task"}
+
+
+# ------------------------------------------------------------------ 1-D impedance matching
+
+
+def test_impedance_matching_flat_in_1d_model() -> None:
+    ideal = impedance_matching_response(OneDimParams(machine="ideal", K_pos=1.0, K_for=1e-4))
+    assert ideal["flat_5pct"] and ideal["ratio_0"] == pytest.approx(0.5)
+    assert max(ideal["f_Hz"]) == pytest.approx(2.0, abs=0.06)
+    lag = impedance_matching_response(OneDimParams(machine="first", K_pos=1.0, K_for=1e-4))
+    assert not lag["flat_5pct"]
