@@ -48,10 +48,10 @@ class Pair:
             t = self.k * 0.001
             if self.operator_alive:
                 for task, every in self._tasks_o:
-                    if self.k % every == 0:
+                    if (self.k - task.offset) % every == 0:
                         task.fn(t)
             for task, every in self._tasks_m:
-                if self.k % every == 0:
+                if (self.k - task.offset) % every == 0:
                     task.fn(t)
             if each is not None:
                 each(t)

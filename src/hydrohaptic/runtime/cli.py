@@ -73,6 +73,7 @@ def machine_station(
                              "listen": listen, "config": repr(cfg)})
     try:
         st = MachineStation(cfg, log=writer)
+        st.echo = True
         st.open()
     except (OSError, RuntimeError, ValueError) as exc:
         if writer is not None:

@@ -57,6 +57,8 @@ class Task:
     period: float
     fn: Callable[[float], None]
     every: int = 0
+    offset: int = 0
+    """Phase in base ticks: due when (tick - offset) is a multiple of the period."""
 
 
 def compute_n_ticks(period: float, base: float, tol: float = 1e-9) -> int:
@@ -157,7 +159,7 @@ class MultiRateLoop:
         """
         clock, base, spin = self.clock, self.base, self.spin
         stats = self.stats
-        tasks = [(t, t.every) for t in self.tasks]
+        tasks = [(t, t.every, t.offset) for t in self.tasks]
         task_max = {t.name: 0.0 for t in self.tasks}
         self._stop = False
         t0 = clock()
@@ -186,8 +188,8 @@ class MultiRateLoop:
                 self._errors[n_rec] = late
                 n_rec += 1
             t_loop = k * base
-            for task, every in tasks:
-                if k % every == 0:
+            for task, every, offset in tasks:
+                if (k - offset) % every == 0:
                     s = clock()
                     task.fn(t_loop)
                     d = clock() - s
@@ -214,5 +216,5 @@ def run_ticks(base_period: float, tasks: list[Task], n_ticks: int, start_tick: i
         if before_tick is not None:
             before_tick(t)
         for task in tasks:
-            if k % task.every == 0:
+            if (k - task.offset) % task.every == 0:
                 task.fn(t)

@@ -24,6 +24,7 @@ Example
 
 from __future__ import annotations
 
+import sys
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -211,6 +212,7 @@ class MachineStation:
         self.device = device if device is not None else make_machine_device(config)
         self.log = log
         self._user_event = on_event
+        self.echo = False
         self.events: deque[tuple[float, str, str]] = deque(maxlen=10000)
         self.safety = MachineSafety(config.safety, self._event)
         self.ctl = CoordinatedController(self.machine, v_tip_max=config.v_tip_max)
@@ -237,6 +239,8 @@ class MachineStation:
 
     def _event(self, t: float, kind: str, detail: str) -> None:
         self.events.append((t, kind, detail))
+        if self.echo:
+            sys.stderr.write(f"[machine {t:9.3f}] {kind}: {detail}\n")
         if self.log is not None:
             self.log.write("/runtime/events", t, kind=kind, detail=detail)
         if self._user_event is not None:
@@ -276,10 +280,12 @@ class MachineStation:
     # ------------------------------------------------------------------ tasks
 
     def tasks(self) -> list[Task]:
-        """The loop's tasks (base, control, heartbeat)."""
+        """The loop's tasks (base, control, feedback, heartbeat)."""
         c = self.cfg
         return [Task("base", c.base_period, self.base_tick),
                 Task("control", c.control_period, self.control_tick),
+                Task("feedback", c.control_period, self.feedback_tick,
+                     offset=compute_n_ticks(c.control_period, c.base_period) // 2),
                 Task("heartbeat", c.heartbeat_period, self.heartbeat_tick)]
 
     def base_tick(self, t: float) -> None:
@@ -319,15 +325,8 @@ class MachineStation:
             np.all(np.isfinite(r.p_head))) and bool(np.all(np.isfinite(r.p_rod)))
         if not sensors_ok:
             self.safety.fault(t, "sensor_fault", "stale or non-finite sensor data")
-        R_C = self._cabin(q) if sensors_ok else np.eye(3)
         if sensors_ok:
-            self.p_tip_C = R_C.T @ self.machine.forward_kinematics(q)
-            try:
-                f_B = self.force_source(q, r)
-            except Exception as exc:  # noqa: BLE001 - a force bug must not stop the loop
-                f_B = np.zeros(3)
-                self._event(t, "force_source_error", repr(exc))
-            self.f_e_C = R_C.T @ f_B if np.all(np.isfinite(f_B)) else np.zeros(3)
+            self.p_tip_C = self._cabin(q).T @ self.machine.forward_kinematics(q)
         motion = self.safety.motion(t) if sensors_ok else None
         if motion is None:
             self.anchor = None
@@ -357,6 +356,24 @@ class MachineStation:
             self.neutral_since = None
         elif self.neutral_since is None:
             self.neutral_since = t
+        if self.log is not None:
+            self.log.write("/machine/valve_cmd", t, u=self.u)
+
+    def feedback_tick(self, t: float) -> None:
+        """Endpoint force, feedback to the operator, log (half a period after control)."""
+        self._now = t
+        r = self.reading
+        if r is None:
+            return
+        q = r.q
+        if np.all(np.isfinite(q)):
+            R_C = self._cabin(q)
+            try:
+                f_B = self.force_source(q, r)
+            except Exception as exc:  # noqa: BLE001 - a force bug must not stop the loop
+                f_B = np.zeros(3)
+                self._event(t, "force_source_error", repr(exc))
+            self.f_e_C = R_C.T @ f_B if np.all(np.isfinite(f_B)) else np.zeros(3)
         self._send(Feedback(state=self.safety.state_flags(),
                             f_e=(float(self.f_e_C[0]), float(self.f_e_C[1]),
                                  float(self.f_e_C[2])),
@@ -367,7 +384,6 @@ class MachineStation:
                             u=tuple(float(v) for v in self.u[:8]),
                             echo_t=self.last_cmd_t))
         if self.log is not None:
-            self.log.write("/machine/valve_cmd", t, u=self.u)
             self.log.write("/machine/joint_state", t, q=q, qd=[0.0] * q.size)
             self.log.write("/machine/pressures", t, p_head=r.p_head, p_rod=r.p_rod)
             self.log.write("/estimate/endpoint_force", t, f=self.f_e_C)
