@@ -107,6 +107,7 @@ LOOP_OPTIONS: dict[str, Any] = {
     "env_params": None,            # dict of EnvironmentSpec fields (K_e, B_e, m_l, ...)
     "q0": None,                    # initial joint angles, rad (default working pose)
     "window": 3.0,                 # s, windows of the oscillation metric
+    "fast_kinematics": True,       # pinocchio backend for coordinated control (else numpy)
 }
 
 
@@ -602,8 +603,9 @@ class ClosedLoop:
         valves = {k: dataclasses.replace(v, u_deadband=overlap)
                   for k, v in default_valves(machine).items()}
         self.kin = FastKinematics(machine, working_pose(machine))
-        self.controller = CoordinatedController(machine, valves, rows=rows,
-                                                v_tip_max=o["v_tip_max"], kinematics=self.kin)
+        self.controller = CoordinatedController(
+            machine, valves, rows=rows, v_tip_max=o["v_tip_max"],
+            kinematics=self.kin if o["fast_kinematics"] else None)
         self.estimator = QuasiStaticEstimator(machine, self.plant.valve_names,
                                               dt * self.n_ctrl, o["estimator_cutoff"],
                                               self.kin)
@@ -623,6 +625,8 @@ class ClosedLoop:
         self.f_est_at_stop: list[float] | None = None
         self.tick = 0
         self.wall_time = 0.0
+        self.master_ns: list[int] = []
+        self.controller_ns: list[int] = []
 
     # ---------------------------------------------------------------- construction
 
@@ -669,8 +673,15 @@ class ClosedLoop:
 
     def run(self, duration: float, *, log_path: str | Path | None = None,
             log_rate: float = 200.0,
-            progress: Callable[[float], None] | None = None) -> ClosedLoop:
-        """Step the loop for ``duration`` s (simulated); returns self."""
+            progress: Callable[[float], None] | None = None,
+            timing: bool = False) -> ClosedLoop:
+        """Step the loop for ``duration`` s (simulated); returns self.
+
+        With ``timing`` the wall time of every master-side step (link receive, operator,
+        scheme, hand, master, link send) is appended to :attr:`master_ns` and that of every
+        machine-side controller call (estimate + coordinated control) to
+        :attr:`controller_ns` (ns), for ``bench/loop.py``.
+        """
         if not (math.isfinite(duration) and duration > 0.0):
             raise ValueError(f"duration must be a positive number of seconds, got "
                              f"{duration!r}")
@@ -721,10 +732,15 @@ class ClosedLoop:
         meas = self.meas
         tr = self.trace
         n_events = len(plant.events)
+        perf_ns = time.perf_counter_ns
+        master_ns, ctrl_ns = self.master_ns, self.controller_ns
+        t_a = t_b = 0
         t0 = time.perf_counter()
         try:
             for _ in range(steps):
                 k = self.tick
+                if timing:
+                    t_a = perf_ns()
                 # ---------------- master side (1 kHz) ----------------
                 msg = downlink.receive(k)
                 if msg is not None:
@@ -744,6 +760,9 @@ class ClosedLoop:
                 master.step(state, f_hand, out.f_fb, m_h)
                 if k % n_up == 0:
                     uplink.send(k, out.command)
+                if timing:
+                    t_b = perf_ns()
+                    master_ns.append(t_b - t_a)
                 # ---------------- machine side ----------------
                 rx = uplink.receive(k)
                 if rx is not None:
@@ -773,6 +792,8 @@ class ClosedLoop:
                         co = ctl.step(q, v)  # type: ignore[arg-type]
                         for i, name in enumerate(names):
                             u[i] = co.u.get(name, 0.0)
+                    if timing:
+                        ctrl_ns.append(perf_ns() - t_b)
                 # ---------------- plant ----------------
                 meas = plant.step(u)
                 self.tick = k + 1
