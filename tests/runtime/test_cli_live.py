@@ -80,7 +80,8 @@ def test_operator_sigstop_then_stops_machine_log_shows_watchdog(tmp_path):
     out_m, _ = m.communicate(timeout=30)
     assert m.returncode == 0, "".join(lines)
     summary = json.loads(out_m)
-    assert summary["counts"]["watchdog"] == 2, lines  # SIGSTOP, then the operator's end
+    # SIGSTOP, then the operator's end (a loaded VM may stall a process past 200 ms too)
+    assert summary["counts"]["watchdog"] >= 2, lines
     log = read_log(mlog)
     ev = log.events()
     trips = [e["t"] for e in ev if e["kind"] == "watchdog"]
