@@ -34,11 +34,19 @@ def test_info_unknown_machine_fails_clearly() -> None:
     assert "unknown machine 'bulldozer'" in res.output
 
 
-def test_demo_writes_summary_with_live_checks(tmp_path: Path) -> None:
-    res = runner.invoke(app, ["demo", "--out", str(tmp_path), "--json"])
+def test_demo_writes_report_and_summary(tmp_path: Path) -> None:
+    res = runner.invoke(app, ["demo", "--out", str(tmp_path), "--quick", "--json"])
     assert res.exit_code == 0, res.output
     doc = json.loads((tmp_path / "summary.json").read_text())
     assert len(doc["machines"]) == 3
     for m in doc["machines"]:
         assert m["model_check"]["rnea_vs_pinocchio_rel"] < 1e-9
         assert m["model_check"]["fk_vs_mujoco_m"] < 1e-9
+    assert 0.3 < doc["plant"]["boom_step_lag_s"] < 0.5
+    st = doc["stability"]
+    assert st["rate_force_max_gain_delay_0.4s"] < st["rate_force_max_gain_no_delay"]
+    assert doc["sweep"]["stable_fraction"]["rate-stiffness"] == 1.0
+    page = (tmp_path / "report.html").read_text()
+    assert "Every number in this report comes from simulation" in page
+    assert page.count("<figure>") >= 3 and "data:image/png;base64," in page
+    assert "http://" not in page.replace("http://www.w3.org", "")  # self-contained

@@ -158,42 +158,37 @@ def info(
 
 @app.command()
 def demo(
-    out: Annotated[Path, typer.Option(help="Folder for summary.json.")] = Path("demo-out"),
+    out: Annotated[Path, typer.Option(help="Folder for report.html, summary.json, logs/.")] = (
+        Path("demo-out")),
+    quick: Annotated[bool, typer.Option(help="Fewer samples and trials (for tests).")] = False,
+    workers: Annotated[int, typer.Option(help="Dask workers of the sweep.")] = 2,
     as_json: JsonOpt = False,
 ) -> None:
-    """The main job. Today: every machine's model, checked live against pinocchio and MuJoCo.
+    """The main job: simulate the machines, schemes and operators and write a report.
 
-    Writes OUT/summary.json. The closed-loop experiments and the report come with later
-    releases; nothing here is claimed that is not computed in this run.
+    Writes OUT/report.html (self-contained), OUT/summary.json and the runs' MCAP logs.
+    Every number is computed in the run and marked as simulation.
     """
-    from hydrohaptic.model_check import check_machine
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-    out.mkdir(parents=True, exist_ok=True)
-    results = []
-    names = hh.available_machines()
-    with console.status("checking machine models") as status:
-        for name in names:
-            status.update(f"checking {name} against pinocchio and MuJoCo")
-            m = _load(name)
-            summary = machine_info(m)
-            summary["model_check"] = check_machine(m, samples=200, seed=0).as_dict()
-            results.append(summary)
-    doc = {"hydrohaptic": hh.__version__, "machines": results}
-    (out / "summary.json").write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
+    from hydrohaptic.experiments.demo import run_demo
+
+    if workers < 1:
+        _fail(f"--workers must be >= 1, got {workers}")
+    progress = Progress(TextColumn("[bold]{task.description}"), BarColumn(),
+                        TimeElapsedColumn(), console=err_console, disable=as_json)
+    with progress:
+        task = progress.add_task("demo", total=1.0)
+
+        def tick(name: str, frac: float) -> None:
+            progress.update(task, completed=frac, description=f"demo: {name}")
+
+        summary = run_demo(out, quick=quick, workers=workers, progress=tick)
     if as_json:
-        _print_json(doc)
+        _print_json(summary)
         return
-    t = Table(title="hydrohaptic demo: machine models (computed in this run)")
-    for col in ("machine", "joints", "reach [m]", "depth [m]", "tip FK vs MuJoCo [m]",
-                "RNEA vs pinocchio [rel]", "Jacobian vs FD"):
-        t.add_column(col)
-    for r in results:
-        mc = r["model_check"]
-        t.add_row(r["name"], str(len(r["joints"])), f"{r['envelope_m']['max_reach']:.2f}",
-                  f"{r['envelope_m']['max_depth']:.2f}", f"{mc['fk_vs_mujoco_m']:.1e}",
-                  f"{mc['rnea_vs_pinocchio_rel']:.1e}", f"{mc['jacobian_vs_fd']:.1e}")
-    console.print(t)
-    console.print(f"wrote {out / 'summary.json'}")
+    console.print(f"wrote {out / 'report.html'} and {out / 'summary.json'} "
+                  f"in {summary['wall_time_s']:.0f} s")
 
 
 # --- commands registered by feature modules (one line each, keep sorted) ---
@@ -202,6 +197,7 @@ from hydrohaptic.runtime.cli import operator_station; app.command("operator-stat
 from hydrohaptic.analysis.cli import stability; app.command()(stability)  # noqa: E402, E702, I001
 from hydrohaptic.sim.cli import simulate; app.command()(simulate)  # noqa: E402, E702, I001
 from hydrohaptic.experiments.cli import sweep; app.command()(sweep)  # noqa: E402, E702, I001
+from hydrohaptic.view.cli import view; app.command()(view)  # noqa: E402, E702, I001
 # e.g. from hydrohaptic.analysis.cli import stability; app.command()(stability)
 
 

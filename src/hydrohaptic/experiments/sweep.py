@@ -228,15 +228,15 @@ def run_sweep(
             "wall_s": time.perf_counter() - t0, "workers": n_w}
 
 
-def heatmaps(rows: Sequence[dict[str, Any]], out_dir: Path) -> list[Path]:
-    """One figure per scheme: stability and final force over gain x delay (subjects pooled:
-    a cell counts as stable when every subject's run was). Returns the PNG paths."""
+def heatmap_figures(rows: Sequence[dict[str, Any]]) -> list[tuple[str, Any]]:
+    """One matplotlib figure per scheme: fraction of subjects stable and mean final force
+    over gain x delay. Returns (scheme, figure) pairs."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    paths = []
+    out = []
     for scheme in sorted({r["scheme"] for r in rows}):
         sub = [r for r in rows if r["scheme"] == scheme]
         gains = sorted({r["gain"] for r in sub})
@@ -251,8 +251,8 @@ def heatmaps(rows: Sequence[dict[str, Any]], out_dir: Path) -> list[Path]:
                     finals = [r["f_final_N"] for r in cell if math.isfinite(r["f_final_N"])]
                     F[i, j] = np.mean(finals) if finals else np.nan
         fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
-        im = axes[0].imshow(S, origin="lower", aspect="auto", vmin=0, vmax=1, cmap="RdYlGn")
-        axes[1].imshow(F, origin="lower", aspect="auto", cmap="viridis")
+        im0 = axes[0].imshow(S, origin="lower", aspect="auto", vmin=0, vmax=1, cmap="RdYlGn")
+        im1 = axes[1].imshow(F, origin="lower", aspect="auto", cmap="viridis")
         for ax, title in zip(axes, ("fraction of subjects stable", "final endpoint force [N]"),
                              strict=True):
             ax.set_xticks(range(len(gains)), [f"{g:g}" for g in gains])
@@ -260,9 +260,19 @@ def heatmaps(rows: Sequence[dict[str, Any]], out_dir: Path) -> list[Path]:
             ax.set_xlabel("feedback gain multiplier")
             ax.set_ylabel("delay [s]")
             ax.set_title(f"{scheme}: {title}")
-        fig.colorbar(im, ax=axes[0])
-        fig.colorbar(axes[1].images[0], ax=axes[1])
+        fig.colorbar(im0, ax=axes[0])
+        fig.colorbar(im1, ax=axes[1])
         fig.tight_layout()
+        out.append((scheme, fig))
+    return out
+
+
+def heatmaps(rows: Sequence[dict[str, Any]], out_dir: Path) -> list[Path]:
+    """Save :func:`heatmap_figures` as ``out_dir/sweep_<scheme>.png``; returns the paths."""
+    import matplotlib.pyplot as plt
+
+    paths = []
+    for scheme, fig in heatmap_figures(rows):
         p = out_dir / f"sweep_{scheme}.png"
         fig.savefig(p, dpi=100)
         plt.close(fig)
