@@ -80,6 +80,10 @@ class LogWriter:
     metadata : dict
         Run description (machine name, parameters); stored as the ``hydrohaptic`` metadata
         record, each value JSON-encoded.
+    chunk_size : int
+        Bytes buffered before a chunk is compressed and written (MCAP default 1 MiB). A
+        live station that may be killed wants small chunks (e.g. 32 KiB: about 0.3 s of a
+        1 kHz station log) so that little is lost.
 
     Example
     -------
@@ -92,7 +96,8 @@ class LogWriter:
     (1, 2)
     """
 
-    def __init__(self, path: str | Path, metadata: dict[str, Any]) -> None:
+    def __init__(self, path: str | Path, metadata: dict[str, Any],
+                 chunk_size: int = 1024 * 1024) -> None:
         from mcap.writer import CompressionType, Writer
 
         self.path = Path(path)
@@ -105,7 +110,9 @@ class LogWriter:
             compression = CompressionType.ZSTD
         except ImportError:  # pragma: no cover
             compression = CompressionType.NONE
-        self._writer = Writer(self._fh, compression=compression)
+        if not chunk_size >= 1024:
+            raise LogError(f"chunk_size must be >= 1024 bytes, got {chunk_size!r}")
+        self._writer = Writer(self._fh, compression=compression, chunk_size=chunk_size)
         self._writer.start(profile="", library="hydrohaptic")
         self._channels: dict[str, int] = {}
         self._seq = 0

@@ -38,7 +38,8 @@ def _open_log(path: Path | None, meta: dict[str, Any]) -> Any:
     from hydrohaptic.datalog import LogWriter
 
     try:
-        return LogWriter(path, meta)
+        # small chunks: a station killed without warning loses well under a second of log
+        return LogWriter(path, meta, chunk_size=32 * 1024)
     except (OSError, ValueError) as exc:
         _fail(str(exc))
 
