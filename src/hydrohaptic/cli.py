@@ -198,6 +198,7 @@ from hydrohaptic.analysis.cli import stability; app.command()(stability)  # noqa
 from hydrohaptic.sim.cli import simulate; app.command()(simulate)  # noqa: E402, E702, I001
 from hydrohaptic.experiments.cli import sweep; app.command()(sweep)  # noqa: E402, E702, I001
 from hydrohaptic.view.cli import view; app.command()(view)  # noqa: E402, E702, I001
+from hydrohaptic.view.cli import view; app.command()(view)  # noqa: E402, E702, I001
 # e.g. from hydrohaptic.analysis.cli import stability; app.command()(stability)
 
 

@@ -1,0 +1,334 @@
+"""Web server of the live view: static page over HTTP, state and commands over a WebSocket.
+
+One :mod:`websockets` (asyncio) server on 127.0.0.1, in a thread of its own:
+
+* ``GET /``, ``/app.js``, ``/style.css`` — the page, from the package's ``static/``
+  folder (no CDN, works offline); ``GET /scene.json`` — the machine's chain and geometry
+  (:func:`hydrohaptic.view.scene.scene_model`); anything else is a 404.
+* ``/ws`` — on connection the scene, then the session's newest snapshot at a steady
+  ``rate`` (30 Hz default). Each connection has its own sender: when a browser is slow,
+  its frames are skipped (the newest is sent when it can take one), the 1 kHz loop never
+  waits and other pages are not held up.
+* Commands from the page (JSON objects, see :func:`parse_command`) are validated like any
+  network input: malformed JSON, unknown types, non-finite or out-of-range numbers and
+  oversized messages are rejected, counted (``counts["rejected:<reason>"]``) and answered
+  with ``{"type": "rejected", "reason": ...}``; the page's input rate is bounded.
+  WebSocket connections from another origin than this server are refused (a page on
+  another site cannot drive the machine).
+
+Example
+-------
+>>> from hydrohaptic.view.session import LiveSession, SessionConfig
+>>> srv = ViewServer(LiveSession(SessionConfig(env="none")), port=0)
+>>> srv.start(); srv.port > 0
+True
+>>> srv.stop(); srv.session.stop()
+"""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import json
+import math
+import threading
+import time
+from importlib import resources
+from typing import Any
+
+from hydrohaptic.view.session import LiveSession
+
+#: Files served from ``static/`` and their content types.
+STATIC_FILES: dict[str, tuple[str, str]] = {
+    "/": ("index.html", "text/html; charset=utf-8"),
+    "/index.html": ("index.html", "text/html; charset=utf-8"),
+    "/app.js": ("app.js", "text/javascript; charset=utf-8"),
+    "/style.css": ("style.css", "text/css; charset=utf-8"),
+}
+#: Largest accepted command message, bytes.
+MAX_MESSAGE = 1024
+#: Largest number of page inputs waiting for the loop (more are dropped and counted).
+MAX_PENDING = 64
+#: Input sources the page may name.
+SOURCES = ("keyboard", "gamepad", "test")
+
+
+class CommandError(ValueError):
+    """A page command that is not accepted; ``reason`` is a short key for the counts."""
+
+    def __init__(self, reason: str, detail: str = "") -> None:
+        super().__init__(f"{reason}: {detail}" if detail else reason)
+        self.reason = reason
+
+
+def _number(v: Any) -> float:
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        raise CommandError("not_a_number", repr(v)[:40])
+    f = float(v)
+    if not math.isfinite(f):
+        raise CommandError("not_finite", repr(v)[:40])
+    return f
+
+
+def parse_command(text: str | bytes) -> dict[str, Any]:
+    """Validate one message from the page.
+
+    Accepted: ``{"type": "input", "x": [x, y, z], "enable": bool, "source": str}`` (axes
+    as fractions of the handle range, each in [-1, 1]; source one of :data:`SOURCES`),
+    ``{"type": "estop"}``, ``{"type": "reset"}``, ``{"type": "scheme", "name": str}``
+    (a name of :data:`hydrohaptic.teleop.SCHEME_NAMES`), ``{"type": "ping", "t": float}``.
+
+    Returns
+    -------
+    dict
+        A clean copy (only the known fields).
+
+    Raises
+    ------
+    CommandError
+        With the reason: ``too_long``, ``not_json``, ``not_an_object``, ``unknown_type``,
+        ``bad_axes``, ``not_a_number``, ``not_finite``, ``out_of_range``, ``bad_enable``,
+        ``bad_source``, ``unknown_scheme``.
+
+    Examples
+    --------
+    >>> parse_command('{"type": "input", "x": [0.5, 0, -1], "enable": true, "source": "keyboard"}')
+    {'type': 'input', 'x': [0.5, 0.0, -1.0], 'enable': True, 'source': 'keyboard'}
+    >>> parse_command('{"type": "input", "x": [NaN, 0, 0], "enable": true}')
+    Traceback (most recent call last):
+    ...
+    hydrohaptic.view.server.CommandError: not_finite: nan
+    """
+    from hydrohaptic.teleop import SCHEME_NAMES
+
+    if len(text) > MAX_MESSAGE:
+        raise CommandError("too_long", f"{len(text)} bytes")
+    try:
+        obj = json.loads(text)
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise CommandError("not_json", str(exc)[:60]) from None
+    if not isinstance(obj, dict):
+        raise CommandError("not_an_object", type(obj).__name__)
+    kind = obj.get("type")
+    if kind == "input":
+        x = obj.get("x")
+        if not isinstance(x, list) or len(x) != 3:
+            raise CommandError("bad_axes", repr(x)[:40])
+        xs = [_number(v) for v in x]
+        if any(abs(v) > 1.0 for v in xs):
+            raise CommandError("out_of_range", repr(xs))
+        enable = obj.get("enable")
+        if not isinstance(enable, bool):
+            raise CommandError("bad_enable", repr(enable)[:40])
+        source = obj.get("source", "keyboard")
+        if source not in SOURCES:
+            raise CommandError("bad_source", repr(source)[:40])
+        return {"type": "input", "x": xs, "enable": enable, "source": source}
+    if kind in ("estop", "reset"):
+        return {"type": kind}
+    if kind == "scheme":
+        name = obj.get("name")
+        if name not in SCHEME_NAMES:
+            raise CommandError("unknown_scheme", repr(name)[:40])
+        return {"type": "scheme", "name": name}
+    if kind == "ping":
+        return {"type": "ping", "t": _number(obj.get("t", 0.0))}
+    raise CommandError("unknown_type", repr(kind)[:40])
+
+
+class ViewServer:
+    """The page's HTTP and WebSocket server for a :class:`LiveSession`.
+
+    Parameters
+    ----------
+    session : LiveSession
+    port : int
+        TCP port on 127.0.0.1; 0 picks a free one (see :attr:`port` after :meth:`start`).
+    rate : float
+        State frames per second to each page, Hz (1..120).
+    """
+
+    def __init__(self, session: LiveSession, port: int = 8765, rate: float = 30.0) -> None:
+        if not (math.isfinite(rate) and 1.0 <= rate <= 120.0):
+            raise ValueError(f"rate must be in [1, 120] Hz, got {rate!r}")
+        if not 0 <= port <= 65535:
+            raise ValueError(f"port must be in 0..65535, got {port!r}")
+        self.session = session
+        self.requested_port = port
+        self.port = 0
+        self.rate = float(rate)
+        self.counts: dict[str, int] = {}
+        self.clients = 0
+        self.frames_sent = 0
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._thread: threading.Thread | None = None
+        self._ready = threading.Event()
+        self._stop: asyncio.Event | None = None
+        self._error: BaseException | None = None
+        self._scene_text = json.dumps({"type": "scene", **session.scene})
+        self._static = resources.files("hydrohaptic.view") / "static"
+
+    # ------------------------------------------------------------------ bookkeeping
+
+    def _count(self, key: str) -> None:
+        self.counts[key] = self.counts.get(key, 0) + 1
+
+    @property
+    def url(self) -> str:
+        """The page's address."""
+        return f"http://127.0.0.1:{self.port}/"
+
+    # ------------------------------------------------------------------ HTTP
+
+    def _origin_ok(self, origin: str | None) -> bool:
+        if origin is None:
+            return True  # not a browser (tests, tools on this host)
+        return origin in (f"http://127.0.0.1:{self.port}", f"http://localhost:{self.port}")
+
+    def _process_request(self, connection: Any, request: Any) -> Any:
+        path = request.path.split("?", 1)[0]
+        if path == "/ws":
+            if not self._origin_ok(request.headers.get("Origin")):
+                self._count("rejected:origin")
+                return connection.respond(403, "origin not allowed\n")
+            return None
+        if path == "/scene.json":
+            return self._response(connection, self._scene_text.encode(),
+                                  "application/json")
+        entry = STATIC_FILES.get(path)
+        if entry is None:
+            self._count("http_404")
+            return connection.respond(404, "not found\n")
+        body = (self._static / entry[0]).read_bytes()
+        return self._response(connection, body, entry[1])
+
+    @staticmethod
+    def _response(connection: Any, body: bytes, content_type: str) -> Any:
+        r = connection.respond(200, "")
+        headers = r.headers
+        del headers["Content-Type"]
+        del headers["Content-Length"]
+        headers["Content-Type"] = content_type
+        headers["Content-Length"] = str(len(body))
+        headers["Cache-Control"] = "no-store"
+        return dataclasses.replace(r, body=body)
+
+    # ------------------------------------------------------------------ WebSocket
+
+    async def _handler(self, ws: Any) -> None:
+        self.clients += 1
+        self._count("connections")
+        sender = asyncio.ensure_future(self._send_loop(ws))
+        try:
+            async for message in ws:
+                self._on_message(ws, message)
+        except Exception:  # noqa: BLE001 - a broken connection ends only itself
+            self._count("connection_errors")
+        finally:
+            sender.cancel()
+            self.clients -= 1
+
+    def _on_message(self, ws: Any, message: str | bytes) -> None:
+        try:
+            cmd = parse_command(message)
+        except CommandError as exc:
+            self._count("rejected")
+            self._count("rejected:" + exc.reason)
+            asyncio.ensure_future(self._safe_send(ws, json.dumps(
+                {"type": "rejected", "reason": exc.reason})))
+            return
+        kind = cmd["type"]
+        self._count("cmd:" + kind)
+        if kind == "ping":
+            asyncio.ensure_future(self._safe_send(ws, json.dumps(
+                {"type": "pong", "t": cmd["t"]})))
+            return
+        if kind == "input" and len(self.session.commands) >= MAX_PENDING:
+            self._count("dropped:flood")
+            return
+        self.session.submit(cmd)
+
+    async def _safe_send(self, ws: Any, text: str) -> None:
+        try:
+            await ws.send(text)
+        except Exception:  # noqa: BLE001 - closed connection
+            return
+
+    async def _send_loop(self, ws: Any) -> None:
+        loop = asyncio.get_running_loop()
+        period = 1.0 / self.rate
+        await ws.send(self._scene_text)
+        last_seq = -1
+        next_t = loop.time()
+        sent = 0
+        t_rate = time.monotonic()
+        rate = 0.0
+        while True:
+            next_t += period
+            delay = next_t - loop.time()
+            if delay < -period:  # fell behind (slow client): skip, never burst
+                next_t = loop.time()
+                delay = 0.0
+            await asyncio.sleep(max(0.0, delay))
+            snap = self.session.snapshot
+            if snap.get("seq", -1) == last_seq:
+                continue
+            last_seq = snap["seq"]
+            now = time.monotonic()
+            if now - t_rate >= 1.0:
+                rate = sent / (now - t_rate)
+                sent = 0
+                t_rate = now
+            extra = {"server": {"counts": self.counts, "clients": self.clients,
+                                "rate_hz": self.rate, "measured_rate_hz": rate}}
+            text = json.dumps({**snap, **extra})
+            await ws.send(text)  # waits only for this client's socket
+            sent += 1
+            self.frames_sent += 1
+
+    # ------------------------------------------------------------------ thread
+
+    async def _main(self) -> None:
+        from websockets.asyncio.server import serve
+
+        self._stop = asyncio.Event()
+        async with serve(self._handler, "127.0.0.1", self.requested_port,
+                         process_request=self._process_request, max_size=MAX_MESSAGE * 4,
+                         compression=None) as server:
+            sock = next(iter(server.sockets))
+            self.port = int(sock.getsockname()[1])
+            self._ready.set()
+            await self._stop.wait()
+
+    def _run(self) -> None:
+        loop = asyncio.new_event_loop()
+        self._loop = loop
+        try:
+            loop.run_until_complete(self._main())
+        except BaseException as exc:  # noqa: BLE001 - reported by start()
+            self._error = exc
+            self._ready.set()
+        finally:
+            loop.close()
+
+    def start(self, timeout: float = 10.0) -> None:
+        """Serve in a thread; returns when listening (raises OSError if it cannot)."""
+        self._thread = threading.Thread(target=self._run, name="hydrohaptic-view",
+                                        daemon=True)
+        self._thread.start()
+        if not self._ready.wait(timeout):
+            raise OSError("view server did not start")
+        if self._error is not None:
+            raise OSError(f"view server failed to start on 127.0.0.1:"
+                          f"{self.requested_port}: {self._error}")
+
+    def stop(self) -> None:
+        """Close every connection and the listening socket (idempotent)."""
+        loop, ev = self._loop, self._stop
+        if loop is not None and ev is not None and not loop.is_closed():
+            try:
+                loop.call_soon_threadsafe(ev.set)
+            except RuntimeError:
+                pass
+        if self._thread is not None:
+            self._thread.join(10.0)

@@ -1,0 +1,477 @@
+"""A live simulated teleoperation session with the web page as the operator's handle.
+
+Both stations of :mod:`hydrohaptic.runtime` run in one process, over UDP on 127.0.0.1:
+the operator station (:class:`~hydrohaptic.runtime.OperatorStation`) reads a
+:class:`WebHandle` fed by the page (keyboard or gamepad axes, enable, e-stop, reset),
+applies the teleoperation scheme and sends commands; the machine station
+(:class:`~hydrohaptic.runtime.MachineStation`) gates them with its safety state machine
+(:class:`~hydrohaptic.runtime.MachineSafety`: pairing, frame and value checks, watchdog,
+enable with centring, latched e-stop), runs coordinated control and steps the simulated
+plant (:class:`~hydrohaptic.devices.virtual.SimMachine`). One wall-clock
+:class:`~hydrohaptic.runtime.MultiRateLoop` at 1 kHz runs the tasks of both stations in
+a thread of its own; a link delay is an :class:`~hydrohaptic.runtime.Impairment` on both
+directions.
+
+The loop never waits for the page. It publishes a *snapshot* (a plain dict, replaced by
+one reference assignment) every ``snapshot_period`` and takes page commands from a
+thread-safe deque at the start of each tick; the web server (:mod:`hydrohaptic.view.server`)
+reads the newest snapshot at its own pace. Every tick's execution time (all tasks) is
+recorded, so the effect of a connected page on the loop can be measured
+(``bench/view.py``).
+
+Example
+-------
+>>> s = LiveSession(SessionConfig(env="none"))
+>>> s.start(); import time; time.sleep(0.3); s.stop()
+>>> s.snapshot["t"] > 0.1
+True
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from hydrohaptic.devices.base import HandleDevice, HandleReading
+from hydrohaptic.runtime.link import Impairment
+from hydrohaptic.runtime.loop import MultiRateLoop, Task, compute_n_ticks
+from hydrohaptic.runtime.machine_station import MachineStation, MachineStationConfig
+from hydrohaptic.runtime.operator_station import OperatorStation, OperatorStationConfig
+from hydrohaptic.runtime.safety import ForceGuard
+
+#: How long a page input (axes, enable) stays valid without a fresh one, s.
+INPUT_TIMEOUT = 0.25
+#: How long a page button press (e-stop, reset) is held on the handle, s.
+BUTTON_HOLD = 0.05
+
+
+class WebHandle(HandleDevice):
+    """The page's keyboard or gamepad as a handle (rate control).
+
+    Inputs are set from the loop thread (:class:`LiveSession` drains the page's commands
+    at the start of each tick). Axes and enable older than ``timeout`` s read as centred
+    with enable released, so a closed or frozen page stops the machine; button presses are
+    held for ``hold`` s so that the operator station's next command carries them.
+
+    Parameters
+    ----------
+    timeout : float
+        Input validity, s.
+    hold : float
+        Button hold, s.
+    """
+
+    name = "web"
+
+    def __init__(self, timeout: float = INPUT_TIMEOUT, hold: float = BUTTON_HOLD) -> None:
+        super().__init__()
+        self.timeout = timeout
+        self.hold = hold
+        self.x = [0.0, 0.0, 0.0]
+        self.enable = False
+        self.source = "none"
+        self.t_input = -math.inf
+        self._estop_until = -math.inf
+        self._reset_until = -math.inf
+        self._prev: tuple[float, list[float]] | None = None
+        self.f = [0.0, 0.0, 0.0]
+        self.stiffness: list[float] | None = None
+        self.timeouts = 0
+        self._timed_out = True
+
+    def set_input(self, t: float, x: Sequence[float], enable: bool, source: str) -> None:
+        """New axes (fraction of range, -1..1, already validated) and enable at ``t`` s."""
+        self.x = [float(v) for v in x]
+        self.enable = bool(enable)
+        self.source = source
+        self.t_input = t
+        self._timed_out = False
+
+    def press_estop(self, t: float) -> None:
+        """E-stop pressed on the page at ``t`` s (enable is dropped too)."""
+        self._estop_until = t + self.hold
+        self.enable = False
+
+    def press_reset(self, t: float) -> None:
+        """Reset pressed at ``t`` s: sent with enable released and the handle centred, as
+        the machine's safety requires."""
+        self._reset_until = t + self.hold
+        self.enable = False
+        self.x = [0.0, 0.0, 0.0]
+
+    def read(self, t: float) -> HandleReading:
+        """The handle at station time ``t`` s."""
+        r = HandleReading()
+        if t - self.t_input > self.timeout:
+            if not self._timed_out:
+                self._timed_out = True
+                self.timeouts += 1
+            self.x = [0.0, 0.0, 0.0]
+            self.enable = False
+        r.x = list(self.x)
+        if self._prev is not None and t > self._prev[0]:
+            dt = t - self._prev[0]
+            r.xd = [(a - b) / dt for a, b in zip(self.x, self._prev[1], strict=True)]
+        self._prev = (t, list(self.x))
+        r.estop = t <= self._estop_until
+        r.reset = t <= self._reset_until
+        r.enable = self.enable and not r.estop and not r.reset
+        return r
+
+    def render(self, f: Sequence[float], stiffness: Sequence[float] | None) -> None:
+        """Keep the rendered force (N) and stiffness (N/m) for the page (which shows them
+        and turns the stiffness into gamepad vibration)."""
+        self.f = [float(v) for v in f]
+        self.stiffness = None if stiffness is None else [float(v) for v in stiffness]
+
+
+@dataclass(frozen=True)
+class SessionConfig:
+    """Settings of a live session.
+
+    Attributes
+    ----------
+    machine : str
+        Machine description.
+    env : str
+        Plant environment (``none``, ``block``, ``wall``, ``log``, ``soil``).
+    scheme : str
+        Initial teleoperation scheme (a rate scheme suits keyboard and gamepad).
+    delay : float
+        One-way link delay, s, both directions.
+    seed : int
+        Plant sensor seed.
+    base_period, snapshot_period, truth_period : float
+        s; integer multiples of the base tick.
+    input_timeout : float
+        Page input validity, s.
+    record_ticks : int
+        Size of the step-time record (a ring).
+    """
+
+    machine: str = "excavator-20t"
+    env: str = "block"
+    scheme: str = "rate-stiffness"
+    delay: float = 0.0
+    seed: int = 0
+    base_period: float = 0.001
+    snapshot_period: float = 0.02
+    truth_period: float = 0.01
+    input_timeout: float = INPUT_TIMEOUT
+    record_ticks: int = 1 << 20
+
+    def validate(self) -> None:
+        """Raise ValueError naming the first bad setting."""
+        from hydrohaptic.sim.environments import ENVIRONMENTS
+        from hydrohaptic.teleop import SCHEME_NAMES
+
+        if self.env not in ENVIRONMENTS:
+            raise ValueError(f"env must be one of {list(ENVIRONMENTS)}, got {self.env!r}")
+        if self.scheme not in SCHEME_NAMES:
+            raise ValueError(f"scheme must be one of {list(SCHEME_NAMES)}, got {self.scheme!r}")
+        if not (math.isfinite(self.delay) and 0.0 <= self.delay <= 1.0):
+            raise ValueError(f"delay must be in [0, 1] s, got {self.delay!r}")
+        compute_n_ticks(self.snapshot_period, self.base_period)
+        compute_n_ticks(self.truth_period, self.base_period)
+        if not (math.isfinite(self.input_timeout) and self.input_timeout > 0.0):
+            raise ValueError("input_timeout must be > 0 s")
+        if self.record_ticks < 1:
+            raise ValueError("record_ticks must be >= 1")
+
+
+def _floats(a: Any) -> list[float]:
+    return [float(v) for v in a]
+
+
+class LiveSession:
+    """Both stations, the simulated machine and the page's handle in one 1 kHz loop.
+
+    Parameters
+    ----------
+    config : SessionConfig
+    log_path : str or Path, optional
+        MCAP log of both stations (``/runtime/events``, ``/machine/valve_cmd``,
+        ``/machine/joint_state``, ``/machine/pressures``, ``/estimate/endpoint_force``,
+        ``/master/state``) plus ``/truth/endpoint_force``.
+
+    Attributes
+    ----------
+    snapshot : dict
+        The newest published state (see :meth:`_publish`); replaced, never mutated.
+    """
+
+    def __init__(self, config: SessionConfig | None = None,
+                 log_path: str | Path | None = None) -> None:
+        import hydrohaptic as hh
+        from hydrohaptic.devices.virtual import SimMachine
+
+        cfg = config or SessionConfig()
+        cfg.validate()
+        self.cfg = cfg
+        self.machine = hh.load_machine(cfg.machine)
+        self.log: Any = None
+        if log_path is not None:
+            from hydrohaptic.datalog import LogWriter
+
+            self.log = LogWriter(log_path, {"session": "view", "machine": cfg.machine,
+                                            "env": cfg.env, "scheme": cfg.scheme,
+                                            "delay_s": cfg.delay, "seed": cfg.seed})
+        self.events: deque[dict[str, Any]] = deque(maxlen=64)
+        self._event_id = 0
+        self.commands: deque[dict[str, Any]] = deque()
+        self.counts: dict[str, int] = {}
+        self.device = SimMachine(cfg.machine, env=cfg.env, seed=cfg.seed)
+        self.plant = self.device.plant
+        self.ms = MachineStation(MachineStationConfig(machine=cfg.machine, env=cfg.env,
+                                                      listen=("127.0.0.1", 0)),
+                                 device=self.device, log=self.log,
+                                 on_event=self._on_event("machine"))
+        self.handle = WebHandle(timeout=cfg.input_timeout)
+        self.ms.open()
+        assert self.ms.link is not None
+        imp = Impairment(delay=cfg.delay, seed=cfg.seed) if cfg.delay > 0.0 else None
+        self.op = OperatorStation(OperatorStationConfig(connect=self.ms.link.address,
+                                                        scheme=cfg.scheme),
+                                  self.handle, log=self.log, impairment=imp,
+                                  on_event=self._on_event("operator"))
+        self.op.open()
+        if cfg.delay > 0.0:
+            ms = self.ms
+            self.ms.link.impairment = Impairment(delay=cfg.delay, seed=cfg.seed + 1)
+            self.ms.link.clock = lambda: ms._now
+        from hydrohaptic.view.scene import scene_model
+
+        from hydrohaptic.teleop import SCHEME_NAMES
+
+        self.scene = scene_model(self.machine, self.plant)
+        self.scene["schemes"] = list(SCHEME_NAMES)
+        self._moving_geoms = [g["id"] for g in self.scene["env"] if g["moving"]]
+        n = cfg.record_ticks
+        self._steps = np.zeros(n)
+        self.n_ticks = 0
+        self._t_start = 0.0
+        self._step_max = 0.0
+        self.loop: MultiRateLoop | None = None
+        self._thread: threading.Thread | None = None
+        self.error: BaseException | None = None
+        self.closed = False
+        self.snapshot: dict[str, Any] = {}
+        self.snapshot_count = 0
+        self._publish(0.0)
+
+    # ------------------------------------------------------------------ events
+
+    def _on_event(self, station: str) -> Callable[[float, str, str], None]:
+        def sink(t: float, kind: str, detail: str) -> None:
+            self._event_id += 1
+            self.events.append({"id": self._event_id, "t": t, "station": station,
+                                "kind": kind, "detail": detail})
+        return sink
+
+    def _event(self, t: float, kind: str, detail: str) -> None:
+        """A session event: kept for the page and written to the log."""
+        self._on_event("view")(t, kind, detail)
+        if self.log is not None:
+            self.log.write("/runtime/events", t, kind=kind, detail=detail)
+
+    def _count(self, key: str) -> None:
+        self.counts[key] = self.counts.get(key, 0) + 1
+
+    # ------------------------------------------------------------------ commands
+
+    def submit(self, command: dict[str, Any]) -> None:
+        """Queue a validated page command (any thread); applied at the next tick.
+
+        Commands: ``{"type": "input", "x": [3 floats in -1..1], "enable": bool,
+        "source": str}``, ``{"type": "estop"}``, ``{"type": "reset"}``,
+        ``{"type": "scheme", "name": str}``.
+        """
+        self.commands.append(command)
+
+    def _apply_commands(self, t: float) -> None:
+        cmds = self.commands
+        while cmds:
+            c = cmds.popleft()
+            kind = c.get("type")
+            if kind == "input":
+                self.handle.set_input(t, c["x"], c["enable"], c.get("source", "page"))
+            elif kind == "estop":
+                self.handle.press_estop(t)
+                # the station's own latch, at once (the handle's flag follows on the link)
+                self.ms.safety.estop(t, "e-stop pressed on the view page")
+                self._count("estop")
+            elif kind == "reset":
+                self.handle.press_reset(t)
+                self._count("reset")
+            elif kind == "scheme":
+                self._switch_scheme(t, str(c["name"]))
+
+    def _switch_scheme(self, t: float, name: str) -> None:
+        from hydrohaptic.teleop import make_scheme
+
+        if name == self.op.cfg.scheme:
+            return
+        if self.ms.safety.active or self.handle.enable:
+            self._count("scheme_refused")
+            self._event(t, "scheme_refused",
+                        f"{name}: release enable (machine not moving) to switch schemes")
+            return
+        scheme = make_scheme(name)
+        self.op.scheme = scheme
+        self.op.guard = ForceGuard(self.handle.force_max, scheme.n)
+        self.op.cfg = replace(self.op.cfg, scheme=name)
+        self._count("scheme")
+        self._event(t, "scheme", f"scheme switched to {name} ({scheme.mode} mode)")
+
+    # ------------------------------------------------------------------ loop
+
+    def _tick_start(self, t: float) -> None:
+        self._t_start = time.perf_counter()
+        if self.commands:
+            self._apply_commands(t)
+
+    def _tick_end(self, t: float) -> None:
+        d = time.perf_counter() - self._t_start
+        k = self.n_ticks
+        self._steps[k % self._steps.size] = d
+        self.n_ticks = k + 1
+        if d > self._step_max:
+            self._step_max = d
+
+    def _truth(self, t: float) -> None:
+        if self.log is not None:
+            self.log.write("/truth/endpoint_force", t, f=self.plant.truth().F_end_B)
+
+    def _publish(self, t: float) -> None:
+        """Build and publish the snapshot (loop thread)."""
+        meas = self.device.meas
+        ms, op, h, s = self.ms, self.op, self.handle, self.ms.safety
+        truth = self.plant.truth()
+        d = self.plant.data
+        env = []
+        for g in self._moving_geoms:
+            env.append({"id": g, "pos": _floats(d.geom_xpos[g]), "R": _floats(d.geom_xmat[g])})
+        stiff = h.stiffness
+        self.snapshot_count += 1
+        self.snapshot = {
+            "type": "state", "seq": self.snapshot_count, "t": t, "t_plant": float(meas.t),
+            "wall": time.time(),
+            "q": _floats(meas.q), "q_true": _floats(truth.q),
+            "p_head": _floats(meas.p_head), "p_rod": _floats(meas.p_rod),
+            "u": _floats(ms.u),
+            "f_est_C": _floats(ms.f_e_C), "f_true_B": _floats(-truth.F_end_B),
+            "in_contact": bool(truth.in_contact),
+            "handle": {"x": list(h.x), "enable": h.enable, "source": h.source,
+                       "f": list(op.f_out), "stiffness": None if stiff is None else list(stiff),
+                       "command": list(op.command), "x_range_m": op.cfg.x_range,
+                       "timeouts": h.timeouts},
+            "scheme": op.cfg.scheme, "mode": op.scheme.mode,
+            "link": {"delay_s": self.cfg.delay, "rtt_s": op.rtt, "lost": op.link_lost,
+                     "paired": op.paired is not None},
+            "safety": {"active": s.active, "enable": s.enable, "centred": s.centred,
+                       "watchdog": s.watchdog_tripped, "estop": s.estop_latched,
+                       "flags": s.state_flags(), "rejected": s.rejected_total},
+            "env": env,
+            "events": list(self.events)[-8:],
+            "loop": {"ticks": self.n_ticks, "step_max_s": self._step_max,
+                     "overruns": self.loop.stats.overruns if self.loop else 0},
+            "counts": dict(self.counts),
+        }
+        self._step_max = 0.0
+
+    def tasks(self) -> list[Task]:
+        """All tasks of one tick, in order: command intake, operator station, machine
+        station, truth log, snapshot, step-time record."""
+        c = self.cfg
+        return ([Task("intake", c.base_period, self._tick_start)] + self.op.tasks()
+                + self.ms.tasks()
+                + [Task("truth", c.truth_period, self._truth),
+                   Task("snapshot", c.snapshot_period, self._publish),
+                   Task("record", c.base_period, self._tick_end)])
+
+    def _run(self, duration: float | None) -> None:
+        try:
+            assert self.loop is not None
+            self.loop.run(duration=duration)
+        except BaseException as exc:  # noqa: BLE001 - reported by stop() and the page
+            self.error = exc
+            self._event(self.n_ticks * self.cfg.base_period, "loop_error", repr(exc))
+
+    def start(self, duration: float | None = None) -> None:
+        """Run the loop in its own thread (until :meth:`stop` or ``duration`` s)."""
+        if self._thread is not None:
+            raise RuntimeError("session already started")
+        self.loop = MultiRateLoop(self.cfg.base_period, self.tasks())
+        self._thread = threading.Thread(target=self._run, args=(duration,),
+                                        name="hydrohaptic-loop", daemon=True)
+        self._thread.start()
+
+    @property
+    def running(self) -> bool:
+        """The loop thread is alive."""
+        return self._thread is not None and self._thread.is_alive()
+
+    def wait(self, timeout: float | None = None) -> None:
+        """Wait for the loop thread to end."""
+        if self._thread is not None:
+            self._thread.join(timeout)
+
+    def stop(self) -> None:
+        """Stop the loop, leave the valves neutral, close the stations and the log
+        (idempotent)."""
+        if self.loop is not None:
+            self.loop.stop()
+        self.wait()
+        if self.closed:
+            return
+        self.closed = True
+        t = self.n_ticks * self.cfg.base_period
+        try:
+            self.op.close()
+            self.ms.close()
+        finally:
+            if self.log is not None:
+                self.log.write("/machine/valve_cmd", t, u=np.zeros(self.ms.n_valves))
+                self.log.write("/runtime/events", t, kind="session_end",
+                               detail=f"{self.n_ticks} ticks; valves neutral")
+                self.log.close()
+
+    # ------------------------------------------------------------------ figures
+
+    def step_times(self, start: int = 0, end: int | None = None) -> NDArray[np.float64]:
+        """Recorded execution times of ticks ``start .. end-1`` (s), as far as the ring
+        still holds them."""
+        end = self.n_ticks if end is None else min(end, self.n_ticks)
+        size = self._steps.size
+        start = max(start, end - size, 0)
+        idx = np.arange(start, end) % size
+        return self._steps[idx].copy()
+
+    def summary(self) -> dict[str, Any]:
+        """JSON-ready figures of the run."""
+        st = self.step_times()
+        out: dict[str, Any] = {
+            "machine": self.cfg.machine, "env": self.cfg.env, "scheme": self.op.cfg.scheme,
+            "delay_s": self.cfg.delay, "ticks": self.n_ticks,
+            "snapshots": self.snapshot_count, "counts": dict(self.counts),
+            "machine_counts": dict(sorted(self.ms.safety.counts.items())),
+            "operator_counts": dict(sorted(self.op.counts.items())),
+        }
+        if st.size:
+            out["step_time_s"] = {"p50": float(np.percentile(st, 50)),
+                                  "p99": float(np.percentile(st, 99)),
+                                  "max": float(st.max())}
+        if self.loop is not None:
+            out["loop"] = self.loop.stats.summary()
+        if self.error is not None:
+            out["error"] = repr(self.error)
+        return out
