@@ -192,12 +192,12 @@ def demo(
 
 
 # --- commands registered by feature modules (one line each, keep sorted) ---
+from hydrohaptic.estimation.cli import estimate, identify; app.command()(estimate); app.command()(identify)  # noqa: E402, E702, I001
 from hydrohaptic.runtime.cli import machine_station; app.command("machine-station")(machine_station)  # noqa: E402, E501, E702, I001
 from hydrohaptic.runtime.cli import operator_station; app.command("operator-station")(operator_station)  # noqa: E402, E501, E702, I001
 from hydrohaptic.analysis.cli import stability; app.command()(stability)  # noqa: E402, E702, I001
 from hydrohaptic.sim.cli import simulate; app.command()(simulate)  # noqa: E402, E702, I001
 from hydrohaptic.experiments.cli import sweep; app.command()(sweep)  # noqa: E402, E702, I001
-from hydrohaptic.view.cli import view; app.command()(view)  # noqa: E402, E702, I001
 from hydrohaptic.view.cli import view; app.command()(view)  # noqa: E402, E702, I001
 # e.g. from hydrohaptic.analysis.cli import stability; app.command()(stability)
 

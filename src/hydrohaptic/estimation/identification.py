@@ -466,17 +466,29 @@ def identify_torques(machine: Machine, model: str, q: FloatArray, qd: FloatArray
         tt = np.asarray(t, dtype=float)
         cluster = np.floor((tt - tt[0]) / block_s).astype(np.int64)[sample[keep]]
     cal = None if calibration is None else np.asarray(calibration)[keep]
-    cols = data_base_columns(A)
-    if len(cols) < p:
-        names = parameter_names(machine, model, act, offsets)
-        missing = [names[c] for c in range(p) if c not in set(cols.tolist())]
+    names = parameter_names(machine, model, act, offsets)
+    # actuator terms (friction, offsets) of an actuator the data never move are fixed at 0
+    n_rigid = p - (2 * act.n if model == "dynamic+friction" else 0) - (act.n if offsets else 0)
+    live = np.ones(p, dtype=bool)
+    live[n_rigid:] = np.linalg.norm(A[:, n_rigid:], axis=0) > 0.0
+    cols = data_base_columns(A[:, live])
+    if len(cols) < int(live.sum()):
+        idx = np.flatnonzero(live)
+        missing = [names[c] for c in idx if c not in set(idx[cols].tolist())]
         raise ValueError(f"the data do not excite all parameters of model {model!r}: "
                          f"not identifiable: {', '.join(missing)}")
-    res = wls(A, b, joint[keep], cluster, cal, calibration_var)
-    names = parameter_names(machine, model, act, offsets)
+    res = wls(A[:, live], b, joint[keep], cluster, cal, calibration_var)
+    theta = np.zeros(p)
+    std = np.zeros(p)
+    std_white = np.zeros(p)
+    theta[live] = res.theta
+    std[live] = np.sqrt(np.clip(np.diag(res.cov), 0.0, None))
+    std_white[live] = np.sqrt(np.clip(np.diag(res.cov_white), 0.0, None))
     resid = {machine.joint_names[j]: float(res.sigma[j]) for j in range(n) if used[j]}
-    return Identification(
-        machine=machine.name, model=model, names=names, params=res.theta,
-        std=np.sqrt(np.clip(np.diag(res.cov), 0.0, None)), cond=res.cond,
+    ident = Identification(
+        machine=machine.name, model=model, names=names, params=theta, std=std, cond=res.cond,
         residual_rms=resid, n_samples=int(N), offsets=offsets, actuator_names=act.names,
-        std_white=np.sqrt(np.clip(np.diag(res.cov_white), 0.0, None)))
+        std_white=std_white)
+    if not live.all():
+        ident.extra["fixed_zero"] = [names[c] for c in np.flatnonzero(~live)]
+    return ident

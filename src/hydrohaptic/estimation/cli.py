@@ -1,0 +1,198 @@
+"""``hydrohaptic identify`` and ``hydrohaptic estimate``.
+
+PARAMS.toml (written by ``identify``, read by ``estimate``; plain TOML, read with tomllib)::
+
+    # hydrohaptic identified model
+    [model]
+    machine = "excavator-20t"     # machine description the parameters belong to
+    model = "dynamic+friction"     # gravity | seed000 | dynamic | dynamic+friction
+    offsets = true                 # last parameters are per-actuator force offsets F_0, N
+    actuators = ["swing", "boom", "stick", "bucket"]
+    cond = 620.0                   # condition number of the weighted, column-scaled regressor
+    n_samples = 12001
+    [params]                       # SI: kg m (rho_G, MX_R, MZ_R), kg m^2 (ZZ_R), N m (a-d),
+    "boom.ZZ_R" = 1.2e5            # N (F_c, F_0), N s/m (b)
+    [std]                          # standard errors, same units
+    [residual_rms_Nm]              # fit residual per joint, N m
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import tomllib
+from pathlib import Path
+from typing import Annotated, Any
+
+import numpy as np
+import typer
+
+from hydrohaptic.datalog.mcap_log import LogError
+from hydrohaptic.estimation.identification import MODELS, Identification
+
+JsonOpt = Annotated[bool, typer.Option("--json", help="Print machine-readable JSON.")]
+
+
+def _fail(message: str) -> None:
+    sys.stderr.write(f"error: {message}\n")
+    raise typer.Exit(code=2)
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        return repr(v) if math.isfinite(v) else ("nan" if math.isnan(v) else
+                                                ("inf" if v > 0 else "-inf"))
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {type(v).__name__} to TOML")
+
+
+def params_toml(ident: Identification) -> str:
+    """PARAMS.toml text of an identification (see the module docstring)."""
+    lines = ["# hydrohaptic identified model (SI units; see docs/estimation.md)", "[model]"]
+    head = {"machine": ident.machine, "model": ident.model, "offsets": ident.offsets,
+            "actuators": list(ident.actuator_names), "cond": float(ident.cond),
+            "n_samples": int(ident.n_samples)}
+    lines += [f"{k} = {_toml_value(v)}" for k, v in head.items()]
+    for section, values in (("params", ident.params), ("std", ident.std)):
+        lines.append(f"[{section}]")
+        lines += [f"{json.dumps(n)} = {_toml_value(float(x))}"
+                  for n, x in zip(ident.names, values, strict=True)]
+    lines.append("[residual_rms_Nm]")
+    lines += [f"{json.dumps(k)} = {_toml_value(float(v))}" for k, v in ident.residual_rms.items()]
+    return "\n".join(lines) + "\n"
+
+
+def read_params(path: Path) -> Identification:
+    """Read PARAMS.toml. Raises ValueError naming the file and the field."""
+    if not path.is_file():
+        raise ValueError(f"{path}: no such parameter file")
+    try:
+        doc = tomllib.loads(path.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{path}: not valid TOML: {exc}") from None
+    try:
+        head = doc["model"]
+        model = head["model"]
+        if model not in MODELS:
+            raise ValueError(f"{path}: model.model must be one of {', '.join(MODELS)}, "
+                             f"got {model!r}")
+        params = doc["params"]
+        std = doc.get("std", {})
+        names = tuple(params)
+        return Identification(
+            machine=str(head["machine"]), model=model, names=names,
+            params=np.array([float(params[n]) for n in names]),
+            std=np.array([float(std.get(n, float("nan"))) for n in names]),
+            cond=float(head.get("cond", float("nan"))),
+            residual_rms={k: float(v) for k, v in doc.get("residual_rms_Nm", {}).items()},
+            n_samples=int(head.get("n_samples", 0)), offsets=bool(head.get("offsets", False)),
+            actuator_names=tuple(head.get("actuators", ())))
+    except KeyError as exc:
+        raise ValueError(f"{path}: missing field {exc.args[0]!r}") from None
+    except (TypeError, ValueError) as exc:
+        if str(exc).startswith(str(path)):
+            raise
+        raise ValueError(f"{path}: bad value: {exc}") from None
+
+
+def _write_atomic(path: Path, data: str | bytes) -> None:
+    tmp = path.with_name(path.name + ".part")
+    if isinstance(data, str):
+        tmp.write_text(data)
+    else:
+        tmp.write_bytes(data)
+    tmp.replace(path)
+
+
+def identify(
+    log: Annotated[Path, typer.Argument(help="Run log (MCAP) with joint state and pressures.")],
+    model: Annotated[str, typer.Option(help="gravity | seed000 | dynamic | dynamic+friction")]
+    = "dynamic+friction",
+    out: Annotated[Path, typer.Option(help="Write the parameters to this TOML file.")]
+    = Path("PARAMS.toml"),
+    as_json: JsonOpt = False,
+) -> None:
+    """Identify the arm's model from a log (static samples for the gravity models)."""
+    from hydrohaptic.estimation.pipeline import identify_samples, load_samples
+
+    if model not in MODELS:
+        _fail(f"--model must be one of {', '.join(MODELS)}; got {model!r}")
+    if not out.parent.is_dir():
+        _fail(f"--out {out}: folder {out.parent} does not exist")
+    try:
+        samples = load_samples(log)
+        ident = identify_samples(samples, model,
+                                 v_moving=0.005 if model == "dynamic+friction" else 0.0,
+                                 qd_static=0.03, qdd_static=0.1)
+    except (LogError, ValueError) as exc:
+        _fail(str(exc))
+        raise  # unreachable
+    _write_atomic(out, params_toml(ident))
+    doc = ident.as_dict()
+    doc["out"] = str(out)
+    if as_json:
+        sys.stdout.write(json.dumps(doc, indent=2) + "\n")
+        return
+    typer.echo(f"{ident.model} on {ident.machine}: {len(ident.params)} parameters, "
+               f"cond {ident.cond:.4g}, {ident.n_samples} samples -> {out}")
+    for n, p, s in zip(ident.names, ident.params, ident.std, strict=True):
+        typer.echo(f"  {n:>16s} = {p: .6g} +/- {s:.3g}")
+
+
+def estimate(
+    log: Annotated[Path, typer.Argument(help="Run log (MCAP) with joint state and pressures.")],
+    params: Annotated[Path, typer.Option(help="PARAMS.toml from 'hydrohaptic identify'.")]
+    = Path("PARAMS.toml"),
+    out: Annotated[Path, typer.Option(help="Write the estimate log (MCAP) here.")]
+    = Path("EST.mcap"),
+    as_json: JsonOpt = False,
+) -> None:
+    """Estimate the endpoint force of a run from its pressures; compare with truth."""
+    from hydrohaptic.datalog import LogWriter
+    from hydrohaptic.estimation.pipeline import error_summary, estimate_samples, load_samples
+
+    if not out.parent.is_dir():
+        _fail(f"--out {out}: folder {out.parent} does not exist")
+    try:
+        ident = read_params(params)
+        samples = load_samples(log)
+        est = estimate_samples(samples, ident)
+    except (LogError, ValueError) as exc:
+        _fail(str(exc))
+        raise  # unreachable
+    tmp = out.with_name(out.name + ".part")
+    meta = dict(samples.metadata)
+    meta.update({"estimate_of": str(log), "params": str(params), "model": ident.model,
+                 "tare_force_N": est.force_offset.tolist()})
+    try:
+        with LogWriter(tmp, meta) as w:
+            for k in range(len(est.t)):
+                w.write("/estimate/endpoint_force", float(est.t[k]), f=est.F_end_B[k])
+                if samples.F_true_B is not None:
+                    w.write("/truth/endpoint_force", float(est.t[k]), f=samples.F_true_B[k])
+        tmp.replace(out)
+    finally:
+        tmp.unlink(missing_ok=True)
+    doc: dict[str, Any] = {"log": str(log), "params": str(params), "out": str(out),
+                           "model": ident.model, "samples": int(len(est.t)),
+                           "tare_force_N": est.force_offset.tolist(), "truth": False}
+    if samples.F_true_B is not None:
+        doc["truth"] = True
+        doc.update(error_summary(est, samples.F_true_B))
+    if as_json:
+        sys.stdout.write(json.dumps(doc, indent=2) + "\n")
+        return
+    line = f"{len(est.t)} estimates ({ident.model}) -> {out}"
+    if doc["truth"]:
+        line += (f"; RMS error {doc['rms_error_N']:.0f} N (in contact "
+                 f"{doc['rms_error_contact_N'] or float('nan'):.0f} N, peak force "
+                 f"{doc['peak_force_N']:.0f} N)")
+    typer.echo(line)

@@ -1,0 +1,333 @@
+"""From logs to identified models and endpoint-force estimates (the CLI's work).
+
+:func:`load_samples` reads what a real machine records (encoder angles, chamber pressures)
+and, where present, the simulation's truth; :func:`identify_samples` fits a model;
+:func:`estimate_samples` turns pressures into ``F_end_B`` with a model. Velocities and
+accelerations come from the zero-phase filter (:mod:`.filters`): logs are processed
+offline.
+
+Estimation steps, per sample: ``tau_act`` from the pressures (:mod:`.endpoint`), the model
+torque ``Y(q, qd, qdd) theta`` (friction at the filtered cylinder velocity), optionally a
+**tare**: over the first ``tare_s`` seconds of the run the machine is taken to be free of
+contact, and the mean force offset of each actuator there (which holds the transducers'
+calibration offsets of this run) is removed for the rest of it; then
+``F_end_B = J^-T tau_ext``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hydrohaptic.chain import FloatArray
+from hydrohaptic.datalog import read_log
+from hydrohaptic.datalog.mcap_log import LogError
+from hydrohaptic.estimation.endpoint import (
+    Actuators,
+    actuator_force,
+    endpoint_force,
+    external_torque,
+)
+from hydrohaptic.estimation.filters import zero_phase_derivatives
+from hydrohaptic.estimation.identification import (
+    MODELS,
+    STATIC_MODELS,
+    Identification,
+    identify_torques,
+    static_mask,
+)
+from hydrohaptic.machine import Machine
+
+REQUIRED_TOPICS = ("/machine/joint_state", "/machine/pressures")
+
+
+@dataclass
+class Samples:
+    """Measured (and, from simulation, true) signals of one run, on common sample times.
+
+    Attributes
+    ----------
+    machine : Machine
+    actuators : Actuators
+    t : (N,) array, s
+    q : (N, n) array
+        Encoder angles, rad.
+    p_head, p_rod : (N, n_a) arrays
+        Transducer pressures, Pa.
+    qd, qdd : (N, n) arrays
+        Zero-phase filtered rate (rad/s) and acceleration (rad/s^2).
+    F_true_B : (N, 3) array or None
+        ``/truth/endpoint_force`` (N), simulated runs only.
+    metadata : dict
+    """
+
+    machine: Machine
+    actuators: Actuators
+    t: FloatArray
+    q: FloatArray
+    p_head: FloatArray
+    p_rod: FloatArray
+    qd: FloatArray
+    qdd: FloatArray
+    F_true_B: FloatArray | None
+    metadata: dict[str, Any]
+
+    @property
+    def dt(self) -> float:
+        """Median sample period, s."""
+        return float(np.median(np.diff(self.t)))
+
+    def actuator_forces(self) -> FloatArray:
+        """``p_head A_head - p_rod A_rod`` per actuator (N, n_a), N (motor: N m)."""
+        return actuator_force(self.p_head, self.p_rod, self.actuators.area_head,
+                              self.actuators.area_rod)
+
+    def joint_torques(self, force_offset: FloatArray | None = None) -> FloatArray:
+        """Actuator joint torques (N, n), N m, less ``force_offset`` (n_a,) N if given."""
+        F = self.actuator_forces()
+        if force_offset is not None:
+            F = F - force_offset
+        return self.actuators.torque_from_force(F, self.actuators.moment_arms(self.q),
+                                                self.machine.n)
+
+
+def machine_of_log(metadata: dict[str, Any], path: Path) -> Machine:
+    """The machine a log was recorded with: its stored description, else its name."""
+    from hydrohaptic.machine import load_machine, machine_from_spec
+    from hydrohaptic.machines import MachineError
+
+    spec = metadata.get("machine_spec")
+    try:
+        if isinstance(spec, dict):
+            return machine_from_spec(spec)
+        name = metadata.get("machine")
+        if isinstance(name, str):
+            return load_machine(name)
+    except MachineError as exc:
+        raise LogError(f"{path}: the machine recorded in the log is not valid: {exc}") from None
+    raise LogError(f"{path}: metadata names no machine (keys 'machine' / 'machine_spec')")
+
+
+def _align(t_ref: FloatArray, t: FloatArray, x: FloatArray) -> FloatArray:
+    if len(t) == len(t_ref) and np.allclose(t, t_ref):
+        return x
+    return np.stack([np.interp(t_ref, t, x[:, k]) for k in range(x.shape[1])], axis=1)
+
+
+def load_samples(path: str | Path, f_c: float = 5.0) -> Samples:
+    """Read a run log (see :mod:`hydrohaptic.datalog`).
+
+    Raises
+    ------
+    LogError
+        If the file is missing or unreadable, lacks ``/machine/joint_state`` or
+        ``/machine/pressures``, has too few samples, or names no valid machine.
+    """
+    p = Path(path)
+    log = read_log(p)
+    missing = [tp for tp in REQUIRED_TOPICS if tp not in log.messages]
+    if missing:
+        raise LogError(f"{p}: log lacks topic(s) {', '.join(missing)} "
+                       f"(has: {', '.join(log.topics) or 'none'})")
+    machine = machine_of_log(log.metadata, p)
+    js = log.topic("/machine/joint_state")
+    pr = log.topic("/machine/pressures")
+    t = js["t"]
+    if len(t) < 20:
+        raise LogError(f"{p}: only {len(t)} samples on /machine/joint_state (need >= 20)")
+    q = js["q"]
+    if q.ndim != 2 or q.shape[1] != machine.n:
+        raise LogError(f"{p}: /machine/joint_state q has shape {q.shape}, expected "
+                       f"(N, {machine.n}) for {machine.name}")
+    act = Actuators.from_machine(machine)
+    names = log.metadata.get("valve_names")
+    if names is not None and tuple(names) != act.names:
+        raise LogError(f"{p}: valve order {names} differs from the machine's {list(act.names)}")
+    p_head = _align(t, pr["t"], pr["p_head"])
+    p_rod = _align(t, pr["t"], pr["p_rod"])
+    if p_head.shape[1] != act.n:
+        raise LogError(f"{p}: /machine/pressures has {p_head.shape[1]} actuators, expected "
+                       f"{act.n}")
+    F_true = None
+    if "/truth/endpoint_force" in log.messages:
+        tf = log.topic("/truth/endpoint_force")
+        F_true = _align(t, tf["t"], tf["f"])
+    dt = float(np.median(np.diff(t)))
+    qd, qdd = zero_phase_derivatives(q, dt, f_c=min(f_c, 0.45 / dt))
+    return Samples(machine, act, t, q, p_head, p_rod, qd, qdd, F_true, log.metadata)
+
+
+# --------------------------------------------------------------------------- identification
+
+
+def calibration_sensitivity(s: Samples) -> tuple[FloatArray, FloatArray]:
+    """Sensitivity (N, n, 4 n_a) of the joint torques to each transducer's offset (Pa) and
+    gain error (-), and their variances from the machine's accuracy class (uniform within
+    the budget, as the plant draws them)."""
+    spec = s.machine.spec.sensors
+    act = s.actuators
+    arm = act.moment_arms(s.q)
+    N, n = s.q.shape
+    S = np.zeros((N, n, 4 * act.n))
+    for i in range(act.n):
+        j = act.joint_index[i]
+        S[:, j, 4 * i] = act.area_head[i] * arm[:, i]          # head offset
+        S[:, j, 4 * i + 1] = -act.area_rod[i] * arm[:, i]      # rod offset
+        S[:, j, 4 * i + 2] = act.area_head[i] * s.p_head[:, i] * arm[:, i]   # head gain
+        S[:, j, 4 * i + 3] = -act.area_rod[i] * s.p_rod[:, i] * arm[:, i]    # rod gain
+    acc = float(spec.pressure_accuracy)
+    fs = float(spec.pressure_range)
+    var = np.tile([(acc * fs) ** 2 / 12.0] * 2 + [acc**2 / 12.0] * 2, act.n)
+    return S, var
+
+
+def identify_samples(s: Samples, model: str, *, offsets: bool | None = None,
+                     qd_static: float = 0.01, qdd_static: float = 0.05,
+                     v_moving: float = 0.0, calibration: bool = True,
+                     limit_margin: float = 0.05) -> Identification:
+    """Identify ``model`` (one of ``MODELS``) from a run.
+
+    Static models use the samples that pass :func:`static_mask` (``qd_static`` rad/s,
+    ``qdd_static`` rad/s^2); the dynamic ones use all samples but, where ``v_moving`` > 0,
+    drop the equations of joints whose actuator moves slower than ``v_moving`` (m/s):
+    there the seal friction is anywhere within its static band. ``offsets`` defaults to
+    True for the dynamic models (transducer offsets are then fitted and not confused with
+    the first moments). Samples within ``limit_margin`` (fraction of the range) of a joint
+    limit are dropped. ``calibration``: add the transducer accuracy class to ``std``.
+    """
+    if model not in MODELS:
+        raise ValueError(f"model must be one of {', '.join(MODELS)}; got {model!r}")
+    if offsets is None:
+        offsets = model not in STATIC_MODELS
+    tau = s.joint_torques()
+    m = s.machine
+    span = m.upper - m.lower
+    # away from the joint limits (end cushions and limit constraints are not in the model)
+    sel = np.all((s.q > m.lower + limit_margin * span) & (s.q < m.upper - limit_margin * span)
+                 | (span > 6.0), axis=1)
+    if model in STATIC_MODELS:
+        sel &= static_mask(s.qd, s.qdd, qd_static, qdd_static)
+        if sel.sum() < 10:
+            raise ValueError(f"only {int(sel.sum())} static samples (|qd| < {qd_static} rad/s, "
+                             f"|qdd| < {qdd_static} rad/s^2): the run never holds still")
+    rows = None
+    if v_moving > 0.0 and model not in STATIC_MODELS:
+        v = s.actuators.moment_arms(s.q) * s.qd[:, s.actuators.joint_index]
+        rows = np.ones_like(s.q, dtype=bool)
+        rows[:, s.actuators.joint_index] = np.abs(v) >= v_moving
+        rows = rows[sel]
+    cal = var = None
+    if calibration:
+        cal, var = calibration_sensitivity(s)
+        cal = cal[sel]
+    ident = identify_torques(s.machine, model, s.q[sel], s.qd[sel], s.qdd[sel], tau[sel],
+                             s.actuators, offsets, t=s.t[sel], calibration=cal,
+                             calibration_var=var, rows=rows)
+    ident.extra.update({"static_samples": int(sel.sum()) if model in STATIC_MODELS else None,
+                        "qd_static": qd_static, "qdd_static": qdd_static,
+                        "v_moving": v_moving})
+    return ident
+
+
+# --------------------------------------------------------------------------- estimation
+
+
+@dataclass
+class Estimate:
+    """Endpoint force estimate of a run.
+
+    Attributes
+    ----------
+    t : (N,) array, s
+    F_end_B : (N, 3) array, N
+    tau_ext : (N, n) array, N m
+    force_offset : (n_a,) array
+        Tare (N) removed from each actuator's force.
+    """
+
+    t: FloatArray
+    F_end_B: FloatArray
+    tau_ext: FloatArray
+    force_offset: FloatArray
+
+
+def estimate_samples(s: Samples, ident: Identification, *, tare_s: float = 0.2,
+                     method: str = "wrench") -> Estimate:
+    """Endpoint force (base frame, N) from the run's pressures with an identified model.
+
+    ``tare_s`` > 0: the first ``tare_s`` seconds are taken as contact-free and each
+    actuator's mean force residual there becomes its offset for the run (replacing any
+    identified offsets); 0 keeps the identified offsets.
+    """
+    if ident.machine != s.machine.name:
+        raise ValueError(f"parameters are for machine {ident.machine!r}, the log is of "
+                         f"{s.machine.name!r}")
+    if tuple(ident.actuator_names) and tuple(ident.actuator_names) != s.actuators.names:
+        raise ValueError(f"parameters are for actuators {list(ident.actuator_names)}, the log "
+                         f"has {list(s.actuators.names)}")
+    act = s.actuators
+    arm = act.moment_arms(s.q)
+    F_act = s.actuator_forces()
+    tau_model = ident.torque(s.machine, s.q, s.qd, s.qdd, act, with_offsets=tare_s <= 0.0)
+    offset = np.zeros(act.n)
+    if tare_s > 0.0:
+        win = s.t - s.t[0] <= tare_s
+        if win.sum() < 1:
+            raise ValueError(f"no samples in the first {tare_s} s for the tare")
+        # per-actuator force residual: (F_act arm - tau_model_j) / arm, on the driving joint
+        for i in range(act.n):
+            j = act.joint_index[i]
+            offset[i] = float(np.mean(F_act[win, i] - tau_model[win, j] / arm[win, i]))
+    tau_act = act.torque_from_force(F_act - offset, arm, s.machine.n)
+    tau_ext = external_torque(tau_model, tau_act)
+    F = endpoint_force(s.machine, s.q, tau_ext, method=method)
+    return Estimate(s.t, F, tau_ext, offset)
+
+
+def error_summary(est: Estimate, F_true_B: FloatArray, contact_threshold: float = 1000.0,
+                  settle_s: float = 0.5) -> dict[str, Any]:
+    """RMS and max error of ``|F_est - F_true|`` (N): all samples, in contact
+    (``|F_true| >= contact_threshold`` N), in steady contact (``settle_s`` s after the
+    onset) and free; per-axis RMS in contact; peak force."""
+    err = est.F_end_B - F_true_B
+    e = np.linalg.norm(err, axis=1)
+    mag = np.linalg.norm(F_true_B, axis=1)
+    c = mag >= contact_threshold
+
+    def rms(x: FloatArray) -> float | None:
+        return float(np.sqrt(np.mean(x**2))) if x.size else None
+
+    peak = float(mag.max()) if mag.size else 0.0
+    rc = rms(e[c])
+    # steady contact: in contact for at least settle_s (the impact transient left out)
+    steady = np.zeros_like(c)
+    since = -np.inf
+    for k in range(len(c)):
+        if c[k] and (k == 0 or not c[k - 1]):
+            since = est.t[k]
+        steady[k] = c[k] and est.t[k] - since >= settle_s
+    rs = rms(e[steady])
+    return {
+        "rms_error_N": rms(e),
+        "rms_error_contact_N": rc,
+        "rms_error_steady_contact_N": rs,
+        "steady_contact_peak_force_N": float(mag[steady].max()) if steady.any() else None,
+        "rms_error_free_N": rms(e[~c]),
+        "rms_error_contact_xyz_N": [rms(err[c, k]) for k in range(3)] if c.any() else None,
+        "max_error_N": float(e.max()) if e.size else None,
+        "peak_force_N": peak,
+        "rms_error_contact_pct_of_peak": (100.0 * rc / peak) if rc is not None and peak > 0
+        else None,
+        "contact_samples": int(c.sum()),
+        "samples": int(len(e)),
+        "contact_threshold_N": contact_threshold,
+    }
+
+
+def finite_or_none(x: float) -> float | None:
+    """JSON-safe float."""
+    return float(x) if math.isfinite(x) else None
