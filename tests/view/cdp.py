@@ -8,6 +8,7 @@ package): evaluate JavaScript, dispatch real key and mouse events, take screensh
 from __future__ import annotations
 
 import base64
+import contextlib
 import json
 import shutil
 import subprocess
@@ -72,7 +73,8 @@ class Browser:
                 time.sleep(0.05)
         from websockets.sync.client import connect
 
-        self.ws = connect(ws_url, max_size=64 * 1024 * 1024)
+        self._stack = contextlib.ExitStack()
+        self.ws = self._stack.enter_context(connect(ws_url, max_size=64 * 1024 * 1024))
         self._id = 0
 
     def call(self, method: str, **params: Any) -> dict[str, Any]:
@@ -129,8 +131,8 @@ class Browser:
     def close(self) -> None:
         """Close the connection and end Chromium."""
         try:
-            if hasattr(self, "ws"):
-                self.ws.close()
+            if hasattr(self, "_stack"):
+                self._stack.close()
         finally:
             self.proc.terminate()
             try:

@@ -15,6 +15,10 @@ from hydrohaptic.view.server import ViewServer
 from hydrohaptic.view.session import LiveSession, SessionConfig
 
 
+#: Interpreter thread switch interval during a live session, s.
+SWITCH_INTERVAL = 5e-4
+
+
 def run_live_session(
     machine: str = "excavator-20t",
     *,
@@ -71,6 +75,10 @@ def run_live_session(
     cfg = SessionConfig(machine=machine, env=env, scheme=scheme, delay=delay)
     cfg.validate()
     session = LiveSession(cfg, log_path=log)
+    # The loop thread spins on the clock between ticks, holding the GIL; a shorter switch
+    # interval lets the server thread take its turn in 0.5 ms rather than 5 ms (bench/view.py
+    # measures the loop with and without the page).
+    sys.setswitchinterval(SWITCH_INTERVAL)
     server = ViewServer(session, port=port, rate=rate)
     done = threading.Event()
     try:

@@ -532,7 +532,7 @@ function connect() {
     if (m.type === "scene") { setScene(m); return; }
     if (m.type === "rejected") { hh.rejected++; return; }
     if (m.type !== "state" || !hh.scene) return;
-    hh.state = m; hh.frames++;
+    hh.state = m; hh.frames++; hh.dirty = true;
     hh.frameTimes.push(performance.now());
     const R0 = cabinR(m.q);
     history.push({ t: m.t, est: m.f_est_C, tru: mtv(R0, m.f_true_B) });
@@ -543,7 +543,7 @@ hh.frameTimes = [];
 hh.rate = 0;
 
 function setScene(s) {
-  hh.scene = s;
+  hh.scene = s; hh.dirty = true;
   $("title").textContent = `${s.title} — live view (${s.env_name || "no"} environment)`;
   cam.target = [s.reach * 0.45, 0, 1.8];
   cam.dist = s.reach * 1.9;
@@ -569,7 +569,8 @@ function frame(now) {
   while (hh.frameTimes.length && hh.frameTimes[0] < now - 2000) hh.frameTimes.shift();
   hh.rate = hh.frameTimes.length / 2;
   const st = hh.state, scene = hh.scene;
-  if (scene) {
+  if (scene && hh.dirty) {  // draw only what changed: a new state or a camera move
+    hh.dirty = false;
     R.begin();
     drawEnv(R, scene, st);
     const q = st ? st.q : scene.joints.map((j) => Math.max(j.lower, Math.min(j.upper, 0)));
@@ -602,9 +603,11 @@ window.addEventListener("mousemove", (ev) => {
   cam.az -= (ev.clientX - drag[0]) * 0.01;
   cam.el = Math.max(-0.1, Math.min(1.4, cam.el + (ev.clientY - drag[1]) * 0.01));
   drag = [ev.clientX, ev.clientY];
+  hh.dirty = true;
 });
 canvas.addEventListener("wheel", (ev) => {
   cam.dist = Math.max(3, Math.min(80, cam.dist * Math.exp(ev.deltaY * 0.001)));
+  hh.dirty = true;
   ev.preventDefault();
 }, { passive: false });
 
