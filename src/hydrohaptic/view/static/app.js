@@ -546,7 +546,7 @@ function setScene(s) {
   hh.scene = s; hh.dirty = true;
   $("title").textContent = `${s.title} — live view (${s.env_name || "no"} environment)`;
   cam.target = [s.reach * 0.45, 0, 1.8];
-  cam.dist = s.reach * 1.9;
+  cam.dist = s.reach * 1.35;
   const sel = $("scheme");
   if (!sel.options.length) {
     for (const name of s.schemes) {
