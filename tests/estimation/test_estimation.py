@@ -1,0 +1,273 @@
+"""Acceptance tests of issue 5: identification, endpoint force, filters, contact, CLI."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+import hydrohaptic as hh
+from hydrohaptic.cli import app
+from hydrohaptic.datalog import LogWriter
+from hydrohaptic.estimation import (
+    ContactDetector,
+    causal_derivatives,
+    causal_lag,
+    detect_contact,
+    endpoint_force,
+    identify_torques,
+    model_parameters,
+    model_regressor,
+    wls,
+    zero_phase_derivatives,
+)
+from hydrohaptic.estimation.contact import contact_onsets
+from hydrohaptic.estimation.pipeline import (
+    error_summary,
+    estimate_samples,
+    identify_samples,
+    load_samples,
+)
+
+
+def _states(m: hh.Machine, N: int, seed: int, still_swing: bool = True):
+    rng = np.random.default_rng(seed)
+    q = rng.uniform(m.lower, m.upper, (N, m.n))
+    qd = rng.uniform(-1.0, 1.0, (N, m.n))
+    qdd = rng.uniform(-2.0, 2.0, (N, m.n))
+    if still_swing:
+        qd[:, 0] = qdd[:, 0] = 0.0
+    return q, qd, qdd
+
+
+# ----------------------------------------------------------------- noise-free identification
+
+
+def test_rho_G_identified_exactly_from_model_torques(excavator):
+    q, _, _ = _states(excavator, 300, 0)
+    z = np.zeros_like(q)
+    res = identify_torques(excavator, "gravity", q, z, z, excavator.gravity_torque(q))
+    truth = model_parameters(excavator, "gravity")
+    assert np.max(np.abs(res.params / truth - 1.0)) < 1e-6
+    assert res.cond < 100.0
+
+
+def test_seed000_abcd_identified_exactly_on_log_loader():
+    m = hh.load_machine("log-loader-215")
+    q, _, _ = _states(m, 300, 1)
+    z = np.zeros_like(q)
+    res = identify_torques(m, "seed000", q, z, z, m.gravity_torque(q))
+    truth = model_parameters(m, "seed000")
+    np.testing.assert_allclose(res.params, truth, rtol=1e-6)
+    np.testing.assert_allclose(truth, [511.0, 6452.0, -7585.0, 82729.0], rtol=1e-3)
+
+
+def test_seed000_rejects_three_link_arm(excavator):
+    q = np.zeros((20, 4))
+    with pytest.raises(ValueError, match="two planar joints"):
+        model_regressor(excavator, "seed000", q, q, q)
+
+
+def test_planar_regressor_reproduces_rnea(excavator):
+    q, qd, qdd = _states(excavator, 500, 2)
+    Y = model_regressor(excavator, "dynamic", q, qd, qdd)
+    tau = excavator.inverse_dynamics(q, qd, qdd)
+    beta = model_parameters(excavator, "dynamic")
+    assert np.max(np.abs(Y @ beta - tau)) < 1e-9 * np.max(np.abs(tau))
+
+
+def test_base_parameters_identified_exactly_with_friction_and_offsets(excavator):
+    q, qd, qdd = _states(excavator, 400, 3)
+    tau = excavator.inverse_dynamics(q, qd, qdd)
+    res = identify_torques(excavator, "dynamic", q, qd, qdd, tau)
+    truth = model_parameters(excavator, "dynamic")
+    assert np.max(np.abs(res.params / truth - 1.0)) < 1e-6
+    # friction and offsets in the fit: still exact, and they come out zero
+    res_f = identify_torques(excavator, "dynamic+friction", q, qd, qdd, tau, offsets=True)
+    assert np.max(np.abs(res_f.params[: len(truth)] / truth - 1.0)) < 1e-6
+    assert "swing.F_c" in res_f.extra["fixed_zero"]
+
+
+def test_unexcited_data_are_refused(excavator):
+    q = np.tile(excavator.planar_arm.l[:0].sum() + np.array([0.0, 0.3, -1.5, -1.0]), (50, 1))
+    z = np.zeros_like(q)
+    with pytest.raises(ValueError, match="not identifiable"):
+        identify_torques(excavator, "gravity", q, z, z, excavator.gravity_torque(q))
+
+
+def test_wls_std_matches_monte_carlo_spread():
+    rng = np.random.default_rng(4)
+    A = rng.normal(size=(2000, 3))
+    group = np.repeat([0, 1], 1000)
+    sig = np.where(group == 0, 1.0, 5.0)
+    est, std = [], []
+    for _ in range(200):
+        b = A @ np.array([1.0, -2.0, 0.5]) + sig * rng.normal(size=2000)
+        r = wls(A, b, group)
+        est.append(r.theta)
+        std.append(np.sqrt(np.diag(r.cov)))
+    ratio = np.mean(std, axis=0) / np.std(est, axis=0)
+    assert np.all((ratio > 1 / 1.2) & (ratio < 1.2)), ratio
+
+
+# ----------------------------------------------------------------- endpoint force
+
+
+@pytest.mark.parametrize("method", ["point", "wrench"])
+def test_endpoint_force_inverts_jacobian_transpose(excavator, method):
+    rng = np.random.default_rng(5)
+    q = np.array([0.2, 0.3, -1.5, -1.0])
+    F = rng.normal(size=3) * 1e4
+    tau = excavator.jacobian(q).T @ F
+    np.testing.assert_allclose(endpoint_force(excavator, q, tau, method=method), F,
+                               rtol=1e-8, atol=1e-6)
+
+
+def test_wrench_form_exact_for_contact_off_the_tool_point(excavator):
+    q = np.array([0.0, 0.3, -1.5, -1.0])
+    from hydrohaptic.kinematics import point_jacobian
+
+    tip = excavator.forward_kinematics(q)
+    p = tip + np.array([-0.4, 0.0, 0.3])
+    F = np.array([3000.0, 0.0, 20000.0])
+    tau = point_jacobian(excavator.chain, q, excavator.chain.tool_index, p).T @ F
+    np.testing.assert_allclose(endpoint_force(excavator, q, tau, method="wrench"), F,
+                               atol=1e-6)
+    assert np.linalg.norm(endpoint_force(excavator, q, tau, method="point") - F) > 100.0
+
+
+# ----------------------------------------------------------------- filters
+
+
+def test_zero_phase_derivatives_have_no_lag():
+    dt = 0.005
+    t = np.arange(0.0, 20.0, dt)
+    q = (0.3 * np.sin(0.8 * t))[:, None]
+    qd, qdd = zero_phase_derivatives(q, dt, f_c=5.0)
+    inner = slice(400, -400)
+    assert np.max(np.abs(qd[inner, 0] - 0.24 * np.cos(0.8 * t[inner]))) < 1e-4
+    assert np.max(np.abs(qdd[inner, 0] + 0.192 * np.sin(0.8 * t[inner]))) < 1e-3
+
+
+def test_causal_lag_is_the_stated_one():
+    dt, f_c = 0.001, 10.0
+    t = np.arange(0.0, 5.0, dt)
+    q = (0.5 * t**2)[:, None]  # qd = t: a lag L shows as qd = t - L
+    _, qd, _ = causal_derivatives(q, dt, f_c)
+    lag = float(np.median(t[3000:] - qd[3000:, 0]))
+    assert abs(lag - causal_lag(f_c, dt)) < 2e-4
+    assert 0.020 < causal_lag(f_c, dt) < 0.025
+
+
+# ----------------------------------------------------------------- contact
+
+
+def test_contact_hysteresis_and_minimum_duration():
+    t = np.arange(0.0, 2.0, 0.01)
+    r = np.full_like(t, 100.0)
+    r[20:23] = 5000.0                 # 30 ms spike: too short
+    r[50:150] = 5000.0                # contact
+    r[100:105] = 1500.0               # dips between off and on: stays in contact
+    c = detect_contact(t, r, on=2000.0, off=1000.0, min_duration=0.05)
+    assert not c[:50].any()
+    assert c[56:150].all() and not c[151:].any()
+    assert contact_onsets(c) == 1
+    with pytest.raises(ValueError):
+        ContactDetector(on=1.0, off=2.0)
+
+
+# ----------------------------------------------------------------- on the simulated plant
+
+
+@pytest.fixture(scope="module")
+def identified(logs):
+    ex = load_samples(logs["excite"])
+    return {model: identify_samples(ex, model, v_moving=0.005 if "friction" in model else 0.0,
+                                    qd_static=0.03, qdd_static=0.1)
+            for model in ("gravity", "dynamic", "dynamic+friction")}
+
+
+def test_friction_identified_from_plant(identified, excavator):
+    res = identified["dynamic+friction"]
+    p = dict(zip(res.names, res.params, strict=True))
+    for cyl in excavator.spec.cylinders:
+        assert abs(p[f"{cyl.name}.F_c"] - cyl.friction_coulomb) < 0.35 * cyl.friction_coulomb
+        assert abs(p[f"{cyl.name}.b"] - cyl.friction_viscous) < 0.35 * cyl.friction_viscous
+    truth = model_parameters(excavator, "dynamic")
+    # first moments (what the force estimate needs most) within 10 %
+    mx = [i for i, n in enumerate(res.names) if n.endswith("MX_R")]
+    assert np.all(np.abs(res.params[mx] / truth[mx] - 1.0) < 0.1)
+
+
+def test_endpoint_force_against_mujoco_truth(identified, logs, capsys):
+    pr = load_samples(logs["press"])
+    report = {}
+    for model, ident in identified.items():
+        s = error_summary(estimate_samples(pr, ident), pr.F_true_B)
+        report[model] = (s["rms_error_steady_contact_N"], s["steady_contact_peak_force_N"])
+    with capsys.disabled():
+        print("\nsteady-contact RMS error (N), peak force (N):", report)
+    for rms, peak in report.values():
+        assert rms < 0.03 * peak
+    assert report["dynamic+friction"][0] < 1000.0
+
+
+def test_no_false_contacts_in_free_motion(identified, logs):
+    fr = load_samples(logs["free"])
+    est = estimate_samples(fr, identified["dynamic+friction"])
+    assert np.all(np.linalg.norm(fr.F_true_B, axis=1) == 0.0)
+    flags = detect_contact(est.t, np.linalg.norm(est.F_end_B, axis=1), on=5000.0, off=3000.0,
+                           min_duration=0.2)
+    minutes = (est.t[-1] - est.t[0]) / 60.0
+    assert contact_onsets(flags) / minutes <= 1.0
+
+
+# ----------------------------------------------------------------- CLI
+
+
+runner = CliRunner()
+
+
+def test_cli_identify_and_estimate(logs, tmp_path):
+    params = tmp_path / "PARAMS.toml"
+    r = runner.invoke(app, ["identify", str(logs["excite"]), "--model", "dynamic+friction",
+                            "--out", str(params), "--json"])
+    assert r.exit_code == 0, r.output
+    doc = json.loads(r.stdout)
+    assert {"params", "std", "cond"} <= set(doc) and doc["cond"] > 1.0
+    assert params.is_file()
+    est = tmp_path / "EST.mcap"
+    r = runner.invoke(app, ["estimate", str(logs["press"]), "--params", str(params),
+                            "--out", str(est), "--json"])
+    assert r.exit_code == 0, r.output
+    doc = json.loads(r.stdout)
+    assert doc["truth"] and doc["rms_error_steady_contact_N"] < 1000.0
+    from hydrohaptic.datalog import read_log
+
+    out = read_log(est)
+    assert {"/estimate/endpoint_force", "/truth/endpoint_force"} <= set(out.topics)
+
+
+def test_cli_bad_inputs(logs, tmp_path):
+    out = tmp_path / "P.toml"
+    r = runner.invoke(app, ["identify", str(tmp_path / "missing.mcap"), "--out", str(out)])
+    assert r.exit_code == 2 and "missing.mcap" in r.output and not out.exists()
+    r = runner.invoke(app, ["identify", str(logs["excite"]), "--model", "newton",
+                            "--out", str(out)])
+    assert r.exit_code == 2 and "newton" in r.output and not out.exists()
+    bare = tmp_path / "bare.mcap"
+    with LogWriter(bare, {"machine": "excavator-20t"}) as w:
+        w.write("/runtime/events", 0.0, kind="x", detail="y")
+    r = runner.invoke(app, ["identify", str(bare), "--out", str(out)])
+    assert r.exit_code == 2 and "/machine/joint_state" in r.output and not out.exists()
+    est = tmp_path / "EST.mcap"
+    r = runner.invoke(app, ["estimate", str(logs["press"]), "--params",
+                            str(tmp_path / "nope.toml"), "--out", str(est)])
+    assert r.exit_code == 2 and "nope.toml" in r.output and not est.exists()
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[model]\nmachine = "excavator-20t"\nmodel = "dynamic"\n')
+    r = runner.invoke(app, ["estimate", str(logs["press"]), "--params", str(bad),
+                            "--out", str(est)])
+    assert r.exit_code == 2 and "params" in r.output and not est.exists()
