@@ -233,3 +233,18 @@ def test_soil_resists_digging(excavator: hh.Machine) -> None:
             forces.append(tr.F_end_B.copy())
     assert forces, "the bucket never reached the soil"
     assert max(f[2] for f in forces) > 1e3  # the soil pushes back up on a descending bucket
+
+
+def test_truth_right_after_reset_is_finite(excavator: hh.Machine) -> None:
+    import warnings
+
+    plant = Plant(excavator, env="wall")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        tr = plant.truth()
+    assert np.all(np.isfinite(tr.force)) and np.all(np.isfinite(tr.pressure_force))
+    # at rest the pressure forces hold the arm: the bucket's equals gravity over the arm
+    i = plant.valve_names.index("bucket")
+    q = tr.q
+    g = excavator.gravity_torque(q)[3] / excavator.cylinders["bucket"].moment_arm(q[3])
+    assert tr.pressure_force[i] == pytest.approx(g, rel=1e-6)

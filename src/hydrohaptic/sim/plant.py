@@ -32,6 +32,8 @@ from numpy.typing import NDArray
 from hydrohaptic.chain import FloatArray
 from hydrohaptic.export import to_mjcf
 from hydrohaptic.hydraulics import (
+    A_A,
+    A_B,
     EVENT_NAMES,
     KIND,
     KIND_LINKAGE,
@@ -301,6 +303,14 @@ class Plant:
                 force = tau_g[j] / geo.moment_arm(float(q0[j]))
             pA[i], pB[i] = self._static_pressures(i, force)
         self.hyd.reset(pA, pB)
+        for i, name in enumerate(self.hyd.names):  # geometry of the start pose (truth())
+            if self.hyd.P[i, KIND] == KIND_LINKAGE:
+                geo = self.machine.cylinders[name]
+                length, arm = geo.length_and_arm(float(q0[geo.joint_index]))
+                self.hyd.S[i, S_ARM] = arm
+                self.hyd.S[i, S_X] = length - geo.length_min
+        self.hyd.S[:, S_F] = self.hyd.S[:, S_PA] * self.hyd.P[:, A_A] - (
+            self.hyd.S[:, S_PB] * self.hyd.P[:, A_B])
         self.events.clear()
         self.rejected_commands = 0
         self._last_counts[:] = 0
