@@ -150,7 +150,12 @@ def data_base_columns(A: FloatArray, rtol: float = 1e-8) -> np.ndarray:
     A = np.asarray(A, dtype=float)
     scale = np.linalg.norm(A, axis=0)
     scale[scale == 0.0] = 1.0
-    _, R, piv = scipy.linalg.qr(A / scale, mode="economic", pivoting=True)
+    As = A / scale
+    if As.shape[0] > 4 * As.shape[1]:
+        # same column dependencies, p x p: S V^T of As = U S V^T, from the Gram matrix
+        lam, V = np.linalg.eigh(As.T @ As)
+        As = np.sqrt(np.clip(lam, 0.0, None))[:, None] * V.T
+    _, R, piv = scipy.linalg.qr(As, mode="economic", pivoting=True)
     d = np.abs(np.diag(R))
     rank = int(np.sum(d > rtol * d[0])) if d.size else 0
     return np.sort(piv[:rank])
