@@ -14,7 +14,6 @@ from typing import Any
 from hydrohaptic.view.server import ViewServer
 from hydrohaptic.view.session import LiveSession, SessionConfig
 
-
 #: Interpreter thread switch interval during a live session, s.
 SWITCH_INTERVAL = 5e-4
 

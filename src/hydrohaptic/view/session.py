@@ -248,9 +248,8 @@ class LiveSession:
             ms = self.ms
             self.ms.link.impairment = Impairment(delay=cfg.delay, seed=cfg.seed + 1)
             self.ms.link.clock = lambda: ms._now
-        from hydrohaptic.view.scene import scene_model
-
         from hydrohaptic.teleop import SCHEME_NAMES
+        from hydrohaptic.view.scene import scene_model
 
         self.scene = scene_model(self.machine, self.plant)
         self.scene["schemes"] = list(SCHEME_NAMES)
