@@ -137,19 +137,25 @@ def excitation_trajectory(
     """A band-limited Fourier-series joint trajectory within the limits (less ``margin`` of
     each range) with a base period of ``duration`` / 2, returning (q, qd) at time t.
 
-    The swing joint is left still. Coefficients are seeded; amplitudes are scaled so that
-    each joint uses 80 % of its allowed half-range and stays below 0.25 rad/s.
+    The swing joint is left still; the others swing about the middle of their range (less
+    ``margin``), starting from the plant's current pose with a 2 s blend. Coefficients are
+    seeded; amplitudes are scaled so that each joint uses 80 % of its allowed half-range
+    and stays below 0.25 rad/s.
     """
     rng = np.random.default_rng(seed)
     m = plant.machine
     q0 = plant.default_pose()
     n = m.n
+    start = plant.truth().q
     w0 = 2 * math.pi / max(duration / 2.0, 1.0)
     a = rng.normal(size=(n, harmonics)) / np.arange(1, harmonics + 1)
     b = rng.normal(size=(n, harmonics)) / np.arange(1, harmonics + 1)
     lo = m.lower + margin * (m.upper - m.lower)
     hi = m.upper - margin * (m.upper - m.lower)
-    centre = np.clip(q0, lo, hi)
+    # excite about the middle of each range (the working pose can sit near a limit); the
+    # trajectory starts from the plant's pose and blends into the excitation over 2 s
+    centre = 0.5 * (lo + hi)
+    centre[0] = q0[0]
     half = np.minimum(centre - lo, hi - centre) * 0.8
     scale = np.zeros(n)
     for j in range(n):
@@ -160,18 +166,27 @@ def excitation_trajectory(
         scale[j] = min(half[j] / bound, 0.25 / rate_bound)
     k = np.arange(1, harmonics + 1)
 
+    blend = 2.0  # s
+
     def traj(t: float) -> tuple[FloatArray, FloatArray]:
         s = np.sin(k * w0 * t)
         c = np.cos(k * w0 * t)
         q = centre + scale * ((a * s).sum(axis=1) + (b * (c - 1.0)).sum(axis=1))
         qd = scale * ((a * k * w0 * c).sum(axis=1) - (b * k * w0 * s).sum(axis=1))
+        if t < blend:  # smooth start from the initial pose
+            x = t / blend
+            w = x * x * (3.0 - 2.0 * x)
+            dw = 6.0 * x * (1.0 - x) / blend
+            q_out = start + w * (q - start)
+            return q_out, w * qd + dw * (q - start)
         return q, qd
     return traj
 
 
 def _excite_input(plant: Plant, duration: float, seed: int) -> Input:
     traj = excitation_trajectory(plant, duration, seed)
-    k_p = 2.0  # 1/s: position error to joint-rate correction
+    k_p = 0.5  # 1/s: position error to joint-rate correction (2 1/s limit-cycles against
+    # the valves' 0.35 s lag)
 
     def excite(t: float, meas: Measurement) -> FloatArray:
         q_des, qd_des = traj(t)
