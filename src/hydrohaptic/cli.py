@@ -162,6 +162,9 @@ def demo(
         Path("demo-out")),
     quick: Annotated[bool, typer.Option(help="Fewer samples and trials (for tests).")] = False,
     workers: Annotated[int, typer.Option(help="Dask workers of the sweep.")] = 2,
+    live: Annotated[bool, typer.Option(
+        help="Instead: open the live simulated session in the browser (hydrohaptic view).")
+    ] = False,
     as_json: JsonOpt = False,
 ) -> None:
     """The main job: simulate the machines, schemes and operators and write a report.
@@ -175,6 +178,11 @@ def demo(
 
     if workers < 1:
         _fail(f"--workers must be >= 1, got {workers}")
+    if live:
+        from hydrohaptic.view.live import run_live_session
+
+        _print_json(run_live_session(open_browser=True))
+        return
     progress = Progress(TextColumn("[bold]{task.description}"), BarColumn(),
                         TimeElapsedColumn(), console=err_console, disable=as_json)
     with progress:
@@ -192,12 +200,13 @@ def demo(
 
 
 # --- commands registered by feature modules (one line each, keep sorted) ---
-from hydrohaptic.estimation.cli import estimate, identify; app.command()(estimate); app.command()(identify)  # noqa: E402, E702, I001
+from hydrohaptic.estimation.cli import estimate, identify; app.command()(estimate); app.command()(identify)  # noqa: E402, E501, E702, I001
 from hydrohaptic.runtime.cli import machine_station; app.command("machine-station")(machine_station)  # noqa: E402, E501, E702, I001
 from hydrohaptic.runtime.cli import operator_station; app.command("operator-station")(operator_station)  # noqa: E402, E501, E702, I001
 from hydrohaptic.analysis.cli import stability; app.command()(stability)  # noqa: E402, E702, I001
 from hydrohaptic.sim.cli import simulate; app.command()(simulate)  # noqa: E402, E702, I001
 from hydrohaptic.experiments.cli import sweep; app.command()(sweep)  # noqa: E402, E702, I001
+from hydrohaptic.experiments.cli import trials; app.command()(trials)  # noqa: E402, E702, I001
 from hydrohaptic.view.cli import view; app.command()(view)  # noqa: E402, E702, I001
 # e.g. from hydrohaptic.analysis.cli import stability; app.command()(stability)
 

@@ -83,3 +83,70 @@ def sweep(
     Console().print(f"{summary['ran']} cells run, {summary['skipped']} skipped (already in "
                     f"{csv_path}), {summary['workers']} workers, {summary['wall_s']:.1f} s; "
                     f"stable fraction {summary['stable_fraction']}")
+
+
+def trials(
+    machine: Annotated[str, typer.Option(help="Machine (bundled name or TOML).")] = (
+        "log-loader-215"),
+    schemes: Annotated[str, typer.Option(help="Comma-separated schemes.")] = "rate-stiffness",
+    subjects: Annotated[str, typer.Option(help="Simulated subjects.")] = "novice,trained,expert",
+    targets: Annotated[str, typer.Option(
+        help="Target forces, N, compression positive (seed 000: -10 kN .. 15 kN).")] = (
+        "-10000,-5000,5000,10000,15000"),
+    reps: Annotated[int, typer.Option(help="Repetitions per target and subject.")] = 3,
+    delay: Annotated[float, typer.Option(help="One-way link delay, s.")] = 0.0,
+    trial_time: Annotated[float, typer.Option(help="Length of one trial, s.")] = 10.0,
+    seed: Annotated[int, typer.Option(help="Seed.")] = 0,
+    workers: Annotated[int, typer.Option(help="Dask workers (subjects in parallel).")] = 2,
+    out: Annotated[Path, typer.Option(help="Folder for trials.json, fig7 PNGs, logs/.")] = (
+        Path("trials-out")),
+    as_json: Annotated[bool, typer.Option("--json", help="Print a JSON summary.")] = False,
+) -> None:
+    """Seed 000's force-target trials: subjects apply target forces feeling the feedback."""
+    import matplotlib.pyplot as plt
+
+    import hydrohaptic as hh
+    from hydrohaptic.experiments.trials import fig7, run_trials, summarise
+    from hydrohaptic.machines import MachineError
+
+    try:
+        hh.load_machine(machine)
+    except MachineError as exc:
+        _fail(str(exc))
+    target_list = _floats(targets, "--targets")
+    if reps < 1 or workers < 1 or not trial_time > 1.0:
+        _fail(f"need --reps >= 1, --workers >= 1, --trial-time > 1 s; got {reps}, {workers}, "
+              f"{trial_time}")
+    out.mkdir(parents=True, exist_ok=True)
+    logs = out / "logs"
+    logs.mkdir(exist_ok=True)
+    doc: dict[str, object] = {"machine": machine, "schemes": {}}
+    subj = [s.strip() for s in subjects.split(",") if s.strip()]
+    for scheme in [s.strip() for s in schemes.split(",") if s.strip()]:
+        progress = Progress(TextColumn(f"[bold]{scheme}"), BarColumn(), MofNCompleteColumn(),
+                            TimeRemainingColumn(), console=err,
+                            disable=as_json or not err.is_terminal)
+        with progress:
+            task = progress.add_task("subjects", total=len(subj))
+            def tick(done: int, total: int, bar: Progress = progress, tid: object = task) -> None:
+                bar.update(tid, completed=done)  # type: ignore[arg-type]
+
+            try:
+                rows = run_trials(machine, scheme, subj, target_list, reps, delay=delay,
+                                  seed=seed, trial_time=trial_time, log_dir=logs,
+                                  workers=workers, progress=tick)
+            except ValueError as exc:
+                _fail(str(exc))
+        fig = fig7(rows, f"{machine}, {scheme}: achieved vs target")
+        fig.savefig(out / f"fig7_{scheme}.png", dpi=100)
+        plt.close(fig)
+        doc["schemes"][scheme] = {"summary": summarise(rows), "trials": rows}  # type: ignore[index]
+    (out / "trials.json").write_text(json.dumps(doc, indent=2, default=float) + "\n",
+                                     encoding="utf-8")
+    if as_json:
+        sys.stdout.write(json.dumps(doc, indent=2, default=float) + "\n")
+        return
+    for scheme, d in doc["schemes"].items():  # type: ignore[attr-defined]
+        s = d["summary"]
+        Console().print(f"{scheme}: {s['n']} trials, mean error {s['mean']:.0f} N, SD "
+                        f"{s['sd']:.0f} N, 95 % CI {s['ci95'][0]:.0f} .. {s['ci95'][1]:.0f} N")

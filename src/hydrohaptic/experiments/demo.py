@@ -217,6 +217,107 @@ def section_sweep(report: Report, summary: dict[str, Any], out: Path, workers: i
     }
 
 
+def section_trials(report: Report, summary: dict[str, Any], logs: Path, *, quick: bool,
+                   workers: int) -> None:
+    """Force-target trials with stiffness feedback, and the scheme comparison."""
+    from hydrohaptic.experiments.statistics import error_stats
+    from hydrohaptic.experiments.trials import (
+        COMPARISON_SCHEMES,
+        PAPER_CI95,
+        fig7,
+        run_trials,
+        summarise,
+    )
+
+    subjects = ["expert"] if quick else ["novice", "trained", "expert"]
+    targets = [-5e3, 10e3] if quick else [-10e3, -5e3, 5e3, 10e3, 15e3]
+    reps = 1 if quick else 2
+    machine = "log-loader-215"
+    rows = run_trials(machine, "rate-stiffness", subjects, targets, reps, workers=workers,
+                      trial_time=10.0, log_dir=logs, options={"K_r": 0.1})
+    stiff = summarise(rows)
+    sec = report.section("Force-target trials (seed 000 §4.2, Fig. 7)")
+    sec.paragraph(
+        f"Simulated subjects ({', '.join(subjects)}) apply target forces with the "
+        f"{machine} in rate control, feeling only the joystick's stiffness (rate-stiffness, "
+        "K_r = 0.1 N/m per N); each is told the achieved force after every trial and "
+        f"corrects their belief. {len(rows)} trials, {reps} per target and subject; "
+        "compression presses the bucket on a compliant plate, tension pulls a grasped log.")
+    sec.figure(fig7(rows, f"{machine}, rate-stiffness: achieved vs target"),
+               "Achieved force (truth at the subject's stop) and the force estimated from "
+               "pressures for every trial, sorted by target like seed 000's Fig. 7.")
+    ci = stiff["ci95"]
+    sec.table(["", "trials", "mean error [N]", "SD [N]", "95 % CI of the mean [N]",
+               "estimate vs truth RMS [N]"], [
+        ["simulation (pooled)", stiff["n"], stiff["mean"], stiff["sd"],
+         f"{ci[0]:.0f} .. {ci[1]:.0f}", stiff["estimate_error_rms_N"]],
+        ["seed 000, CAT 215 (Aug 1992)", "~160", "–", "–",
+         f"{PAPER_CI95[0]:.0f} .. {PAPER_CI95[1]:.0f}", "1-2 kN (from pressures)"],
+    ])
+    per = [[s, d["n"], d["mean"], d["sd"], f"{d['ci95'][0]:.0f} .. {d['ci95'][1]:.0f}"]
+           for s, d in stiff["per_subject"].items()]
+    sec.table(["subject", "trials", "mean error [N]", "SD [N]", "95 % CI [N]"], per)
+    # comparison of schemes on a shorter protocol
+    comp_targets = [10e3] if quick else [5e3, 10e3, 15e3]
+    comp_subjects = subjects[:2] if not quick else subjects
+    table = []
+    for scheme in COMPARISON_SCHEMES:
+        opts = {"K_r": 0.1} if scheme == "rate-stiffness" else {}
+        r = rows if scheme == "rate-stiffness" else run_trials(
+            machine, scheme, comp_subjects, comp_targets, 2 if quick else 1,
+            workers=workers, trial_time=10.0, options=opts)
+        d = summarise(r)
+        errs = [x["error_N"] for x in r]
+        try:
+            st = error_stats(errs).as_dict()
+        except ValueError:
+            st = {"mean": float("nan"), "sd": float("nan"), "ci95": [float("nan")] * 2}
+        summary["schemes"][scheme] = {"machine": machine, "trials": len(r),
+                                      "mean_error_N": st["mean"], "sd_N": st["sd"],
+                                      "ci95": st["ci95"], "unstable_trials": d["unstable"],
+                                      "time_to_stop_median_s": d["time_to_stop_median_s"]}
+        table.append([scheme, len(r), st["mean"], st["sd"], d["time_to_stop_median_s"],
+                      d["unstable"]])
+    sec2 = report.section("Schemes compared on the same protocol")
+    sec2.paragraph("The same subjects and targets with each feedback scheme under rate "
+                   "control: rate-none shows the force on a display only; rate-force returns "
+                   "the force itself, rate-derivative its filtered derivative.")
+    sec2.table(["scheme", "trials", "mean error [N]", "SD [N]", "median time to stop [s]",
+                "trials with growing oscillation"], table)
+    summary["trials"] = {"machine": machine, "scheme": "rate-stiffness", "rows": rows,
+                         "summary": stiff, "paper_ci95": list(PAPER_CI95)}
+
+
+def section_compensation(report: Report, summary: dict[str, Any], logs: Path, *,
+                         quick: bool) -> None:
+    """Seed 001 Fig. 7-8: measured vs estimated joint torques, free and in contact."""
+    from hydrohaptic.experiments.compensation import figures, run_compensation
+
+    res = run_compensation(logs, model="gravity", excite_s=12.0 if quick else 30.0,
+                           press_s=4.0 if quick else 6.0)
+    sec = report.section("Hydraulic signal compensation (seed 001 Fig. 7-8)")
+    rho = res["params"].get("params", {})
+    sec.paragraph(
+        "The gravity model of seed 001 (eq. 14, six parameters rho_G) is identified by least "
+        "squares from the pressures of an exciting run in free air, then predicts the joint "
+        "torques of that run and of a pressing run on the rigid block.")
+    for fig, caption in figures(res):
+        sec.figure(fig, caption)
+    sec.table(["run", "boom RMS [N m]", "stick RMS [N m]", "bucket RMS [N m]"], [
+        ["free motion", *res["free"]["rms_N_m"]],
+        ["pressing", *res["contact"]["rms_N_m"]],
+    ], caption="measured minus estimated joint torque")
+    sec.paragraph(f"Endpoint force from the torque residual against MuJoCo's contact force in "
+                  f"steady contact: {res['endpoint_rms_N']:.0f} N RMS at a peak of "
+                  f"{res['endpoint_peak_N'] / 1e3:.1f} kN (seed 000 reported 1-2 kN of error "
+                  "on its machine).")
+    summary["compensation"] = {"model": "gravity", "rho_G": rho,
+                               "free_rms_N_m": res["free"]["rms_N_m"].tolist(),
+                               "contact_rms_N_m": res["contact"]["rms_N_m"].tolist(),
+                               "endpoint_rms_N": res["endpoint_rms_N"],
+                               "endpoint_peak_N": res["endpoint_peak_N"]}
+
+
 def run_demo(out: Path, *, quick: bool = False, workers: int = 2,
              progress: Progress | None = None) -> dict[str, Any]:
     """Run every section, write ``report.html`` and ``summary.json`` into ``out``.
@@ -234,6 +335,10 @@ def run_demo(out: Path, *, quick: bool = False, workers: int = 2,
         ("simulated machine", lambda: section_plant(report, summary, logs)),
         ("stability analysis", lambda: section_stability(report, summary)),
         ("sweep", lambda: section_sweep(report, summary, out, workers)),
+        ("force-target trials", lambda: section_trials(report, summary, logs, quick=quick,
+                                                       workers=workers)),
+        ("torque compensation", lambda: section_compensation(report, summary, logs,
+                                                             quick=quick)),
     ]
     for k, (name, fn) in enumerate(steps):
         if progress is not None:

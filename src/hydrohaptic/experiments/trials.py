@@ -1,0 +1,267 @@
+"""Force-target trials (seed 000 section 4.2, Fig. 7) and the scheme comparison.
+
+Protocol, after Parker et al.: the operator is given a target force between 10 kN in
+tension and 15 kN in compression; motion is restricted to the vertical axis; the operator
+applies the force using only what the feedback conveys (joystick stiffness for
+``rate-stiffness``, the handle force for ``rate-force``, a display for ``rate-none``...),
+stops, and is told the achieved force after each trial, which corrects their belief of the
+cue-to-force relation (learning). Each target is repeated ``reps`` times by each subject.
+
+Compression targets press the bucket down on the compliant plate of the ``wall``
+environment (seed 000's 1-D environment); tension targets pull up on a log lying on the
+ground, held by the grapple from the trial's start (``log`` environment, a log heavier
+than the largest tension target). The achieved force is read from the truth channel at
+the moment the operator stops, and the endpoint-force estimate (from pressures) at the
+same moment is recorded beside it.
+
+Sign convention of this module: the paper's, compression positive (Fig. 7: "Comp +'ve").
+The closed loop's ``f_e`` (force of the machine on the environment, cabin frame) has
+``F = -f_e[z]``.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hydrohaptic.experiments.statistics import error_stats
+
+#: Seed 000's target range, N (paper convention, compression positive).
+PAPER_TARGETS = (-10e3, -5e3, 5e3, 10e3, 15e3)
+#: Seed 000's reported 95 % confidence interval of the force error, N.
+PAPER_CI95 = (-410.0, 125.0)
+#: Schemes of the comparison (CLI names).
+COMPARISON_SCHEMES = ("rate-none", "rate-force", "rate-derivative", "rate-stiffness")
+
+
+@dataclass(frozen=True)
+class Trial:
+    """One trial's outcome (N, paper convention; s)."""
+
+    machine: str
+    scheme: str
+    subject: str
+    rep: int
+    order: int
+    target_N: float
+    achieved_N: float
+    estimated_N: float
+    error_N: float
+    t_stop_s: float
+    stopped: bool
+    oscillation_growth: float
+    events: int
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON-ready dict."""
+        return asdict(self)
+
+
+def _environment(machine_name: str, target_N: float) -> tuple[Any, Any]:
+    """(EnvironmentSpec, q0) for a target: compliant plate below the tool (compression) or
+    a grasped log on the ground (tension)."""
+    import hydrohaptic as hh
+    from hydrohaptic.sim.environments import GRASP_CLEARANCE, EnvironmentSpec
+    from hydrohaptic.sim.plant import working_pose
+
+    machine = hh.load_machine(machine_name)
+    if target_N >= 0.0:
+        return EnvironmentSpec(name="wall"), None
+    radius = 0.3
+    grasp_height = 2 * radius + GRASP_CLEARANCE
+    q0 = working_pose(machine, height=grasp_height)
+    x = float(machine.forward_kinematics(q0)[0])
+    log_mass = 1.5 * (abs(min(PAPER_TARGETS)) / 9.80665)
+    return EnvironmentSpec(name="log", x=x, log_mass=log_mass, log_radius=radius), q0
+
+
+def run_subject(
+    machine_name: str,
+    scheme: str,
+    subject: str,
+    targets: Sequence[float],
+    reps: int,
+    *,
+    delay: float = 0.0,
+    seed: int = 0,
+    trial_time: float = 10.0,
+    log_dir: str | None = None,
+    options: dict[str, Any] | None = None,
+) -> list[dict[str, Any]]:
+    """All trials of one subject, in a seeded random order per repetition; the operator's
+    learned cue-to-force belief carries from trial to trial.
+
+    Returns a list of :class:`Trial` dicts (so that it can run on a Dask worker).
+    """
+    import hydrohaptic as hh
+    from hydrohaptic.closedloop import ClosedLoop
+
+    machine = hh.load_machine(machine_name)
+    rng = random.Random(f"{seed}:{subject}:{scheme}")
+    belief: float | None = None
+    out: list[dict[str, Any]] = []
+    order = 0
+    for rep in range(reps):
+        seq = list(targets)
+        rng.shuffle(seq)
+        for target in seq:
+            env, q0 = _environment(machine_name, target)
+            opts = dict(options or {})
+            if q0 is not None:
+                opts["q0"] = [float(v) for v in q0]
+            loop = ClosedLoop(machine, scheme=scheme, operator="force-target", env=env,
+                              delay=delay, seed=seed * 1000 + order, subject=subject,
+                              target_force=-float(target), **opts)
+            if target < 0.0 and not loop.plant.grasp():
+                raise RuntimeError("the grapple could not reach the log for a tension trial")
+            op = loop.op
+            op.timeout = trial_time - 0.5  # type: ignore[union-attr]
+            if belief is not None:
+                op.gain_belief = belief  # type: ignore[union-attr]
+            log_path = None
+            if log_dir is not None:
+                log_path = str(Path(log_dir) / f"{machine_name}_{scheme}_{subject}_{order:03d}"
+                                                 ".mcap")
+            loop.run(trial_time, log_path=log_path)
+            summ = loop.summary()
+            task = summ["task"]
+            achieved_fe = task.get("achieved_force_N", math.nan)
+            est_fe = task.get("estimated_force_N", math.nan)
+            if math.isfinite(achieved_fe):
+                op.end_trial(achieved_fe)  # type: ignore[union-attr]
+                belief = op.gain_belief  # type: ignore[union-attr]
+            achieved = -float(achieved_fe)
+            out.append(Trial(
+                machine=machine_name, scheme=scheme, subject=subject, rep=rep, order=order,
+                target_N=float(target), achieved_N=achieved, estimated_N=-float(est_fe),
+                error_N=achieved - float(target),
+                t_stop_s=float(task.get("t_stop_s") or math.nan),
+                stopped=bool(task.get("done")),
+                oscillation_growth=float(summ.get("force_oscillation", {}).get("growth",
+                                                                               math.nan)),
+                events=int(sum(summ.get("events", {}).values())),
+            ).as_dict())
+            order += 1
+    return out
+
+
+def run_trials(
+    machine_name: str,
+    scheme: str,
+    subjects: Sequence[str],
+    targets: Sequence[float] = PAPER_TARGETS,
+    reps: int = 3,
+    *,
+    delay: float = 0.0,
+    seed: int = 0,
+    trial_time: float = 10.0,
+    log_dir: str | Path | None = None,
+    workers: int = 1,
+    options: dict[str, Any] | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> list[dict[str, Any]]:
+    """Every subject's trials; subjects run in parallel on a local Dask cluster when
+    ``workers`` > 1 (each subject's trials stay sequential: the subject learns).
+
+    Raises
+    ------
+    ValueError
+        Unknown machine, scheme or subject; targets outside seed 000's range; reps < 1.
+    """
+    import hydrohaptic as hh
+    from hydrohaptic.operator import SUBJECTS
+    from hydrohaptic.teleop import SCHEME_NAMES
+
+    hh.load_machine(machine_name)
+    if scheme not in SCHEME_NAMES:
+        raise ValueError(f"unknown scheme {scheme!r}; named schemes: {', '.join(SCHEME_NAMES)}")
+    for s in subjects:
+        if s not in SUBJECTS:
+            raise ValueError(f"unknown subject {s!r}; known: {', '.join(SUBJECTS)}")
+    for t in targets:
+        if not (math.isfinite(t) and t != 0.0 and -10e3 <= t <= 15e3):
+            raise ValueError(f"targets must be non-zero and within -10 kN (tension) .. 15 kN "
+                             f"(compression), got {t!r}")
+    if reps < 1:
+        raise ValueError(f"reps must be >= 1, got {reps}")
+    ld = None if log_dir is None else str(log_dir)
+    args = [(machine_name, scheme, s, list(targets), reps) for s in subjects]
+    kw = {"delay": delay, "seed": seed, "trial_time": trial_time, "log_dir": ld,
+          "options": options}
+    rows: list[dict[str, Any]] = []
+    if workers <= 1 or len(subjects) == 1:
+        for k, a in enumerate(args):
+            rows.extend(run_subject(*a, **kw))  # type: ignore[arg-type]
+            if progress is not None:
+                progress(k + 1, len(args))
+        return rows
+    from dask.distributed import Client, LocalCluster, as_completed
+
+    with LocalCluster(n_workers=min(workers, len(subjects)), threads_per_worker=1,
+                      processes=True, dashboard_address=None, host="127.0.0.1") as cluster, \
+            Client(cluster) as client:
+        futs = [client.submit(run_subject, *a, pure=False, **kw) for a in args]
+        for k, f in enumerate(as_completed(futs), start=1):
+            rows.extend(f.result())
+            if progress is not None:
+                progress(k, len(args))
+    rows.sort(key=lambda r: (r["subject"], r["order"]))
+    return rows
+
+
+def summarise(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """Pooled and per-subject error statistics (truth and estimate), stops, instability."""
+    def block(sub: Sequence[dict[str, Any]]) -> dict[str, Any]:
+        errs = [r["error_N"] for r in sub]
+        est_err = [r["estimated_N"] - r["achieved_N"] for r in sub]
+        d: dict[str, Any] = {"trials": len(sub),
+                             "stopped": sum(bool(r["stopped"]) for r in sub),
+                             "unstable": sum(r["oscillation_growth"] > 1.5 for r in sub
+                                             if math.isfinite(r["oscillation_growth"]))}
+        try:
+            d.update(error_stats(errs).as_dict())
+        except ValueError:
+            d.update({"n": 0, "mean": math.nan, "sd": math.nan, "ci95": [math.nan] * 2})
+        finite_est = [e for e in est_err if math.isfinite(e)]
+        d["estimate_error_rms_N"] = (float(np.sqrt(np.mean(np.square(finite_est))))
+                                     if finite_est else math.nan)
+        stops = [r["t_stop_s"] for r in sub if math.isfinite(r["t_stop_s"])]
+        d["time_to_stop_median_s"] = float(np.median(stops)) if stops else math.nan
+        return d
+
+    out = block(rows)
+    out["per_subject"] = {s: block([r for r in rows if r["subject"] == s])
+                          for s in sorted({r["subject"] for r in rows})}
+    return out
+
+
+def fig7(rows: Sequence[dict[str, Any]], title: str) -> Any:
+    """Seed 000 Fig. 7 analogue: achieved and target force of every trial, sorted by
+    target (compression positive)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    srt = sorted(rows, key=lambda r: (r["target_N"], r["subject"], r["order"]))
+    k = np.arange(len(srt))
+    fig, ax = plt.subplots(figsize=(8, 4))
+    ax.plot(k, [r["target_N"] / 1e3 for r in srt], "k-", lw=1, label="target")
+    for subj, marker in zip(sorted({r["subject"] for r in srt}), "o^sDv", strict=False):
+        idx = [i for i, r in enumerate(srt) if r["subject"] == subj]
+        ax.plot(idx, [srt[i]["achieved_N"] / 1e3 for i in idx], marker, ms=5, ls="none",
+                label=f"{subj}: achieved")
+    ax.plot(k, [r["estimated_N"] / 1e3 for r in srt], "+", color="0.5", ms=6, ls="none",
+            label="estimate from pressures")
+    ax.set_xlabel("trial (sorted by target)")
+    ax.set_ylabel("force [kN] (compression +)")
+    ax.set_title(title)
+    ax.legend(fontsize=8, loc="upper left")
+    fig.tight_layout()
+    return fig

@@ -1,0 +1,57 @@
+"""Force-target trials: protocol, learning, sign convention, errors; the CLI."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from hydrohaptic.cli import app
+from hydrohaptic.experiments.trials import run_subject, run_trials, summarise
+
+runner = CliRunner()
+
+
+def test_compression_and_tension_trials_and_learning() -> None:
+    rows = run_subject("log-loader-215", "rate-stiffness", "expert", [-5e3, 10e3], 1,
+                       trial_time=6.0, options={"K_r": 0.1})
+    assert len(rows) == 2
+    by_target = {r["target_N"]: r for r in rows}
+    # compression positive: pressing gives a positive force, pulling the log a negative one
+    assert by_target[10e3]["achieved_N"] > 1e3
+    assert by_target[-5e3]["achieved_N"] < -1e3
+    for r in rows:
+        assert math.isfinite(r["estimated_N"]) and r["stopped"]
+        assert r["error_N"] == pytest.approx(r["achieved_N"] - r["target_N"])
+    # the estimate from pressures at the stop: within 15 % pressing on the plate; pulling
+    # the grasped log it reads low (seen: 41 %, documented in docs/experiments.md)
+    press, pull = by_target[10e3], by_target[-5e3]
+    assert abs(press["estimated_N"] - press["achieved_N"]) < 0.15 * abs(press["achieved_N"])
+    assert 0.3 * abs(pull["achieved_N"]) < -pull["estimated_N"] < 1.2 * abs(pull["achieved_N"])
+    s = summarise(rows)
+    assert s["n"] == 2 and s["ci95"][0] < s["mean"] < s["ci95"][1]
+
+
+def test_bad_arguments_are_rejected() -> None:
+    with pytest.raises(ValueError, match="targets must be non-zero and within"):
+        run_trials("log-loader-215", "rate-stiffness", ["expert"], [20e3], 1)
+    with pytest.raises(ValueError, match="unknown subject"):
+        run_trials("log-loader-215", "rate-stiffness", ["ghost"], [5e3], 1)
+    with pytest.raises(ValueError, match="unknown scheme"):
+        run_trials("log-loader-215", "rate-warp", ["expert"], [5e3], 1)
+
+
+def test_trials_cli(tmp_path: Path) -> None:
+    res = runner.invoke(app, ["trials", "--subjects", "expert", "--targets", "8000",
+                              "--reps", "1", "--trial-time", "5", "--workers", "1",
+                              "--out", str(tmp_path), "--json"])
+    assert res.exit_code == 0, res.output
+    doc = json.loads(res.stdout)
+    assert doc["schemes"]["rate-stiffness"]["summary"]["trials"] == 1
+    assert (tmp_path / "fig7_rate-stiffness.png").exists()
+    assert list((tmp_path / "logs").glob("*.mcap"))
+    res = runner.invoke(app, ["trials", "--targets", "1e5", "--out", str(tmp_path)])
+    assert res.exit_code == 2 and "targets must be" in res.output
