@@ -57,6 +57,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from hydrohaptic.hydraulics import _jit
+from hydrohaptic.kinematics import chain_arrays
 from hydrohaptic.machine import Machine
 from hydrohaptic.master import MaglevMaster
 from hydrohaptic.operator import (
@@ -76,6 +78,7 @@ from hydrohaptic.teleop import (
     make_scheme,
     tip_servo,
 )
+from hydrohaptic.teleop.coordinated import FastCoordinated, interp, pose_jacobian
 from hydrohaptic.teleop.registry import DEFAULTS as SCHEME_DEFAULTS
 
 FloatArray = NDArray[np.float64]
@@ -108,6 +111,10 @@ LOOP_OPTIONS: dict[str, Any] = {
     "q0": None,                    # initial joint angles, rad (default working pose)
     "window": 3.0,                 # s, windows of the oscillation metric
     "fast_kinematics": True,       # pinocchio backend for coordinated control (else numpy)
+    "compiled": True,              # compiled machine side + cheap truth probe (else the
+                                   # pinocchio/numpy path above and Plant.truth)
+    "freeze_gc": True,             # gc.freeze() before the run: the collector skips the
+                                   # objects that exist at the start (p99 of the 1 kHz step)
 }
 
 
@@ -381,6 +388,195 @@ def actuators(machine: Machine) -> Any:
     return act
 
 
+def _gravity_into(pi: FloatArray, gravity_B: FloatArray, R_B: FloatArray, p_B: FloatArray,
+                  axis: FloatArray, g: FloatArray) -> None:
+    """g(q) (N m) of a serial chain from the joint frames of
+    :func:`~hydrohaptic.kinematics.pose_jacobian_into`: ``g_j = -z_j . ((sum_{i>=j} m_i
+    c_i - m_{>=j} p_j) x g_B)``, with ``m_i c_i = m_i p_i + R_i h_i`` (``pi[i, 0]`` the mass,
+    ``pi[i, 1:4]`` the first moment in the joint frame)."""
+    n = g.shape[0]
+    M = 0.0
+    hx = hy = hz = 0.0
+    for j in range(n - 1, -1, -1):
+        m = pi[j, 0]
+        R = R_B[j]
+        M += m
+        hx += m * p_B[j, 0] + R[0, 0] * pi[j, 1] + R[0, 1] * pi[j, 2] + R[0, 2] * pi[j, 3]
+        hy += m * p_B[j, 1] + R[1, 0] * pi[j, 1] + R[1, 1] * pi[j, 2] + R[1, 2] * pi[j, 3]
+        hz += m * p_B[j, 2] + R[2, 0] * pi[j, 1] + R[2, 1] * pi[j, 2] + R[2, 2] * pi[j, 3]
+        rx = hx - M * p_B[j, 0]
+        ry = hy - M * p_B[j, 1]
+        rz = hz - M * p_B[j, 2]
+        mx = ry * gravity_B[2] - rz * gravity_B[1]
+        my = rz * gravity_B[0] - rx * gravity_B[2]
+        mz = rx * gravity_B[1] - ry * gravity_B[0]
+        ax = axis[j]
+        zx = R[0, 0] * ax[0] + R[0, 1] * ax[1] + R[0, 2] * ax[2]
+        zy = R[1, 0] * ax[0] + R[1, 1] * ax[1] + R[1, 2] * ax[2]
+        zz = R[2, 0] * ax[0] + R[2, 1] * ax[1] + R[2, 2] * ax[2]
+        g[j] = -(zx * mx + zy * my + zz * mz)
+
+
+_gravity = _jit(_gravity_into)
+
+
+def _estimate_into(R_origin: FloatArray, p_origin: FloatArray, axis: FloatArray,
+                   tool_index: int, p_tool: FloatArray, pi: FloatArray, gravity_B: FloatArray,
+                   q: FloatArray, p_head: FloatArray, p_rod: FloatArray,
+                   order: NDArray[np.int64], joint_index: NDArray[np.int64],
+                   area_head: FloatArray, area_rod: FloatArray, q_grid: FloatArray,
+                   arm_grid: FloatArray, R_B: FloatArray, p_B: FloatArray, tip: FloatArray,
+                   J: FloatArray, g: FloatArray, tau: FloatArray, A: FloatArray,
+                   f: FloatArray, tip_C: FloatArray) -> int:
+    """:meth:`QuasiStaticEstimator.raw_reference` in one pass: joint torques from the
+    pressures through the tabulated arms, ``tau_ext = g(q) - tau_act``, ``J^T F = tau_ext``
+    by least squares (Householder QR of the (n, 3) system), ``f = -R_C^T F`` (cabin, N);
+    also the tool point in the cabin frame (``tip_C``, m). Returns 0, or -1 where the
+    system is rank deficient (the caller falls back to the SVD solve)."""
+    n = q.shape[0]
+    pose_jacobian(R_origin, p_origin, axis, tool_index, p_tool, q, R_B, p_B, tip, J)
+    _gravity(pi, gravity_B, R_B, p_B, axis, g)
+    for j in range(n):
+        tau[j] = 0.0
+    for i in range(order.shape[0]):
+        o = order[i]
+        F = p_head[o] * area_head[i] - p_rod[o] * area_rod[i]
+        j = joint_index[i]
+        tau[j] += F * interp(q[j], q_grid[i], arm_grid[i])
+    for j in range(n):
+        A[j, 0] = J[0, j]
+        A[j, 1] = J[1, j]
+        A[j, 2] = J[2, j]
+        A[j, 3] = g[j] - tau[j]
+    for c in range(3):
+        nrm = 0.0
+        for r in range(c, n):
+            nrm += A[r, c] * A[r, c]
+        nrm = math.sqrt(nrm)
+        if nrm == 0.0:
+            return -1
+        alpha = -nrm if A[c, c] > 0.0 else nrm
+        # Householder vector v = A[c:, c] - alpha e_1, kept in place of A[c:, c]
+        A[c, c] -= alpha
+        vv = 0.0
+        for r in range(c, n):
+            vv += A[r, c] * A[r, c]
+        for cc in range(c + 1, 4):
+            dot = 0.0
+            for r in range(c, n):
+                dot += A[r, c] * A[r, cc]
+            fac = 2.0 * dot / vv
+            for r in range(c, n):
+                A[r, cc] -= fac * A[r, c]
+        A[c, c] = alpha
+    if abs(A[2, 2]) <= 1e-10 * max(abs(A[0, 0]), abs(A[1, 1]), abs(A[2, 2])):
+        return -1
+    F2 = A[2, 3] / A[2, 2]
+    F1 = (A[1, 3] - A[1, 2] * F2) / A[1, 1]
+    F0 = (A[0, 3] - A[0, 1] * F1 - A[0, 2] * F2) / A[0, 0]
+    R = R_B[0]
+    for r in range(3):
+        f[r] = -(R[0, r] * F0 + R[1, r] * F1 + R[2, r] * F2)
+        tip_C[r] = R[0, r] * tip[0] + R[1, r] * tip[1] + R[2, r] * tip[2]
+    return 0
+
+
+_estimate = _jit(_estimate_into)
+
+
+class FastPose:
+    """Compiled pose of a machine (:func:`hydrohaptic.kinematics.pose_jacobian_into`):
+    tool point and cabin frame without allocation, for the loop's 100 Hz bookkeeping.
+
+    Equal to :meth:`FastKinematics.tip_cabin` and the cabin rotation of the pinocchio
+    model to rounding (tested).
+    """
+
+    def __init__(self, machine: Machine) -> None:
+        self.R_origin, self.p_origin, self.axis, self.p_tool = chain_arrays(machine.chain)
+        self.tool_index = int(machine.chain.tool_index)
+        n = machine.n
+        self.R_B = np.zeros((n, 3, 3))
+        self.p_B = np.zeros((n, 3))
+        self.tip = np.zeros(3)
+        self.J = np.zeros((3, n))
+
+    def update(self, q: FloatArray) -> None:
+        """Compute the frames at ``q`` (rad)."""
+        pose_jacobian(self.R_origin, self.p_origin, self.axis, self.tool_index, self.p_tool,
+                      q, self.R_B, self.p_B, self.tip, self.J)
+
+    def tip_cabin(self, q: FloatArray) -> list[float]:
+        """Tool point in the cabin frame, m."""
+        self.update(q)
+        R, p = self.R_B[0], self.tip
+        return [float(R[0, r] * p[0] + R[1, r] * p[1] + R[2, r] * p[2]) for r in range(3)]
+
+    def to_cabin(self, v_B: FloatArray, q: FloatArray, sign: float = 1.0) -> list[float]:
+        """``sign R_C^T v_B``: a base-frame vector in the cabin frame at ``q``."""
+        self.update(q)
+        R = self.R_B[0]
+        v0, v1, v2 = float(v_B[0]), float(v_B[1]), float(v_B[2])
+        return [sign * float(R[0, r] * v0 + R[1, r] * v1 + R[2, r] * v2) for r in range(3)]
+
+
+class TruthProbe:
+    """The truth channel's endpoint force for the trace (simulated runs only), cheaply.
+
+    :meth:`Plant.truth` also computes every contact's joint torque through the numpy point
+    Jacobian and the net actuator forces (1-2 ms a call in contact); the trace needs only
+    ``F_end_B``, ``q`` and ``in_contact``. For the environments without soil or grasp this
+    sums the arm-environment contact forces on the tool link exactly as :meth:`Plant.truth`
+    does (tested equal); for the others, or a plant without the attributes it reads, it
+    calls :meth:`Plant.truth`.
+    """
+
+    def __init__(self, plant: Plant) -> None:
+        self.plant = plant
+        try:
+            self._chain_index = dict(plant._body_chain_index)
+            self._tool = int(plant._tool_link)
+            self._qpos_adr = np.asarray(plant._qpos_adr)
+            env_name = plant.env.name  # type: ignore[union-attr]
+            self.exact = env_name not in ("soil", "log") and int(plant._grasp_eq) < 0
+        except AttributeError:
+            self.exact = False
+        self._f6 = np.zeros(6)
+
+    def endpoint(self) -> tuple[FloatArray, FloatArray, bool]:
+        """``(F_end_B, q, in_contact)`` as :meth:`Plant.truth` gives them (N, rad)."""
+        if not self.exact:
+            tr = self.plant.truth()
+            return tr.F_end_B, tr.q, tr.in_contact
+        import mujoco
+
+        m, d = self.plant.model, self.plant.data
+        q = d.qpos[self._qpos_adr].copy()
+        F_end = np.zeros(3)
+        in_contact = False
+        ncon = d.ncon
+        if ncon:
+            idx = self._chain_index
+            body = m.geom_bodyid
+            g1 = d.contact.geom1
+            g2 = d.contact.geom2
+            f6 = self._f6
+            for c in range(ncon):
+                b1 = int(body[g1[c]])
+                b2 = int(body[g2[c]])
+                arm1 = b1 in idx
+                if arm1 == (b2 in idx):
+                    continue
+                mujoco.mj_contactForce(m, d, c, f6)
+                frame = d.contact.frame[c].reshape(3, 3)
+                f_world = frame.T @ f6[:3]
+                f_on_arm = -f_world if arm1 else f_world
+                in_contact = True
+                if idx[b1 if arm1 else b2] == self._tool:
+                    F_end += f_on_arm
+        return F_end, q, in_contact
+
+
 class QuasiStaticEstimator:
     """Endpoint force from cylinder pressures, quasi-static (seed 000 section 4.1.1).
 
@@ -412,10 +608,15 @@ class QuasiStaticEstimator:
     f_c : float
         Low-pass cut-off, Hz (``inf``: none).
     kin : FastKinematics, optional
+    compiled : bool
+        :meth:`raw` by the compiled one-pass kernel (``_estimate_into``: the same
+        equations, QR instead of SVD for the least squares; equal to
+        :meth:`raw_reference` to 1e-9, tested) instead of :meth:`raw_reference`.
     """
 
     def __init__(self, machine: Machine, valve_names: Sequence[str], dt: float,
-                 f_c: float = 20.0, kin: FastKinematics | None = None) -> None:
+                 f_c: float = 20.0, kin: FastKinematics | None = None,
+                 compiled: bool = True) -> None:
         from hydrohaptic.estimation import endpoint
 
         self._ep = endpoint
@@ -430,9 +631,42 @@ class QuasiStaticEstimator:
         self.offset = [0.0, 0.0, 0.0]
         self.f = [0.0, 0.0, 0.0]
         self._started = False
+        self.compiled = bool(compiled)
+        act = self.act
+        ch = machine.chain
+        self._k_chain = (*chain_arrays(ch)[:3], int(ch.tool_index), chain_arrays(ch)[3],
+                         np.ascontiguousarray(ch.pi, dtype=float),
+                         np.ascontiguousarray(ch.gravity_B, dtype=float))
+        self._k_act = (np.array(self._order, dtype=np.int64),
+                       np.asarray(act.joint_index, dtype=np.int64),
+                       np.ascontiguousarray(act.area_head, dtype=float),
+                       np.ascontiguousarray(act.area_rod, dtype=float),
+                       np.ascontiguousarray(act.q_grid, dtype=float),
+                       np.ascontiguousarray(act.arm_grid, dtype=float))
+        n = machine.n
+        self._k_work = (np.zeros((n, 3, 3)), np.zeros((n, 3)), np.zeros(3), np.zeros((3, n)),
+                        np.zeros(n), np.zeros(n), np.zeros((max(n, 3), 4)))
+        self._f_raw = np.zeros(3)
+        #: Tool point in the cabin frame at the last compiled :meth:`raw`, m.
+        self.tip_C = np.zeros(3)
+        #: Calls of :meth:`raw` answered by :meth:`raw_reference` (rank-deficient system).
+        self.fallbacks = 0
 
     def raw(self, q: FloatArray, p_head: FloatArray, p_rod: FloatArray) -> list[float]:
         """Unfiltered, untared f_e (cabin x, y, z; N)."""
+        if not self.compiled or q.shape[0] < 3:
+            return self.raw_reference(q, p_head, p_rod)
+        f = self._f_raw
+        if _estimate(*self._k_chain, q, p_head, p_rod, *self._k_act, *self._k_work, f,
+                     self.tip_C) != 0:
+            self.fallbacks += 1
+            return self.raw_reference(q, p_head, p_rod)
+        return [float(f[0]), float(f[1]), float(f[2])]
+
+    def raw_reference(self, q: FloatArray, p_head: FloatArray, p_rod: FloatArray
+                      ) -> list[float]:
+        """Unfiltered, untared f_e (cabin x, y, z; N) through
+        :mod:`hydrohaptic.estimation.endpoint` and the pinocchio model."""
         ep, kin, order = self._ep, self.kin, self._order
         tau_act = ep.joint_torque_from_pressures(self.act, q, p_head[order], p_rod[order],
                                                  self.machine.n)
@@ -608,7 +842,12 @@ class ClosedLoop:
             kinematics=self.kin if o["fast_kinematics"] else None)
         self.estimator = QuasiStaticEstimator(machine, self.plant.valve_names,
                                               dt * self.n_ctrl, o["estimator_cutoff"],
-                                              self.kin)
+                                              self.kin, compiled=bool(o["compiled"]))
+        self.compiled = bool(o["compiled"])
+        self.fast_controller = FastCoordinated(self.controller, self.plant.valve_names,
+                                               self.estimator.act)
+        self.pose = FastPose(machine)
+        self.truth_probe = TruthProbe(self.plant)
         rng = random.Random(f"link:{seed}")
         self.uplink = Link(delay, o["jitter"], o["loss"], dt, rng)
         self.downlink = Link(delay, o["jitter"], o["loss"], dt, rng)
@@ -661,10 +900,14 @@ class ClosedLoop:
 
     def _tip_cabin(self, q: FloatArray) -> list[float]:
         """Tool point in the cabin frame (turned with the swing joint), m."""
+        if self.compiled:
+            return self.pose.tip_cabin(q)
         return self.kin.tip_cabin(q)
 
     def _f_true_C(self, F_end_B: FloatArray, q: FloatArray) -> list[float]:
         """Truth f_e (the machine's force on the environment) in the cabin frame, N."""
+        if self.compiled:
+            return self.pose.to_cabin(F_end_B, q, -1.0)
         self.kin.tip(q)
         f = -(self.kin.cabin_rotation(q).T @ F_end_B)
         return [float(f[0]), float(f[1]), float(f[2])]
@@ -731,6 +974,7 @@ class ClosedLoop:
             obs.p_tip = p_tip
         meas = self.meas
         tr = self.trace
+        compiled, fast_ctl, probe = self.compiled, self.fast_controller, self.truth_probe
         n_events = len(plant.events)
         perf_ns = time.perf_counter_ns
         master_ns, ctrl_ns = self.master_ns, self.controller_ns
@@ -789,9 +1033,12 @@ class ClosedLoop:
                         else:
                             v = tip_servo([a + b for a, b in zip(p0, cmd, strict=True)],
                                           p_tip, K_servo, v_max)
-                        co = ctl.step(q, v)  # type: ignore[arg-type]
-                        for i, name in enumerate(names):
-                            u[i] = co.u.get(name, 0.0)
+                        if compiled:
+                            fast_ctl.step_into(q, v, u)
+                        else:
+                            co = ctl.step(q, v)  # type: ignore[arg-type]
+                            for i, name in enumerate(names):
+                                u[i] = co.u.get(name, 0.0)
                     if timing:
                         ctrl_ns.append(perf_ns() - t_b)
                 # ---------------- plant ----------------
@@ -803,18 +1050,22 @@ class ClosedLoop:
                     self.f_true_at_stop = self._f_true_C(truth.F_end_B, truth.q)
                     self.f_est_at_stop = list(f_e_C)
                 if k % n_trace == 0:
-                    truth = plant.truth()
+                    if compiled:
+                        F_end_B, q_true, in_contact = probe.endpoint()
+                    else:
+                        truth = plant.truth()
+                        F_end_B, q_true, in_contact = truth.F_end_B, truth.q, truth.in_contact
                     tr.t.append(meas.t)
                     tr.x_m.append(list(state.x))
                     tr.x_des.append(list(intent.x_des))
                     tr.f_fb.append(list(out.f_fb))
                     tr.stiffness.append(list(master.stiffness))
                     tr.f_est.append(list(f_e_C))
-                    tr.f_true.append(self._f_true_C(truth.F_end_B, truth.q))
+                    tr.f_true.append(self._f_true_C(F_end_B, q_true))
                     tr.p_tip.append(list(p_tip) if (reach or not rate_mode)
                                     else self._tip_cabin(meas.q))
                     tr.u.append(u.tolist())
-                    tr.in_contact.append(truth.in_contact)
+                    tr.in_contact.append(in_contact)
                     if progress is not None:
                         progress(meas.t)
                 if log is not None:

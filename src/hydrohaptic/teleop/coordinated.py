@@ -19,8 +19,11 @@ proportional to its rate, u = qd / qd_max, until the hydraulics model gives the 
 displacement. Non-finite q or velocity gives all-zero commands (valves closed) and is
 counted in :attr:`CoordinatedController.rejected`.
 
-This step uses numpy through the kinematics module (about 0.3-0.5 ms here): it is the
+This step uses numpy through the kinematics module (about 0.1-0.4 ms here): it is the
 machine-side controller (100-1000 Hz), not the 1 kHz master-side step.
+:class:`FastCoordinated` is the same step compiled (numba, through
+``hydrohaptic.hydraulics._jit``; plain Python where numba is missing) with tabulated moment
+arms, writing the valve commands into an array: a few microseconds a call.
 
 Example
 -------
@@ -39,7 +42,15 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from numpy.typing import NDArray
 
+from hydrohaptic.hydraulics import _jit
+from hydrohaptic.kinematics import (
+    chain_arrays,
+    damped_rates_into,
+    pose_jacobian_into,
+    table_interp,
+)
 from hydrohaptic.teleop.flow import (
     ValveParams,
     default_valves,
@@ -218,3 +229,268 @@ class CoordinatedController:
             u[m.joint_names[j]] = max(-1.0, min(1.0, qd[j] / self.qd_max[j]))
         return CoordinatedOutput(u, qd, v_cyl, scale, rm.manipulability, rm.damping,
                                  rm.limited, False)
+
+
+# ---------------------------------------------------------------------------------------
+# compiled step
+# ---------------------------------------------------------------------------------------
+
+#: Compiled kernels of :mod:`hydrohaptic.kinematics` (numba when installed).
+pose_jacobian = _jit(pose_jacobian_into)
+damped_rates = _jit(damped_rates_into)
+interp = _jit(table_interp)
+
+# slots of FastCoordinated's output kinds
+_SLOT_CYLINDER, _SLOT_MOTOR, _SLOT_NONE = 0, 1, 2
+
+
+def _coordinated_into(
+    R_origin: NDArray[np.float64], p_origin: NDArray[np.float64],
+    axis: NDArray[np.float64], tool_index: int, p_tool: NDArray[np.float64],
+    lower: NDArray[np.float64], upper: NDArray[np.float64], q: NDArray[np.float64],
+    v_in: NDArray[np.float64], rows: NDArray[np.int64], cabin: bool, v_tip_max: float,
+    limit_margin: float, qd_max: NDArray[np.float64], cyl_joint: NDArray[np.int64],
+    q_grid: NDArray[np.float64], arm_grid: NDArray[np.float64],
+    area_head: NDArray[np.float64], area_rod: NDArray[np.float64],
+    q_full: NDArray[np.float64], u_db: NDArray[np.float64],
+    slot_kind: NDArray[np.int64], slot_ref: NDArray[np.int64],
+    R_B: NDArray[np.float64], p_B: NDArray[np.float64], tip: NDArray[np.float64],
+    J: NDArray[np.float64], v: NDArray[np.float64], qd: NDArray[np.float64],
+    v_cyl: NDArray[np.float64], limited: NDArray[np.int64], diag: NDArray[np.float64],
+    u: NDArray[np.float64],
+) -> int:
+    """:meth:`CoordinatedController.step` (nominal pressure drops) with tabulated arms.
+
+    Writes ``u`` (valve commands by output slot), ``qd`` (rad/s, after scaling),
+    ``v_cyl`` (m/s per cylinder, after scaling), ``diag`` = [scale, manipulability,
+    damping] and ``limited``; returns the number of limited joints, -1 for an exactly
+    singular damped system, -2 for a rejected (non-finite) input (all commands 0).
+    """
+    n = q.shape[0]
+    k = rows.shape[0]
+    ok = True
+    for i in range(n):
+        if not math.isfinite(q[i]):
+            ok = False
+    m_in = v_in.shape[0]
+    for a in range(m_in):
+        if not math.isfinite(v_in[a]):
+            ok = False
+    if not ok:
+        for s in range(u.shape[0]):
+            u[s] = 0.0
+        return -2
+    if m_in == 3 and k != 3:
+        for a in range(k):
+            v[a] = v_in[rows[a]]
+    else:
+        for a in range(k):
+            v[a] = v_in[a]
+    acc = 0.0
+    for a in range(k):
+        acc += v[a] * v[a]
+    norm = math.sqrt(acc)
+    if norm > v_tip_max:
+        for a in range(k):
+            v[a] = v[a] * v_tip_max / norm
+    pose_jacobian(R_origin, p_origin, axis, tool_index, p_tool, q, R_B, p_B, tip, J)
+    n_lim = damped_rates(J, R_B[0], cabin, rows, v[:k], 0.5, 0.5, q, lower, upper,
+                         limit_margin, qd, limited, diag[1:3])
+    if n_lim < 0:
+        return n_lim
+    scale = 1.0
+    for j in range(n):
+        w = qd[j]
+        if abs(w) * scale > qd_max[j]:
+            scale = qd_max[j] / abs(w)
+    n_c = cyl_joint.shape[0]
+    for c in range(n_c):
+        j = cyl_joint[c]
+        v_cyl[c] = interp(q[j], q_grid[c], arm_grid[c]) * qd[j]
+    for c in range(n_c):
+        vc = v_cyl[c]
+        if math.isfinite(vc):
+            need = (area_head[c] if vc > 0.0 else area_rod[c]) * abs(vc) / q_full[c] * scale
+            if need > 1.0:
+                scale /= need
+    for j in range(n):
+        qd[j] = qd[j] * scale
+    for c in range(n_c):
+        v_cyl[c] = v_cyl[c] * scale
+    diag[0] = scale
+    for s in range(u.shape[0]):
+        kind = slot_kind[s]
+        r = slot_ref[s]
+        if kind == 0:
+            vc = v_cyl[r]
+            if not math.isfinite(vc) or vc == 0.0:
+                u[s] = 0.0
+            else:
+                x = (area_head[r] if vc > 0.0 else area_rod[r]) * abs(vc) / q_full[r]
+                x = min(x, 1.0)
+                x = u_db[r] + (1.0 - u_db[r]) * x
+                u[s] = x if vc > 0.0 else -x
+        elif kind == 1:
+            x = qd[r] / qd_max[r]
+            u[s] = max(-1.0, min(1.0, x))
+        else:
+            u[s] = 0.0
+    return n_lim
+
+
+coordinated_into = _jit(_coordinated_into)
+
+
+class FastCoordinated:
+    """:meth:`CoordinatedController.step` compiled, for a fixed valve order.
+
+    The same chain of computation (clip, damped inverse Jacobian with joint-limit holding,
+    uniform slow-down, cylinder rates, inverse flow model at the nominal pressure drops),
+    with the cylinder moment arms read from tables instead of the analytic geometry and
+    the valve commands written into an array. It equals ``controller`` stepped with
+    :class:`hydrohaptic.closedloop.FastKinematics` (pinocchio Jacobian, the same tables)
+    to rounding (tested to 1e-9), and the analytic reference to the tables' interpolation
+    error (< 1e-6 m/rad).
+
+    Parameters
+    ----------
+    controller : CoordinatedController
+        Rows, frame, ``v_tip_max``, ``limit_margin``, valves and joint rate limits are
+        read from it (and its :attr:`~CoordinatedController.rejected` count is kept).
+    valve_names : sequence of str
+        Output order (the plant's valves): a cylinder name, a cylinder-less joint name or
+        anything else (always 0).
+    tables : object
+        Moment-arm tables with ``names``, ``joint_index``, ``is_motor``, ``q_grid`` and
+        ``arm_grid`` (:class:`hydrohaptic.estimation.endpoint.Actuators`): joint angle
+        (rad) -> dl/dq (m/rad), uniform grids.
+    """
+
+    def __init__(self, controller: CoordinatedController, valve_names: Sequence[str],
+                 tables: Any) -> None:
+        m = controller.machine
+        if controller.frame not in ("cabin", "base"):
+            raise ValueError(f"frame must be 'cabin' or 'base', got {controller.frame!r}")
+        self.controller = controller
+        self.valve_names = tuple(valve_names)
+        self.R_origin, self.p_origin, self.axis, self.p_tool = chain_arrays(m.chain)
+        self.tool_index = int(m.chain.tool_index)
+        self.lower = np.ascontiguousarray(m.chain.lower, dtype=float)
+        self.upper = np.ascontiguousarray(m.chain.upper, dtype=float)
+        self.rows = np.array(controller.rows, dtype=np.int64)
+        self.cabin = controller.frame == "cabin"
+        self.qd_max = np.array(controller.qd_max, dtype=float)
+        cyl = [i for i, name in enumerate(tables.names) if not bool(tables.is_motor[i])]
+        self.cyl_names = tuple(tables.names[i] for i in cyl)
+        if set(self.cyl_names) != set(m.cylinders):
+            raise ValueError(f"tables {self.cyl_names} do not match the cylinders "
+                             f"{tuple(m.cylinders)}")
+        self.cyl_joint = np.array([int(tables.joint_index[i]) for i in cyl], dtype=np.int64)
+        for name, j in zip(self.cyl_names, self.cyl_joint, strict=True):
+            if m.cylinders[name].joint_index != j:
+                raise ValueError(f"table of {name} is on joint {j}, the cylinder on "
+                                 f"{m.cylinders[name].joint_index}")
+        self.q_grid = np.ascontiguousarray(np.asarray(tables.q_grid, dtype=float)[cyl])
+        self.arm_grid = np.ascontiguousarray(np.asarray(tables.arm_grid, dtype=float)[cyl])
+        geo = [m.cylinders[name] for name in self.cyl_names]
+        vp = [controller.valves[name] for name in self.cyl_names]
+        self.area_head = np.array([g.area_head for g in geo], dtype=float)
+        self.area_rod = np.array([g.area_rod for g in geo], dtype=float)
+        # the same product as flow.valve_command / flow_ratio at dp = dp_nominal
+        self.q_full = np.array([v.C_d * v.w * v.x_max * math.sqrt(2.0 * v.dp_nominal / v.rho)
+                                for v in vp], dtype=float)
+        self.u_db = np.array([v.u_deadband for v in vp], dtype=float)
+        kind, ref = [], []
+        for name in self.valve_names:
+            if name in self.cyl_names:
+                kind.append(_SLOT_CYLINDER)
+                ref.append(self.cyl_names.index(name))
+            elif name in m.joint_names and m.joint_names.index(name) in \
+                    controller.motor_joints:
+                kind.append(_SLOT_MOTOR)
+                ref.append(m.joint_names.index(name))
+            else:
+                kind.append(_SLOT_NONE)
+                ref.append(0)
+        self.slot_kind = np.array(kind, dtype=np.int64)
+        self.slot_ref = np.array(ref, dtype=np.int64)
+        n = m.n
+        self.R_B = np.zeros((n, 3, 3))
+        self.p_B = np.zeros((n, 3))
+        self.tip = np.zeros(3)
+        self.J = np.zeros((3, n))
+        self._v = np.zeros(3)
+        self._v_in = np.zeros(3)
+        self.qd = np.zeros(n)
+        self.v_cyl = np.zeros(len(cyl))
+        self.limited = np.zeros(n, dtype=np.int64)
+        self.diag = np.zeros(3)
+        self.n_limited = 0
+        self.fallbacks = 0
+        self.u = np.zeros(len(self.valve_names))
+
+    def step_into(self, q: NDArray[np.float64], v_tip: Sequence[float],
+                  u: NDArray[np.float64]) -> bool:
+        """Valve commands for tip velocity ``v_tip`` (m/s, 3 or ``rows`` components) at
+        joint angles ``q`` (rad, float array), written into ``u`` (valve order).
+
+        Returns False when the input was not finite (``u`` all 0, counted in the
+        controller's ``rejected``), as :meth:`CoordinatedController.step` does.
+
+        An exactly singular damped system (undamped, fewer free joints than commanded
+        rows) is handed to the controller's own :meth:`CoordinatedController.step` and
+        counted in :attr:`fallbacks`.
+
+        Raises
+        ------
+        ValueError
+            Wrong number of components.
+        """
+        k = self.rows.shape[0]
+        nv = len(v_tip)
+        if q.shape[0] != self.lower.shape[0] or not (nv == 3 or nv == k):
+            raise ValueError(f"need q of shape ({self.lower.shape[0]},) and v_tip of {k} or "
+                             f"3 components, got {q.shape}, {nv}")
+        v_in = self._v_in[:nv]
+        for a in range(nv):
+            v_in[a] = v_tip[a]
+        r = coordinated_into(
+            self.R_origin, self.p_origin, self.axis, self.tool_index, self.p_tool,
+            self.lower, self.upper, q, v_in, self.rows, self.cabin,
+            self.controller.v_tip_max, self.controller.limit_margin, self.qd_max,
+            self.cyl_joint, self.q_grid, self.arm_grid, self.area_head, self.area_rod,
+            self.q_full, self.u_db, self.slot_kind, self.slot_ref, self.R_B, self.p_B,
+            self.tip, self.J, self._v, self.qd, self.v_cyl, self.limited, self.diag, u)
+        if r == -2:
+            self.controller.rejected += 1
+            return False
+        if r == -1:
+            # exactly singular in this arithmetic (e.g. a lateral command with the swing
+            # held at its limit): the reference's answer is decided by its rounding, so
+            # take it from the reference itself
+            co = self.controller.step(q, v_tip)  # type: ignore[arg-type]
+            for s, name in enumerate(self.valve_names):
+                u[s] = co.u.get(name, 0.0) if self.slot_kind[s] != _SLOT_NONE else 0.0
+            self.fallbacks += 1
+            return not co.rejected
+        self.n_limited = r
+        return True
+
+    def step(self, q: Sequence[float], v_tip: Sequence[float]) -> CoordinatedOutput:
+        """As :meth:`CoordinatedController.step` (no ``dp``): a :class:`CoordinatedOutput`
+        built from :meth:`step_into` (allocates; for tests and occasional use)."""
+        ctl = self.controller
+        qa = np.asarray(q, dtype=float)
+        n_fb = self.fallbacks
+        if not self.step_into(qa, v_tip, self.u):
+            return ctl.neutral()
+        if self.fallbacks != n_fb:
+            return ctl.step(q, v_tip)
+        u = {name: float(self.u[s]) for s, name in enumerate(self.valve_names)
+             if self.slot_kind[s] != _SLOT_NONE}
+        names = ctl.machine.joint_names
+        return CoordinatedOutput(
+            u, [float(x) for x in self.qd],
+            {name: float(self.v_cyl[c]) for c, name in enumerate(self.cyl_names)},
+            float(self.diag[0]), float(self.diag[1]), float(self.diag[2]),
+            tuple(names[int(i)] for i in self.limited[:self.n_limited]), False)
