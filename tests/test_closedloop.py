@@ -226,3 +226,80 @@ def test_impedance_matching_flat_in_1d_model() -> None:
     assert max(ideal["f_Hz"]) == pytest.approx(2.0, abs=0.06)
     lag = impedance_matching_response(OneDimParams(machine="first", K_pos=1.0, K_for=1e-4))
     assert not lag["flat_5pct"]
+
+
+# ------------------------------------------------------------------ compiled machine side
+
+
+def test_compiled_estimator_matches_reference(exc: hh.Machine) -> None:
+    from hydrohaptic.closedloop import QuasiStaticEstimator, _gravity_into
+    from hydrohaptic.kinematics import chain_arrays, pose_jacobian_into
+    from hydrohaptic.sim.plant import Plant
+
+    names = Plant(exc, env="none").valve_names
+    est = QuasiStaticEstimator(exc, names, 0.01)
+    rng = np.random.default_rng(5)
+    lo, hi = exc.lower, exc.upper
+    ch = exc.chain
+    arrays = chain_arrays(ch)
+    n = exc.n
+    for _ in range(100):
+        q = lo + (hi - lo) * rng.random(n)
+        p_head = rng.uniform(0.5e6, 30e6, len(names))
+        p_rod = rng.uniform(0.5e6, 30e6, len(names))
+        a = np.array(est.raw(q, p_head, p_rod))
+        b = np.array(est.raw_reference(q, p_head, p_rod))
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-9 * max(1.0, float(np.max(np.abs(b)))))
+        np.testing.assert_allclose(est.tip_C, est.kin.tip_cabin(q), rtol=0, atol=1e-9)
+        # gravity kernel against the rigid-body model (and pinocchio)
+        R_B, p_B, tip, J = np.zeros((n, 3, 3)), np.zeros((n, 3)), np.zeros(3), np.zeros((3, n))
+        pose_jacobian_into(*arrays[:3], ch.tool_index, arrays[3], q, R_B, p_B, tip, J)
+        g = np.zeros(n)
+        _gravity_into(ch.pi, ch.gravity_B, R_B, p_B, ch.axis, g)
+        g_ref = exc.gravity_torque(q)
+        np.testing.assert_allclose(g, g_ref, rtol=0, atol=1e-9 * float(np.max(np.abs(g_ref))))
+        np.testing.assert_allclose(g, est.kin.gravity(q), rtol=0,
+                                   atol=1e-9 * float(np.max(np.abs(g_ref))))
+    assert est.fallbacks == 0
+
+
+def test_fast_pose_and_truth_probe_match_reference(exc: hh.Machine) -> None:
+    from hydrohaptic.closedloop import FastPose, TruthProbe
+
+    loop = ClosedLoop(exc, scheme="rate-force", operator="press", env="wall", K_for=2e-5,
+                      x_db=0.0)
+    pose, probe = FastPose(exc), TruthProbe(loop.plant)
+    assert probe.exact
+    contacts = 0
+    for _ in range(12):
+        loop.run(0.25)
+        truth = loop.plant.truth()
+        F, q, c = probe.endpoint()
+        np.testing.assert_array_equal(F, truth.F_end_B)
+        np.testing.assert_array_equal(q, truth.q)
+        assert c == truth.in_contact
+        contacts += c
+        np.testing.assert_allclose(pose.tip_cabin(q), loop.kin.tip_cabin(q), rtol=0, atol=1e-9)
+        loop.kin.tip(q)
+        ref = -(loop.kin.cabin_rotation(q).T @ truth.F_end_B)
+        np.testing.assert_allclose(pose.to_cabin(truth.F_end_B, q, -1.0), ref, rtol=0,
+                                   atol=1e-9 * max(1.0, float(np.max(np.abs(ref)))))
+    assert contacts > 0
+
+
+@pytest.mark.parametrize(("scheme", "operator", "kw"), [
+    ("rate-stiffness", "force-target", {}),
+    ("rate-force", "press", {"K_for": 5e-5, "x_db": 0.0, "delay": 0.1, "jitter": 0.01}),
+    ("position-force", "reach", {}),
+])
+def test_compiled_loop_gives_the_same_run(exc: hh.Machine, scheme: str, operator: str,
+                                          kw: dict[str, float]) -> None:
+    runs = [ClosedLoop(exc, scheme=scheme, operator=operator, env="wall", seed=3,
+                       compiled=c, **kw).run(4.0) for c in (False, True)]
+    ref, fast = runs
+    for name in ("f_true", "f_est", "x_m", "u", "p_tip", "stiffness"):
+        a, b = ref.trace.array(name), fast.trace.array(name)
+        np.testing.assert_allclose(b, a, rtol=1e-6, atol=1e-6 * max(1.0, float(np.max(np.abs(a)))))
+    assert ref.trace.in_contact == fast.trace.in_contact
+    assert ref.events() == fast.events()
+    assert fast.estimator.fallbacks == 0 and fast.fast_controller.fallbacks == 0

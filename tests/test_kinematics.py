@@ -117,3 +117,79 @@ def test_bad_inputs_are_rejected(excavator: hh.Machine) -> None:
         excavator.forward_kinematics(np.zeros(3))
     with pytest.raises(ValueError, match="v_tip must be finite"):
         excavator.tip_velocity_to_joint_rates(np.zeros(4), np.array([np.nan, 0.0, 0.0]))
+
+
+# ------------------------------------------------------------------ fast kernels
+
+
+def test_fast_pose_jacobian_matches_reference(machine: hh.Machine) -> None:
+    from hydrohaptic.kinematics import chain_arrays, joint_poses, pose_jacobian_into
+    from hydrohaptic.teleop.coordinated import pose_jacobian
+
+    ch = machine.chain
+    arrays = chain_arrays(ch)
+    n = ch.n
+    q_all, _, _ = random_states(machine, 50, seed=3)
+    for kernel in (pose_jacobian_into, pose_jacobian):
+        for q in q_all:
+            R_B, p_B, tip, J = np.zeros((n, 3, 3)), np.zeros((n, 3)), np.zeros(3), np.zeros((3, n))
+            kernel(*arrays[:3], ch.tool_index, arrays[3], q, R_B, p_B, tip, J)
+            R_ref, p_ref = joint_poses(ch, q)
+            np.testing.assert_allclose(R_B, R_ref, rtol=0, atol=1e-12)
+            np.testing.assert_allclose(p_B, p_ref, rtol=0, atol=1e-9)
+            np.testing.assert_allclose(tip, machine.forward_kinematics(q), rtol=0, atol=1e-9)
+            np.testing.assert_allclose(J, machine.jacobian(q), rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("rows", [(0, 1, 2), (0, 2), (2,)])
+@pytest.mark.parametrize("frame", ["cabin", "base"])
+def test_fast_damped_rates_match_reference(excavator: hh.Machine, rows: tuple[int, ...],
+                                           frame: str) -> None:
+    from hydrohaptic.kinematics import (
+        chain_arrays,
+        damped_rates_into,
+        pose_jacobian_into,
+        tip_velocity_to_joint_rates,
+    )
+    from hydrohaptic.teleop.coordinated import damped_rates
+
+    ch = excavator.chain
+    arrays = chain_arrays(ch)
+    n = ch.n
+    rng = np.random.default_rng(7)
+    R_B, p_B, tip, J = np.zeros((n, 3, 3)), np.zeros((n, 3)), np.zeros(3), np.zeros((3, n))
+    n_limited = 0
+    for trial in range(200):
+        # interior poses, and some right at a planar joint's limit (joint-limit holding)
+        q = ch.lower + 0.05 + (ch.upper - ch.lower - 0.1) * rng.random(n)
+        if trial % 4 == 0:
+            j = 1 + trial % (n - 1)
+            q[j] = ch.lower[j] if trial % 8 == 0 else ch.upper[j]
+        v = rng.normal(size=len(rows)) * 0.3
+        ref = tip_velocity_to_joint_rates(ch, q, v, frame=frame, rows=rows, limit_margin=0.02)
+        pose_jacobian_into(*arrays[:3], ch.tool_index, arrays[3], q, R_B, p_B, tip, J)
+        for kernel in (damped_rates_into, damped_rates):
+            qd, lim, out = np.zeros(n), np.zeros(n, dtype=np.int64), np.zeros(2)
+            k = kernel(J, R_B[0], frame == "cabin", np.array(rows, dtype=np.int64), v, 0.5,
+                       0.5, q, ch.lower, ch.upper, 0.02, qd, lim, out)
+            assert k >= 0
+            scale = max(1.0, float(np.max(np.abs(ref.qd))))
+            np.testing.assert_allclose(qd, ref.qd, rtol=0, atol=1e-9 * scale)
+            assert out[0] == pytest.approx(ref.manipulability, rel=1e-9)
+            assert out[1] == pytest.approx(ref.damping, rel=1e-9, abs=1e-12)
+            assert tuple(ch.joint_names[i] for i in lim[:k]) == ref.limited
+        n_limited += bool(ref.limited)
+    assert n_limited > 10  # the limit branch was exercised
+
+
+def test_table_interp_is_numpy_interp() -> None:
+    from hydrohaptic.kinematics import table_interp
+    from hydrohaptic.teleop.coordinated import interp
+
+    xp = np.linspace(-1.3, 0.7, 4001)
+    fp = np.sin(3.0 * xp) + xp**2
+    rng = np.random.default_rng(0)
+    xs = np.concatenate([rng.uniform(-1.5, 0.9, 2000), xp[::97], [xp[0], xp[-1], -2.0, 2.0]])
+    for f in (table_interp, interp):
+        got = np.array([f(float(x), xp, fp) for x in xs])
+        np.testing.assert_allclose(got, np.interp(xs, xp, fp), rtol=0, atol=1e-15)

@@ -45,6 +45,7 @@ Example
 from __future__ import annotations
 
 import dataclasses
+import gc
 import heapq
 import math
 import random
@@ -979,6 +980,9 @@ class ClosedLoop:
         perf_ns = time.perf_counter_ns
         master_ns, ctrl_ns = self.master_ns, self.controller_ns
         t_a = t_b = 0
+        frozen = bool(self.options["freeze_gc"]) and gc.isenabled()
+        if frozen:
+            gc.freeze()
         t0 = time.perf_counter()
         try:
             for _ in range(steps):
@@ -1092,9 +1096,11 @@ class ClosedLoop:
                         log.write("/runtime/events", t_e, kind=kind, detail=detail)
                         self._logged_loop_events += 1
         finally:
+            self.wall_time += time.perf_counter() - t0
+            if frozen:
+                gc.unfreeze()
             if log is not None:
                 log.close()
-        self.wall_time += time.perf_counter() - t0
         self.meas = meas
         self.log_path = None if log_path is None else str(log_path)
         return self

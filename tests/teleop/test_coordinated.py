@@ -137,3 +137,57 @@ def test_bad_input_closes_the_valves(where: int, b: float) -> None:
 
 
 _CTL = CoordinatedController(hh.load_machine("excavator-20t"))
+
+
+# ------------------------------------------------------------------ compiled step
+
+
+def test_fast_coordinated_matches_reference(excavator: hh.Machine) -> None:
+    from hydrohaptic.closedloop import FastKinematics, actuators
+    from hydrohaptic.teleop.coordinated import FastCoordinated
+
+    act = actuators(excavator)
+    for rows in ((0, 1, 2), (0, 2)):
+        ref = CoordinatedController(excavator, rows=rows,
+                                    kinematics=FastKinematics(excavator))
+        numpy_ref = CoordinatedController(excavator, rows=rows)
+        fast = FastCoordinated(CoordinatedController(excavator, rows=rows), act.names, act)
+        rng = np.random.default_rng(11)
+        lo, hi = excavator.lower, excavator.upper
+        for _ in range(150):
+            q = lo + 0.03 + (hi - lo - 0.06) * rng.random(excavator.n)
+            v = list(rng.normal(size=3) * 0.6)
+            a, b, c = ref.step(q, v), fast.step(q, v), numpy_ref.step(q, v)
+            assert set(b.u) == set(a.u)
+            for name in a.u:
+                # same tables as FastKinematics: rounding; the analytic arms: table error
+                assert b.u[name] == pytest.approx(a.u[name], abs=1e-9)
+                assert b.u[name] == pytest.approx(c.u[name], abs=1e-6)
+            np.testing.assert_allclose(b.qd, a.qd, rtol=0, atol=1e-9)
+            for name in a.v_cyl:
+                assert b.v_cyl[name] == pytest.approx(a.v_cyl[name], abs=1e-9)
+            assert b.scale == pytest.approx(a.scale, rel=1e-9)
+            assert b.manipulability == pytest.approx(a.manipulability, rel=1e-9)
+            assert b.limited == a.limited
+        assert fast.fallbacks == 0
+
+
+def test_fast_coordinated_rejects_and_writes_valve_order(excavator: hh.Machine) -> None:
+    from hydrohaptic.closedloop import actuators
+    from hydrohaptic.teleop.coordinated import FastCoordinated
+
+    act = actuators(excavator)
+    ctl = CoordinatedController(excavator)
+    order = ("bucket", "swing", "not-a-valve", "boom", "stick")
+    fast = FastCoordinated(ctl, order, act)
+    u = np.full(len(order), 9.0)
+    assert fast.step_into(Q0, [0.2, 0.1, -0.1], u)
+    ref = ctl.step(Q0, [0.2, 0.1, -0.1])
+    assert u[2] == 0.0
+    for s, name in enumerate(order):
+        if name in ref.u:
+            assert u[s] == pytest.approx(ref.u[name], abs=1e-6)
+    assert not fast.step_into(np.array([0.0, math.nan, 0.0, 0.0]), [0.1, 0.0, 0.0], u)
+    assert not np.any(u) and ctl.rejected == 1
+    with pytest.raises(ValueError):
+        fast.step_into(Q0, [0.1, 0.0, 0.0, 0.0], u)
