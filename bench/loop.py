@@ -1,14 +1,19 @@
 """Benchmark of the closed teleoperation loop (issue 4): prints JSON.
 
-- ``master_step_us``: wall time of the master-side computation of one 1 kHz step (link
-  receive, operator, scheme, hand, master, link send), p50 / p99 over every step of the
-  runs;
-- ``controller_call_us``: one machine-side call (force estimate + coordinated control),
-  p50 / p99 (it runs at ``controller_rate``, 100 Hz by default);
-- ``plant_step_us``: one plant step alone, median;
-- ``real_time_factor``: simulated over wall time of the whole loop (operator, master,
-  scheme, link, controller, estimator, plant, trace), median of the runs, with the
-  pinocchio kinematics backend (default) and with the numpy reference.
+Two variants of the same loop are run interleaved, seed by seed, in one process (the
+machine is shared and noisy: compare only figures of one run):
+
+- ``compiled``: the default (compiled machine side, truth probe, ``gc.freeze``);
+- ``baseline``: ``compiled=False, freeze_gc=False``, the previous path (pinocchio
+  Jacobian, numpy damped inverse, per-cylinder flow model, ``Plant.truth`` for the trace).
+
+For each: ``real_time_factor`` (simulated over wall time of the whole loop: operator,
+master, scheme, link, controller, estimator, plant, trace; median, min, max of the runs),
+``master_step_us`` (wall time of the master-side computation of one 1 kHz step: link
+receive, operator, scheme, hand, master, link send; p50 / p99 over every step of the
+timed runs), ``controller_call_us`` (one machine-side call: force estimate + coordinated
+control, 100 Hz by default; p50 / p99). ``speedup`` is the ratio of the medians,
+compiled over baseline; ``plant_step_us`` is one plant step alone (median).
 
 Usage: ``.venv/bin/python bench/loop.py [--runs 5] [--duration 10]``
 """
@@ -27,6 +32,8 @@ import numpy as np
 import hydrohaptic as hh
 from hydrohaptic.closedloop import ClosedLoop
 
+VARIANTS = {"compiled": {}, "baseline": {"compiled": False, "freeze_gc": False}}
+
 
 def _pct(values: list[int], q: float) -> float:
     return float(np.percentile(np.asarray(values, dtype=float), q)) / 1e3
@@ -41,33 +48,39 @@ def main() -> None:
     ap.add_argument("--env", default="wall")
     args = ap.parse_args()
     m = hh.load_machine("excavator-20t")
-    ClosedLoop(m, scheme=args.scheme, operator=args.operator, env=args.env).run(0.2)  # warm
-    out: dict[str, object] = {"machine": m.name, "scheme": args.scheme,
-                              "operator": args.operator, "env": args.env,
-                              "duration_s": args.duration, "runs": args.runs,
-                              "python": platform.python_version(),
-                              "cpus": os.cpu_count()}
-    master: list[int] = []
-    ctrl: list[int] = []
-    for fast in (True, False):
-        rtf = []
-        for seed in range(args.runs):
-            loop = ClosedLoop(m, scheme=args.scheme, operator=args.operator, env=args.env,
-                              seed=seed, fast_kinematics=fast)
-            loop.run(args.duration)
-            rtf.append(loop.summary()["real_time_factor"])
-            if fast:
-                t_loop = ClosedLoop(m, scheme=args.scheme, operator=args.operator,
-                                    env=args.env, seed=seed)
-                t_loop.run(min(args.duration, 5.0), timing=True)
-                master += t_loop.master_ns
-                ctrl += t_loop.controller_ns
-        key = "real_time_factor" if fast else "real_time_factor_numpy_kinematics"
-        out[key] = {"median": statistics.median(rtf), "min": min(rtf), "max": max(rtf)}
-    out["master_step_us"] = {"p50": _pct(master, 50), "p99": _pct(master, 99),
-                             "samples": len(master)}
-    out["controller_call_us"] = {"p50": _pct(ctrl, 50), "p99": _pct(ctrl, 99),
-                                 "samples": len(ctrl)}
+    kw = {"scheme": args.scheme, "operator": args.operator, "env": args.env}
+    for opts in VARIANTS.values():  # warm-up: numba compilation, caches
+        ClosedLoop(m, **kw, **opts).run(0.2)
+    out: dict[str, object] = {"machine": m.name, **kw, "duration_s": args.duration,
+                              "runs": args.runs, "python": platform.python_version(),
+                              "cpus": os.cpu_count(),
+                              "load_average": list(os.getloadavg())}
+    rtf: dict[str, list[float]] = {k: [] for k in VARIANTS}
+    master: dict[str, list[int]] = {k: [] for k in VARIANTS}
+    ctrl: dict[str, list[int]] = {k: [] for k in VARIANTS}
+    for seed in range(args.runs):
+        for name, opts in VARIANTS.items():
+            loop = ClosedLoop(m, **kw, seed=seed, **opts).run(args.duration)
+            rtf[name].append(loop.summary()["real_time_factor"])
+            t_loop = ClosedLoop(m, **kw, seed=seed, **opts)
+            t_loop.run(min(args.duration, 5.0), timing=True)
+            master[name] += t_loop.master_ns
+            ctrl[name] += t_loop.controller_ns
+    for name in VARIANTS:
+        r = rtf[name]
+        out[name] = {
+            "real_time_factor": {"median": statistics.median(r), "min": min(r), "max": max(r)},
+            "master_step_us": {"p50": _pct(master[name], 50), "p99": _pct(master[name], 99),
+                               "samples": len(master[name])},
+            "controller_call_us": {"p50": _pct(ctrl[name], 50), "p99": _pct(ctrl[name], 99),
+                                   "samples": len(ctrl[name])},
+        }
+    out["speedup"] = {
+        "real_time_factor": statistics.median(rtf["compiled"])
+        / statistics.median(rtf["baseline"]),
+        "controller_call_p50": _pct(ctrl["baseline"], 50) / _pct(ctrl["compiled"], 50),
+        "master_step_p99": _pct(master["baseline"], 99) / _pct(master["compiled"], 99),
+    }
     loop = ClosedLoop(m, scheme=args.scheme, operator="hands-off", env=args.env)
     u = np.zeros(loop.plant.n_valves)
     per = []

@@ -955,7 +955,6 @@ class ClosedLoop:
         names = plant.valve_names
         u = np.zeros(plant.n_valves)
         m_h = hand.m_h
-        set_k = master.set_stiffness_axis
         axes = scheme.axes
         rate_mode = scheme.mode == "rate"
         watchdog_ticks = int(round(self.options["watchdog"] / self.dt))
@@ -976,6 +975,13 @@ class ClosedLoop:
         meas = self.meas
         tr = self.trace
         compiled, fast_ctl, probe = self.compiled, self.fast_controller, self.truth_probe
+        # hoisted out of the 1 kHz loop (the same objects; Link.receive returns None
+        # without touching its state when nothing has arrived)
+        down_heap, up_heap = downlink._heap, uplink._heap
+        command_law = scheme.command_law
+        render_k = not scheme.feedback.sets_impedance
+        m_stiff = master.stiffness
+        isfinite = math.isfinite
         n_events = len(plant.events)
         perf_ns = time.perf_counter_ns
         master_ns, ctrl_ns = self.master_ns, self.controller_ns
@@ -990,19 +996,23 @@ class ClosedLoop:
                 if timing:
                     t_a = perf_ns()
                 # ---------------- master side (1 kHz) ----------------
-                msg = downlink.receive(k)
-                if msg is not None:
-                    f_e_C = msg
-                    f_e_m = axes.to_master(f_e_C)
-                    obs.display_force = f_e_m
+                if down_heap and down_heap[0][0] <= k:
+                    msg = downlink.receive(k)
+                    if msg is not None:
+                        f_e_C = msg
+                        f_e_m = axes.to_master(f_e_C)
+                        obs.display_force = f_e_m
                 intent = op.step(obs)
-                if not intent.clutch or not scheme.command_law.engaged:
+                if not intent.clutch or not command_law.engaged:
                     scheme.set_clutch(intent.clutch)
                 out = scheme.step(state.x, state.xd, f_e_C)
                 K = out.stiffness
-                if K is not None and not scheme.feedback.sets_impedance:
+                if K is not None and render_k:
+                    # master.set_stiffness_axis inlined: finite, >= 0, else keep
                     for i in range(3):
-                        set_k(i, K[i])
+                        k_i = K[i]
+                        if isfinite(k_i) and k_i >= 0.0:
+                            m_stiff[i] = k_i
                 obs.f_felt = out.f_fb
                 f_hand = hand.force(intent.x_des, intent.xd_des, state.x, state.xd)
                 master.step(state, f_hand, out.f_fb, m_h)
@@ -1012,10 +1022,11 @@ class ClosedLoop:
                     t_b = perf_ns()
                     master_ns.append(t_b - t_a)
                 # ---------------- machine side ----------------
-                rx = uplink.receive(k)
-                if rx is not None:
-                    cmd = rx
-                    last_rx = k
+                if up_heap and up_heap[0][0] <= k:
+                    rx = uplink.receive(k)
+                    if rx is not None:
+                        cmd = rx
+                        last_rx = k
                 if k % n_ctrl == 0:
                     q = meas.q
                     f_hat = est.update(q, meas.p_head, meas.p_rod)
