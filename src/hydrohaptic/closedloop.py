@@ -15,7 +15,7 @@ master + scheme          1 kHz       :class:`~hydrohaptic.master.MaglevMaster` a
 uplink                   1 kHz       master -> machine, seeded delay, jitter and loss
 machine controller       100 Hz      coordinated control
                                      (:class:`~hydrohaptic.teleop.CoordinatedController`,
-                                     ~0.35 ms a call) -> valve commands, held (zero-order
+                                     compiled: ~5 us a call) -> valve commands, held (zero-order
                                      hold) until the next call
 force estimate           100 Hz      endpoint force from the cylinder pressures
                                      (:class:`QuasiStaticEstimator`); never the truth
