@@ -46,3 +46,50 @@ def test_small_chunks_reach_the_disk_before_close(tmp_path: Path) -> None:
         log.write("/machine/valve_cmd", k * 1e-3, u=[0.0, 0.1, -0.1, 0.0])
     assert p.stat().st_size > 4096  # chunks written while the log is still open
     log.close()
+
+
+def test_flush_interval_puts_everything_on_disk_and_truncated_file_reads(tmp_path: Path) -> None:
+    import time
+
+    p = tmp_path / "killed.mcap"
+    log = LogWriter(p, {"station": "machine"}, chunk_size=1024 * 1024, flush_interval=0.05)
+    for k in range(100):
+        log.write("/machine/valve_cmd", k * 0.01, u=[0.0, 0.1 * k])
+    time.sleep(0.06)
+    log.write("/runtime/events", 1.0, kind="watchdog", detail="x")  # due: flushed
+    # the writer is never closed (as after SIGKILL): read the bytes on disk now
+    raw = p.read_bytes()
+    killed = tmp_path / "copy.mcap"
+    killed.write_bytes(raw)
+    data = read_log(killed)
+    assert data.truncated and data.metadata == {"station": "machine"}
+    u = data.topic("/machine/valve_cmd")
+    assert u["t"].size == 100 and u["u"][-1, 1] == pytest.approx(9.9)
+    assert data.events()[0]["kind"] == "watchdog"
+    # a cut inside the last chunk drops that chunk whole, nothing half-read
+    log.write("/machine/valve_cmd", 1.01, u=[0.0, 0.0])
+    log.flush()
+    more = p.read_bytes()
+    killed.write_bytes(more[: len(raw) + (len(more) - len(raw)) // 2])
+    assert read_log(killed).topic("/machine/valve_cmd")["t"].size == 100
+    log.close()
+    done = read_log(p)
+    assert not done.truncated and done.topic("/machine/valve_cmd")["t"].size == 101
+    assert read_log(p, topics=["/runtime/events"]).topics == ["/runtime/events"]
+    killed.write_bytes(raw[:20])
+    with pytest.raises(LogError, match="not a readable MCAP log"):
+        read_log(killed)
+    with pytest.raises(LogError, match="flush_interval"):
+        LogWriter(tmp_path / "b.mcap", {}, flush_interval=0.0)
+
+
+def test_without_flush_interval_small_writes_stay_in_memory(tmp_path: Path) -> None:
+    p = tmp_path / "slow.mcap"
+    log = LogWriter(p, {}, chunk_size=1024 * 1024, flush_interval=None)
+    for k in range(100):
+        log.write("/machine/valve_cmd", k * 0.01, u=[0.0, 0.1])
+    snapshot = tmp_path / "snap.mcap"
+    snapshot.write_bytes(p.read_bytes())
+    data = read_log(snapshot)
+    assert data.truncated and data.messages == {}
+    log.close()

@@ -95,3 +95,66 @@ def test_operator_sigstop_then_stops_machine_log_shows_watchdog(tmp_path):
     assert not moving[u["t"] > trips[0] + 0.01].any()
     kinds = [e["kind"] for e in ev]
     assert kinds.count("armed") == 1 and "link_restored" in kinds
+
+
+def _stamped_reader(proc: subprocess.Popen, lines: list[tuple[float, str]]) -> None:
+    def run() -> None:
+        for line in proc.stderr:  # type: ignore[union-attr]
+            lines.append((time.monotonic(), line))
+
+    threading.Thread(target=run, daemon=True).start()
+
+
+def _wait_stamped(lines: list[tuple[float, str]], text: str, timeout: float) -> tuple[float, str]:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        for stamp, ln in list(lines):
+            if text in ln:
+                return stamp, ln
+        time.sleep(0.01)
+    raise AssertionError(f"no {text!r} in {lines}")
+
+
+def test_operator_stops_after_3s_then_sigkilled_machine_log_is_readable(tmp_path):
+    """Done-when of issue 8: the operator stops sending after 3 s -> watchdog event and
+    neutral valves from one period after it, valves moved before; then SIGKILL of the
+    machine station: its log (no footer) still holds everything up to 1 s before the kill."""
+    port = _port()
+    mlog = tmp_path / "machine.mcap"
+    m = subprocess.Popen(_cli("machine-station", "--listen", f"127.0.0.1:{port}",
+                              "--duration", "30", "--log", str(mlog)),
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        lines: list[tuple[float, str]] = []
+        _stamped_reader(m, lines)
+        _wait_stamped(lines, "station_start", 30)
+        o = subprocess.run(_cli("operator-station", "--connect", f"127.0.0.1:{port}",
+                                "--duration", "3"), capture_output=True, text=True, timeout=60)
+        assert o.returncode == 0, o.stderr
+        seen, line = _wait_stamped(lines, "] watchdog:", 10)
+        time.sleep(1.5)
+        # the loop clock follows the wall clock (overruns skip ticks); the line was seen
+        # a little after the trip, so this kill time errs early by that latency (ms)
+        t_kill = float(line.split("]")[0].split()[-1]) + (time.monotonic() - seen)
+        m.kill()
+        m.wait(timeout=30)
+    finally:
+        if m.poll() is None:
+            m.kill()
+            m.wait(timeout=30)
+    assert m.returncode == -signal.SIGKILL
+    log = read_log(mlog)
+    assert log.truncated and log.metadata["station"] == "machine"
+    trips = [e["t"] for e in log.events() if e["kind"] == "watchdog"]
+    # one trip when the operator stops; a loaded VM may stall a process past 200 ms too,
+    # and after any trip the valves stay neutral (the operator never re-enables)
+    assert trips, log.events()
+    u = log.topic("/machine/valve_cmd")
+    moving = np.abs(u["u"]).max(axis=1) > 1e-4
+    assert moving[u["t"] < trips[0]].any()  # the valves moved before the trip
+    period = 0.01
+    after = u["t"] >= trips[0] + period
+    assert after.sum() >= 50 and not moving[after].any()  # neutral from one period after
+    for topic in ("/machine/valve_cmd", "/machine/joint_state", "/runtime/events"):
+        assert log.topic(topic)["t"].size > 0
+    assert u["t"][-1] >= t_kill - 1.0, (u["t"][-1], t_kill)  # at most the last second lost

@@ -15,6 +15,7 @@ cylinder), ``/machine/valve_cmd`` {u}, ``/master/state`` {x, xd, f_cmd, stiffnes
 from __future__ import annotations
 
 import json
+import time
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,6 +23,8 @@ from typing import IO, Any
 
 import numpy as np
 from numpy.typing import NDArray
+
+_MAGIC = b"\x89MCAP0\r\n"
 
 
 class LogError(ValueError):
@@ -81,9 +84,16 @@ class LogWriter:
         Run description (machine name, parameters); stored as the ``hydrohaptic`` metadata
         record, each value JSON-encoded.
     chunk_size : int
-        Bytes buffered before a chunk is compressed and written (MCAP default 1 MiB). A
-        live station that may be killed wants small chunks (e.g. 32 KiB: about 0.3 s of a
-        1 kHz station log) so that little is lost.
+        Uncompressed bytes buffered before a chunk is compressed and written (MCAP default
+        1 MiB).
+    flush_interval : float or None
+        Wall-clock seconds after which the chunk in progress is finished and everything is
+        handed to the operating system at the next :meth:`write`, whatever its size
+        (default 0.5 s; ``None``: only by size). A writer killed without warning (SIGKILL)
+        therefore loses at most ``flush_interval`` plus one gap between writes of the
+        newest messages; :func:`read_log` reads such a file (``LogData.truncated``).
+        Finishing a chunk costs a zstd compression of its bytes (well under 1 ms for a
+        station's half second).
 
     Example
     -------
@@ -97,7 +107,8 @@ class LogWriter:
     """
 
     def __init__(self, path: str | Path, metadata: dict[str, Any],
-                 chunk_size: int = 1024 * 1024) -> None:
+                 chunk_size: int = 1024 * 1024,
+                 flush_interval: float | None = 0.5) -> None:
         from mcap.writer import CompressionType, Writer
 
         self.path = Path(path)
@@ -112,12 +123,17 @@ class LogWriter:
             compression = CompressionType.NONE
         if not chunk_size >= 1024:
             raise LogError(f"chunk_size must be >= 1024 bytes, got {chunk_size!r}")
+        if flush_interval is not None and not flush_interval > 0.0:
+            raise LogError(f"flush_interval must be > 0 s or None, got {flush_interval!r}")
+        self.flush_interval = flush_interval
         self._writer = Writer(self._fh, compression=compression, chunk_size=chunk_size)
         self._writer.start(profile="", library="hydrohaptic")
         self._channels: dict[str, int] = {}
         self._seq = 0
         self._writer.add_metadata(
             "hydrohaptic", {k: json.dumps(v, default=_jsonable) for k, v in metadata.items()})
+        self._fh.flush()  # header and metadata on disk at once
+        self._last_flush = time.monotonic()
         self._closed = False
 
     def _channel(self, topic: str) -> int:
@@ -144,6 +160,19 @@ class LogWriter:
         self._seq += 1
         self._writer.add_message(ch, log_time=ns, publish_time=ns,
                                  data=json.dumps(msg).encode(), sequence=self._seq)
+        if self.flush_interval is not None:
+            now = time.monotonic()
+            if now - self._last_flush >= self.flush_interval:
+                self.flush()
+                self._last_flush = now
+
+    def flush(self) -> None:
+        """Finish the chunk in progress and hand all bytes to the operating system.
+
+        Not an fsync: the data survive the death of this process, not of the machine.
+        """
+        if not self._closed:
+            self._writer.flush()
 
     def close(self) -> None:
         """Finish the file (idempotent)."""
@@ -173,11 +202,23 @@ def _jsonable(v: Any) -> Any:
 
 @dataclass
 class LogData:
-    """A log read into memory: metadata and, per topic, the list of messages."""
+    """A log read into memory: metadata and, per topic, the list of messages.
+
+    Attributes
+    ----------
+    path : Path
+    metadata : dict
+    messages : dict
+        Per topic, the messages (dicts) in log-time order.
+    truncated : bool
+        The file ended without its MCAP footer (its writer was killed or crashed): the
+        messages are those of every complete chunk, the rest of the file is dropped.
+    """
 
     path: Path
     metadata: dict[str, Any]
     messages: dict[str, list[dict[str, Any]]] = field(default_factory=dict)
+    truncated: bool = False
 
     @property
     def topics(self) -> list[str]:
@@ -211,10 +252,14 @@ class LogData:
 def read_log(path: str | Path, topics: Sequence[str] | None = None) -> LogData:
     """Read an MCAP log written by :class:`LogWriter` (or any JSON-encoded MCAP).
 
+    A file without footer and summary (its writer was killed) is read front to back:
+    every complete chunk is recovered, the incomplete tail is dropped, and the result has
+    ``truncated=True``.
+
     Raises
     ------
     LogError
-        If the file is missing or not a readable MCAP file.
+        If the file is missing or not a readable MCAP file (no valid header).
     """
     from mcap.reader import make_reader
 
@@ -223,18 +268,93 @@ def read_log(path: str | Path, topics: Sequence[str] | None = None) -> LogData:
         raise LogError(f"{p}: no such log file")
     try:
         with open(p, "rb") as fh:
-            reader = make_reader(fh)
-            meta: dict[str, Any] = {}
-            for record in reader.iter_metadata():
-                if record.name == "hydrohaptic":
-                    meta = {k: json.loads(v) for k, v in record.metadata.items()}
-            data = LogData(p, meta)
-            for _schema, channel, message in reader.iter_messages(topics=topics):
-                data.messages.setdefault(channel.topic, []).append(json.loads(message.data))
+            complete = _has_footer(fh)
+            if complete:
+                reader = make_reader(fh)
+                meta: dict[str, Any] = {}
+                for record in reader.iter_metadata():
+                    if record.name == "hydrohaptic":
+                        meta = {k: json.loads(v) for k, v in record.metadata.items()}
+                data = LogData(p, meta)
+                for _schema, channel, message in reader.iter_messages(topics=topics):
+                    data.messages.setdefault(channel.topic, []).append(
+                        json.loads(message.data))
+                return data
+            return _read_truncated(p, fh, topics)
     except LogError:
         raise
     except Exception as exc:  # mcap raises several types for corrupt files
         raise LogError(f"{p}: not a readable MCAP log: {exc}") from None
+
+
+def _has_footer(fh: IO[bytes]) -> bool:
+    """Whether the file ends with the MCAP magic (a finished file)."""
+    from mcap.opcode import Opcode
+
+    fh.seek(0, 2)
+    size = fh.tell()
+    tail = 1 + 8 + 8 + 8 + 4 + len(_MAGIC)  # footer record + magic
+    if size < len(_MAGIC) + tail:
+        fh.seek(0)
+        return False
+    fh.seek(size - tail)
+    end = fh.read(tail)
+    fh.seek(0)
+    return end[-len(_MAGIC):] == _MAGIC and end[0] == Opcode.FOOTER
+
+
+def _read_truncated(p: Path, fh: IO[bytes], topics: Sequence[str] | None) -> LogData:
+    """Records front to back until the file ends or a record is incomplete or corrupt."""
+    from mcap.records import Channel, Chunk, Header, Message, Metadata
+    from mcap.stream_reader import StreamReader, breakup_chunk
+
+    size = fh.seek(0, 2)
+    fh.seek(0)
+    # chunks as records: a chunk whose CRC fails or whose bytes run out is dropped whole
+    records = StreamReader(fh, emit_chunks=True, record_size_limit=size).records
+    try:
+        first = next(records)
+    except Exception as exc:  # noqa: BLE001 - no magic / no header: not an MCAP log
+        why = str(exc) or f"{type(exc).__name__} (file ends inside its header)"
+        raise LogError(f"{p}: not a readable MCAP log: {why}") from None
+    if not isinstance(first, Header):
+        raise LogError(f"{p}: not a readable MCAP log: no header record")
+    meta: dict[str, Any] = {}
+    channels: dict[int, str] = {}
+    found: list[tuple[int, int, str, bytes]] = []  # log time, sequence, topic, data
+    wanted = None if topics is None else set(topics)
+
+    def take(rec: object) -> None:
+        nonlocal meta
+        if isinstance(rec, Channel):
+            channels[rec.id] = rec.topic
+        elif isinstance(rec, Message):
+            topic = channels.get(rec.channel_id)
+            if topic is not None and (wanted is None or topic in wanted):
+                found.append((rec.log_time, rec.sequence, topic, rec.data))
+        elif isinstance(rec, Metadata) and rec.name == "hydrohaptic":
+            meta = {k: json.loads(v) for k, v in rec.metadata.items()}
+
+    while True:
+        try:
+            rec = next(records)
+        except StopIteration:
+            break
+        except Exception:  # noqa: BLE001 - the incomplete tail of a killed writer
+            break
+        if isinstance(rec, Chunk):
+            try:
+                inner = breakup_chunk(rec, validate_crc=True)
+            except Exception:  # noqa: BLE001 - a corrupt chunk ends the readable part
+                break
+            for r in inner:
+                take(r)
+        else:
+            take(rec)
+    data = LogData(p, meta, truncated=True)
+    found.sort(key=lambda m: (m[0], m[1]))
+    for _t, _seq, topic, raw in found:
+        data.messages.setdefault(topic, []).append(json.loads(raw))
     return data
 
 
