@@ -16,7 +16,7 @@ from hydrohaptic.experiments.sweep import grid, run_sweep
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--duration", type=float, default=5.0)
+    ap.add_argument("--duration", type=float, default=10.0)
     args = ap.parse_args()
     gains = [0.25, 0.5, 1.0, 2.0, 4.0]
     delays = [0.0, 0.1, 0.2, 0.3, 0.4]
