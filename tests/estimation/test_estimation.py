@@ -271,3 +271,61 @@ def test_cli_bad_inputs(logs, tmp_path):
     r = runner.invoke(app, ["estimate", str(logs["press"]), "--params", str(bad),
                             "--out", str(est)])
     assert r.exit_code == 2 and "params" in r.output and not est.exists()
+
+
+# ----------------------------------------------------------------- reduced (fast) form
+
+
+def _dense_reference(m, model, q, qd, qdd, tau, offsets=False, t=None, rows=None, cal=None,
+                     var=None):
+    """The stacked (N, n, p) regressor + :func:`wls` path the block form replaces."""
+    Y = model_regressor(m, model, q, qd, qdd, offsets=offsets)
+    N, n, p = Y.shape
+    keep = np.broadcast_to(np.any(Y != 0.0, axis=(0, 2))[None, :], (N, n)).copy()
+    if rows is not None:
+        keep &= rows
+    sample = np.broadcast_to(np.arange(N)[:, None], (N, n))
+    cluster = sample[keep] if t is None else np.floor(t / 1.0).astype(int)[sample[keep]]
+    A = Y[keep]
+    live = np.ones(p, dtype=bool)
+    n_rigid = len(model_parameters(m, model))
+    live[n_rigid:] = np.linalg.norm(A[:, n_rigid:], axis=0) > 0.0
+    r = wls(A[:, live], tau[keep], np.broadcast_to(np.arange(n), (N, n))[keep], cluster,
+            None if cal is None else cal[keep], var)
+    theta = np.zeros(p)
+    std = np.zeros(p)
+    theta[live] = r.theta
+    std[live] = np.sqrt(np.diag(r.cov))
+    return theta, std, r.cond
+
+
+@pytest.mark.parametrize("model, offsets", [("gravity", False), ("dynamic", True),
+                                            ("dynamic+friction", True)])
+def test_block_form_equals_stacked_regressor(excavator, model, offsets):
+    q, qd, qdd = _states(excavator, 600, 7)
+    qd *= 0.05
+    rng = np.random.default_rng(8)
+    if model == "gravity":
+        qd[:] = qdd[:] = 0.0
+    tau = excavator.inverse_dynamics(q, qd, qdd) + rng.normal(size=q.shape) * [0, 50, 200, 30]
+    tau[:, 0] += 300.0 + rng.normal(size=len(q)) * 20.0   # offset on the swing motor
+    t = np.arange(len(q)) * 0.01
+    rows = rng.uniform(size=q.shape) > 0.2
+    cal = rng.normal(size=(len(q), excavator.n, 5))
+    var = rng.uniform(0.5, 2.0, size=5)
+    for kw in ({}, {"t": t, "rows": rows, "cal": cal, "var": var}):
+        ref_theta, ref_std, ref_cond = _dense_reference(excavator, model, q, qd, qdd, tau,
+                                                        offsets, **kw)
+        res = identify_torques(excavator, model, q, qd, qdd, tau, offsets=offsets,
+                               t=kw.get("t"), rows=kw.get("rows"),
+                               calibration=kw.get("cal"), calibration_var=kw.get("var"))
+        # both solve normal equations (cond^2 ~ 1e6 here): rounding-level differences
+        np.testing.assert_allclose(res.params, ref_theta, rtol=1e-8, atol=1e-9)
+        np.testing.assert_allclose(res.std, ref_std, rtol=1e-8, atol=1e-12)
+        assert abs(res.cond / ref_cond - 1.0) < 1e-9
+        Y = model_regressor(excavator, model, q, qd, qdd, offsets=offsets)
+        assert np.max(np.abs(Y @ (res.params - ref_theta))) < 1e-9 * np.max(np.abs(tau))
+    ident = identify_torques(excavator, model, q, qd, qdd, tau, offsets=offsets)
+    Y = model_regressor(excavator, model, q, qd, qdd, offsets=offsets)
+    np.testing.assert_allclose(ident.torque(excavator, q, qd, qdd), Y @ ident.params,
+                               rtol=1e-12, atol=1e-9)

@@ -32,6 +32,7 @@ True
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -41,6 +42,8 @@ from hydrohaptic.machine import Machine
 
 #: Points of the moment-arm tables (uniform in the joint angle over its range).
 ARM_TABLE_POINTS = 4001
+#: Tables already made, per machine object and table size (tabulating takes ~1 s).
+_TABLES: dict[tuple[int, int], tuple[weakref.ref[Machine], Actuators]] = {}
 
 
 @dataclass(frozen=True)
@@ -74,7 +77,18 @@ class Actuators:
     @classmethod
     def from_machine(cls, machine: Machine, points: int = ARM_TABLE_POINTS) -> Actuators:
         """Cylinders and motors of ``machine``; moment arms tabulated from the analytic
-        geometry (piecewise-linear interpolation error < 1e-6 m/rad with the default)."""
+        geometry (piecewise-linear interpolation error < 1e-6 m/rad with the default).
+
+        The tables are made once per machine object and size and then shared."""
+        hit = _TABLES.get((id(machine), points))
+        if hit is not None and hit[0]() is machine:
+            return hit[1]
+        act = cls._tabulate(machine, points)
+        _TABLES[(id(machine), points)] = (weakref.ref(machine), act)
+        return act
+
+    @classmethod
+    def _tabulate(cls, machine: Machine, points: int) -> Actuators:
         rows: list[tuple[int, str, bool, float, float, FloatArray, FloatArray]] = []
         for cyl in machine.spec.cylinders:
             geo = machine.cylinders[cyl.name]
@@ -118,6 +132,13 @@ class Actuators:
         for i in range(self.n):
             tau[:, self.joint_index[i]] += F[:, i] * np.atleast_2d(arm)[:, i]
         return tau[0] if np.ndim(arm) == 1 and F.shape[0] == 1 else tau
+
+
+def actuator_names(machine: Machine) -> tuple[str, ...]:
+    """Actuator names in :class:`Actuators` order (by driven joint), without tabulating."""
+    rows = [(machine.cylinders[c.name].joint_index, c.name) for c in machine.spec.cylinders]
+    rows += [(machine.joint_names.index(mt.joint), mt.name) for mt in machine.spec.motors]
+    return tuple(name for _, name in sorted(rows, key=lambda r: r[0]))
 
 
 def actuator_force(p_head: FloatArray, p_rod: FloatArray, area_head: FloatArray,

@@ -54,7 +54,7 @@ from hydrohaptic.dynamics import (
     seed000_gravity_parameters,
     seed000_gravity_regressor,
 )
-from hydrohaptic.estimation.endpoint import Actuators
+from hydrohaptic.estimation.endpoint import Actuators, actuator_names
 from hydrohaptic.machine import Machine
 
 MODELS = ("gravity", "seed000", "dynamic", "dynamic+friction")
@@ -95,37 +95,45 @@ def planar_dynamic_regressor(q: FloatArray, qd: FloatArray, qdd: FloatArray, l: 
     joint, whose moment about joint j <= i adds ``(O_i - O_j) x force``. Masses regroup
     onto the inboard link's ``MX_R`` and ``ZZ_R``.
     """
-    Q = np.atleast_2d(np.asarray(q, dtype=float))
-    QD = np.atleast_2d(np.asarray(qd, dtype=float))
-    QDD = np.atleast_2d(np.asarray(qdd, dtype=float))
-    N, k = Q.shape
-    th = np.cumsum(Q, axis=1)
-    w = np.cumsum(QD, axis=1)
-    al = np.cumsum(QDD, axis=1)
+    Y = _planar_dynamic_T(q, qd, qdd, l, g).transpose(2, 0, 1)
+    return Y[0] if np.ndim(q) == 1 else Y
+
+
+def _planar_dynamic_T(q: FloatArray, qd: FloatArray, qdd: FloatArray, l: FloatArray,
+                      g: float) -> FloatArray:
+    """:func:`planar_dynamic_regressor` laid out (k, 3k, N): every entry a contiguous row."""
+    Q = np.atleast_2d(np.asarray(q, dtype=float)).T
+    N = Q.shape[1]
+    k = Q.shape[0]
+    th = np.cumsum(Q, axis=0)
+    w = np.cumsum(np.atleast_2d(np.asarray(qd, dtype=float)).T, axis=0)
+    al = np.cumsum(np.atleast_2d(np.asarray(qdd, dtype=float)).T, axis=0)
     c, s = np.cos(th), np.sin(th)
+    w2 = w * w
     # joint origins and their accelerations (plus gravity), plane coordinates
-    Ox = np.zeros((N, k))
-    Oz = np.zeros((N, k))
-    ax = np.zeros((N, k))
-    az = np.full((N, k), float(g))
+    Ox = np.zeros((k, N))
+    Oz = np.zeros((k, N))
+    ax = np.zeros((k, N))
+    az = np.full((k, N), float(g))
     for i in range(1, k):
         L = float(l[i - 1])
-        Ox[:, i] = Ox[:, i - 1] + L * c[:, i - 1]
-        Oz[:, i] = Oz[:, i - 1] + L * s[:, i - 1]
-        ax[:, i] = ax[:, i - 1] + L * (-al[:, i - 1] * s[:, i - 1] - w[:, i - 1] ** 2 * c[:, i - 1])
-        az[:, i] = az[:, i - 1] + L * (al[:, i - 1] * c[:, i - 1] - w[:, i - 1] ** 2 * s[:, i - 1])
-    Y = np.zeros((N, k, 3 * k))
+        Ox[i] = Ox[i - 1] + L * c[i - 1]
+        Oz[i] = Oz[i - 1] + L * s[i - 1]
+        ax[i] = ax[i - 1] + L * (-al[i - 1] * s[i - 1] - w2[i - 1] * c[i - 1])
+        az[i] = az[i - 1] + L * (al[i - 1] * c[i - 1] - w2[i - 1] * s[i - 1])
+    Y = np.zeros((k, 3 * k, N))
     for i in range(k):
-        Y[:, : i + 1, 3 * i] = al[:, i : i + 1]
-        for col, (ux, uz) in ((1, (c[:, i], s[:, i])), (2, (-s[:, i], c[:, i]))):
-            fx = al[:, i] * (-uz) - w[:, i] ** 2 * ux
-            fz = al[:, i] * ux - w[:, i] ** 2 * uz
-            n_i = ux * az[:, i] - uz * ax[:, i]
+        Y[: i + 1, 3 * i] = al[i]
+        for col, (ux, uz) in ((1, (c[i], s[i])), (2, (-s[i], c[i]))):
+            fx = -al[i] * uz - w2[i] * ux
+            fz = al[i] * ux - w2[i] * uz
+            base = Ox[i] * fz - Oz[i] * fx + (ux * az[i] - uz * ax[i])  # about the origin
             for j in range(i + 1):
-                dx = Ox[:, i] - Ox[:, j]
-                dz = Oz[:, i] - Oz[:, j]
-                Y[:, j, 3 * i + col] = dx * fz - dz * fx + n_i
-    return Y[0] if np.ndim(q) == 1 else Y
+                if j == 0:
+                    Y[j, 3 * i + col] = base
+                else:
+                    Y[j, 3 * i + col] = base - (Ox[j] * fz - Oz[j] * fx)
+    return Y
 
 
 def planar_base_parameters(machine: Machine) -> FloatArray:
@@ -179,11 +187,11 @@ def parameter_names(machine: Machine, model: str, actuators: Actuators | None = 
         names = ["a", "b", "c", "d"]
     else:
         names = [f"{j}.{a}" for j in joints for a in ("ZZ_R", "MX_R", "MZ_R")]
-    act = actuators or Actuators.from_machine(machine)
+    act_names = actuators.names if actuators is not None else actuator_names(machine)
     if model == "dynamic+friction":
-        names += [f"{a}.F_c" for a in act.names] + [f"{a}.b" for a in act.names]
+        names += [f"{a}.F_c" for a in act_names] + [f"{a}.b" for a in act_names]
     if offsets:
-        names += [f"{a}.F_0" for a in act.names]
+        names += [f"{a}.F_0" for a in act_names]
     return tuple(names)
 
 
@@ -253,6 +261,111 @@ def model_regressor(machine: Machine, model: str, q: FloatArray, qd: FloatArray,
             F0[:, act.joint_index, rows] = arm
             blocks.append(F0)
     return np.concatenate(blocks, axis=2)
+
+
+@dataclass
+class JointBlock:
+    """The nonzero part of one joint's regressor row: ``tau_j = A @ theta[cols]``.
+
+    Attributes
+    ----------
+    joint : int
+        Chain index of the joint.
+    cols : (p_j,) int array
+        Parameter indices of the columns of ``A``.
+    A : (N, p_j) array
+        Regressor entries (may be a view of a shared array).
+    """
+
+    joint: int
+    cols: np.ndarray
+    A: FloatArray
+
+
+def model_blocks(machine: Machine, model: str, q: FloatArray, qd: FloatArray,
+                 qdd: FloatArray, actuators: Actuators | None = None,
+                 offsets: bool = False, v_eps: float = V_EPS) -> tuple[list[JointBlock], int]:
+    """The regressor of ``model`` in reduced form: one dense block per joint it covers.
+
+    Equal to :func:`model_regressor` (``Y[:, b.joint, b.cols] == b.A``, all other entries
+    zero) without its zero rows and columns: the gravity block of planar joint r holds the
+    ``[g cos theta_i, -g sin theta_i]`` of links i >= r (seed 001 eq. 14, a view of one
+    (N, 2k) array), the dynamic one the base-parameter columns of links i >= r; friction and
+    offset columns go to the block of the actuator's joint.
+
+    Returns
+    -------
+    blocks : list of JointBlock
+        Joint order.
+    p : int
+        Number of parameters.
+    """
+    _check_model(model)
+    Q = np.atleast_2d(np.asarray(q, dtype=float))
+    N = Q.shape[0]
+    idx = list(machine.planar_index)
+    k = len(idx)
+    g = float(machine.spec.gravity)
+    parts: dict[int, list[tuple[np.ndarray, FloatArray]]] = {}
+    if model == "gravity":
+        th = np.cumsum(_planar_q(machine, Q), axis=1)
+        Z = np.empty((N, 2 * k))
+        np.multiply(np.cos(th), g, out=Z[:, 0::2])
+        np.multiply(np.sin(th), -g, out=Z[:, 1::2])
+        for r, j in enumerate(idx):
+            parts[j] = [(np.arange(2 * r, 2 * k), Z[:, 2 * r:])]
+        p = 2 * k
+    elif model == "seed000":
+        _check_seed000(machine)
+        Yp = seed000_gravity_regressor(_planar_q(machine, Q)).reshape(N, 2, 4)
+        parts[idx[0]] = [(np.arange(4), Yp[:, 0])]
+        parts[idx[1]] = [(np.arange(2), Yp[:, 1, :2])]
+        p = 4
+    else:
+        YT = _planar_dynamic_T(_planar_q(machine, Q), _planar_q(machine, qd),
+                               _planar_q(machine, qdd), machine.planar_arm.l, g)
+        for r, j in enumerate(idx):
+            parts[j] = [(np.arange(3 * r, 3 * k), YT[r, 3 * r:].T)]
+        p = 3 * k
+    if model == "dynamic+friction" or offsets:
+        act = actuators or Actuators.from_machine(machine)
+        arm = np.atleast_2d(act.moment_arms(Q))
+        QD = np.atleast_2d(np.asarray(qd, dtype=float))
+        for i in range(act.n):
+            j = int(act.joint_index[i])
+            cols: list[int] = []
+            cols_a: list[FloatArray] = []
+            if model == "dynamic+friction":
+                v = arm[:, i] * QD[:, j]
+                cols += [p + i, p + act.n + i]
+                cols_a += [arm[:, i] * np.tanh(v / v_eps), arm[:, i] * v]
+            if offsets:
+                cols.append(p + (2 * act.n if model == "dynamic+friction" else 0) + i)
+                cols_a.append(arm[:, i])
+            parts.setdefault(j, []).append((np.array(cols), np.stack(cols_a, axis=1)))
+        p += (2 * act.n if model == "dynamic+friction" else 0) + (act.n if offsets else 0)
+    blocks = []
+    for j in sorted(parts):
+        pl = parts[j]
+        if len(pl) == 1:
+            blocks.append(JointBlock(j, pl[0][0], pl[0][1]))
+        else:
+            blocks.append(JointBlock(j, np.concatenate([c for c, _ in pl]),
+                                     np.concatenate([a for _, a in pl], axis=1)))
+    return blocks, p
+
+
+def model_torque(machine: Machine, model: str, theta: FloatArray, q: FloatArray,
+                 qd: FloatArray, qdd: FloatArray, actuators: Actuators | None = None,
+                 offsets: bool = False, v_eps: float = V_EPS) -> FloatArray:
+    """``Y(q, qd, qdd) theta`` (N, n), N m, from the reduced blocks (:func:`model_blocks`)."""
+    blocks, _ = model_blocks(machine, model, q, qd, qdd, actuators, offsets, v_eps)
+    Q = np.atleast_2d(np.asarray(q, dtype=float))
+    th = np.asarray(theta, dtype=float)
+    tau = np.zeros(Q.shape)
+    for b in blocks:
+        tau[:, b.joint] += b.A @ th[b.cols]
+    return tau
 
 
 # --------------------------------------------------------------------------- least squares
@@ -361,6 +474,196 @@ def wls(A: FloatArray, b: FloatArray, group: np.ndarray, cluster: np.ndarray | N
                      cond=cond, sigma=sigma)
 
 
+def gram_base_columns(G: FloatArray, rtol: float = 1e-8) -> np.ndarray:
+    """:func:`data_base_columns` from the Gram matrix ``A^T A`` of the stacked regressor."""
+    G = np.asarray(G, dtype=float)
+    scale = np.sqrt(np.clip(np.diag(G), 0.0, None))
+    scale[scale == 0.0] = 1.0
+    lam, V = np.linalg.eigh(G / np.outer(scale, scale))
+    As = np.sqrt(np.clip(lam, 0.0, None))[:, None] * V.T
+    _, R, piv = scipy.linalg.qr(As, mode="economic", pivoting=True)
+    d = np.abs(np.diag(R))
+    rank = int(np.sum(d > rtol * d[0])) if d.size else 0
+    return np.sort(piv[:rank])
+
+
+def _solve_normal(Nm: FloatArray, rhs: FloatArray) -> FloatArray:
+    try:
+        cf = scipy.linalg.cho_factor(Nm)
+        return np.asarray(scipy.linalg.cho_solve(cf, rhs))
+    except np.linalg.LinAlgError:
+        return np.asarray(np.linalg.lstsq(Nm, rhs, rcond=None)[0])
+
+
+def _cluster_sums(S: FloatArray, cluster: np.ndarray) -> FloatArray:
+    """Row sums of S per cluster id (any order of ids)."""
+    c = np.asarray(cluster)
+    if c.size > 1 and np.all(c[1:] >= c[:-1]):
+        starts = np.flatnonzero(np.r_[True, c[1:] != c[:-1]])
+        return np.add.reduceat(S, starts, axis=0)
+    _, inv = np.unique(c, return_inverse=True)
+    return np.stack([np.bincount(inv, weights=S[:, a]) for a in range(S.shape[1])], axis=1)
+
+
+@dataclass
+class BlockNormals:
+    """Per-block normal-equation pieces of the stacked rows of :class:`JointBlock` s.
+
+    Attributes
+    ----------
+    grams : list of (p_j, p_j) arrays
+        ``A_j^T K_j A_j`` (``K_j``: the kept rows).
+    rhs : list of (p_j,) arrays
+        ``A_j^T K_j tau_j``.
+    btb : list of float
+        ``tau_j^T K_j tau_j``.
+    counts : list of float
+        Kept rows per block.
+    G : (p, p) array
+        Sum of the grams: the Gram matrix of the stacked (unweighted, unscaled) regressor.
+    """
+
+    grams: list[FloatArray]
+    rhs: list[FloatArray]
+    btb: list[float]
+    counts: list[float]
+    G: FloatArray
+
+
+def _cols_index(cols: np.ndarray) -> slice | np.ndarray:
+    """A slice where the columns are a contiguous range (no fancy-index copies)."""
+    c = np.asarray(cols)
+    if c.size and np.all(np.diff(c) == 1):
+        return slice(int(c[0]), int(c[-1]) + 1)
+    return c
+
+
+def block_normals(blocks: list[JointBlock], p: int, tau: FloatArray,
+                  keep: np.ndarray | None = None) -> BlockNormals:
+    """One pass over the data: each block's Gram matrix, right-hand side and ``tau^T tau``."""
+    out = BlockNormals([], [], [], [], np.zeros((p, p)))
+    for b in blocks:
+        bj = tau[:, b.joint]
+        if keep is None:
+            Aw, bw, n = b.A, bj, float(len(bj))
+        else:
+            kj = keep[:, b.joint]
+            Aw, bw, n = b.A * kj[:, None], bj * kj, float(np.count_nonzero(kj))
+        Gj = Aw.T @ b.A
+        out.grams.append(Gj)
+        out.rhs.append(Aw.T @ bj)
+        out.btb.append(float(bw @ bj))
+        out.counts.append(n)
+        out.G[np.ix_(b.cols, b.cols)] += Gj
+    return out
+
+
+def wls_blocks(blocks: list[JointBlock], p: int, tau: FloatArray,
+               keep: np.ndarray | None = None, live: np.ndarray | None = None,
+               cluster: np.ndarray | None = None, calibration: FloatArray | None = None,
+               calibration_var: FloatArray | None = None,
+               normals: BlockNormals | None = None) -> WLSResult:
+    """:func:`wls` on the stacked rows of reduced joint blocks, from normal equations.
+
+    Each joint's rows form one weight group. The blocks' Gram matrices are formed once
+    (:func:`block_normals`; both solves reuse them, the first fit's residual variances come
+    from them too), and the residuals and robust scores of the final fit are computed block
+    by block, so no (N, n, p) or stacked (R, p) array is made.
+
+    Parameters
+    ----------
+    blocks : list of JointBlock
+    p : int
+        Number of parameters.
+    tau : (N, n) array
+        Joint torques, N m.
+    keep : (N, n) bool array, optional
+        Joint equations to use.
+    live : (p,) bool array, optional
+        Parameters to fit (the others are fixed at 0).
+    cluster : (N,) int array, optional
+        Cluster (block) of each sample for the robust covariance; default: each sample.
+    calibration : (N, n, c) array, optional
+        Torque sensitivities to calibration errors of variances ``calibration_var`` (c,).
+    normals : BlockNormals, optional
+        Precomputed :func:`block_normals` of these arguments.
+
+    Returns
+    -------
+    WLSResult
+        On the live parameters (``sigma`` per block, block order).
+    """
+    tau = np.asarray(tau, dtype=float)
+    nm = normals if normals is not None else block_normals(blocks, p, tau, keep)
+    live = np.ones(p, dtype=bool) if live is None else np.asarray(live, dtype=bool)
+    L = np.flatnonzero(live)
+    scale = np.sqrt(np.clip(np.diag(nm.G), 0.0, None))
+    scale[scale == 0.0] = 1.0
+    counts = np.array(nm.counts)
+    R = float(counts.sum())
+    kk = [None if keep is None else keep[:, b.joint] for b in blocks]
+    ix = [_cols_index(b.cols) for b in blocks]
+
+    def solve(w: FloatArray) -> tuple[FloatArray, FloatArray]:
+        Nm = np.zeros((p, p))
+        rhs = np.zeros(p)
+        for b, Gj, rj, wj in zip(blocks, nm.grams, nm.rhs, w, strict=True):
+            Nm[np.ix_(b.cols, b.cols)] += wj * Gj
+            rhs[b.cols] += wj * rj
+        Nm = Nm / np.outer(scale, scale)
+        rhs = rhs / scale
+        Nl = Nm[np.ix_(L, L)]
+        x = np.zeros(p)
+        x[L] = _solve_normal(Nl, rhs[L])
+        return x / scale, Nl
+
+    def residual(k: int, theta: FloatArray) -> FloatArray:
+        b = blocks[k]
+        return np.asarray(tau[:, b.joint] - b.A @ theta[b.cols])
+
+    def sse(k: int, e: FloatArray) -> float:
+        return float(e @ e if kk[k] is None else e[kk[k]] @ e[kk[k]])
+
+    theta, _ = solve(np.ones(len(blocks)))
+    sigma = np.zeros(len(blocks))
+    for k, b in enumerate(blocks):
+        x = theta[b.cols]
+        s2 = nm.btb[k] - 2.0 * float(x @ nm.rhs[k]) + float(x @ nm.grams[k] @ x)
+        if s2 < 1e-6 * nm.btb[k]:  # cancellation: form the residuals
+            s2 = sse(k, residual(k, theta))
+        sigma[k] = max(np.sqrt(max(s2, 0.0) / max(counts[k], 1.0)), 1e-300)
+    w = 1.0 / sigma**2
+    theta, Nl = solve(w)
+    es = [residual(k, theta) for k in range(len(blocks))]
+    sigma = np.array([np.sqrt(sse(k, e) / max(counts[k], 1.0)) for k, e in enumerate(es)])
+    Ninv = np.linalg.pinv(Nl)
+    w_mean = float(np.dot(w, counts) / R)
+    sv = np.sqrt(np.clip(np.linalg.eigvalsh(Nl / w_mean), 0.0, None))
+    cond = float(sv[-1] / sv[0]) if sv[0] > 0 else float("inf")
+    sse_w = float(np.dot(w, sigma**2 * counts))
+    cov_white = Ninv * sse_w / max(R - len(L), 1.0)
+    S = np.zeros((tau.shape[0], p))
+    for k, (b, e) in enumerate(zip(blocks, es, strict=True)):
+        f = w[k] * e if kk[k] is None else w[k] * kk[k] * e
+        S[:, ix[k]] += b.A * f[:, None]
+    S = S[:, L] if len(L) < p else S
+    if cluster is not None:
+        S = _cluster_sums(S, cluster)
+    sl = scale[L]
+    cov = Ninv @ ((S.T @ S) / np.outer(sl, sl)) @ Ninv
+    if calibration is not None and calibration_var is not None:
+        cal = np.asarray(calibration, dtype=float)
+        M = np.zeros((p, cal.shape[2]))
+        for k, b in enumerate(blocks):
+            Aw = b.A * w[k] if kk[k] is None else b.A * (w[k] * kk[k])[:, None]
+            M[b.cols] += Aw.T @ cal[:, b.joint, :]
+        Lc = Ninv @ (M[L] / sl[:, None])
+        cov = cov + (Lc * np.asarray(calibration_var)[None, :]) @ Lc.T
+    D = np.diag(1.0 / sl)
+    return WLSResult(theta=theta[L], cov=D @ cov @ D, cov_white=D @ cov_white @ D,
+                     cond=cond, sigma=sigma)
+
+
 # --------------------------------------------------------------------------- samples
 
 
@@ -433,11 +736,10 @@ class Identification:
     def torque(self, machine: Machine, q: FloatArray, qd: FloatArray, qdd: FloatArray,
                actuators: Actuators | None = None, with_offsets: bool = True) -> FloatArray:
         """Model joint torques (N, n), N m: what the actuators must supply in free motion."""
-        Y = model_regressor(machine, self.model, q, qd, qdd, actuators, self.offsets)
         theta = np.array(self.params, dtype=float)
         if self.offsets and not with_offsets:
             theta[-len(self.actuator_names):] = 0.0
-        return np.asarray(Y @ theta)
+        return model_torque(machine, self.model, theta, q, qd, qdd, actuators, self.offsets)
 
 
 def identify_torques(machine: Machine, model: str, q: FloatArray, qd: FloatArray,
@@ -454,45 +756,51 @@ def identify_torques(machine: Machine, model: str, q: FloatArray, qd: FloatArray
     for the robust standard errors. ``calibration`` (N, n, c) / ``calibration_var`` (c,):
     see :func:`wls`.
     """
-    act = actuators or Actuators.from_machine(machine)
-    Y = model_regressor(machine, model, q, qd, qdd, act, offsets)
-    N, n, p = Y.shape
-    used = np.any(Y != 0.0, axis=(0, 2))
-    keep = np.broadcast_to(used[None, :], (N, n)).copy()
-    if rows is not None:
-        keep &= rows
-    joint = np.broadcast_to(np.arange(n)[None, :], (N, n))
-    sample = np.broadcast_to(np.arange(N)[:, None], (N, n))
-    A = Y[keep]
-    b = np.asarray(tau, dtype=float)[keep]
-    if t is None:
-        cluster = sample[keep]
-    else:
+    act = actuators
+    if act is None and (model == "dynamic+friction" or offsets):
+        act = Actuators.from_machine(machine)
+    act_names = act.names if act is not None else actuator_names(machine)
+    n_act = len(act_names)
+    blocks, p = model_blocks(machine, model, q, qd, qdd, act, offsets)
+    TAU = np.asarray(tau, dtype=float)
+    N, n = TAU.shape
+    keep = None if rows is None else np.asarray(rows, dtype=bool)
+    cluster = None
+    if t is not None:
         tt = np.asarray(t, dtype=float)
-        cluster = np.floor((tt - tt[0]) / block_s).astype(np.int64)[sample[keep]]
-    cal = None if calibration is None else np.asarray(calibration)[keep]
+        cluster = np.floor((tt - tt[0]) / block_s).astype(np.int64)
     names = parameter_names(machine, model, act, offsets)
+    n_rigid = p - (2 * n_act if model == "dynamic+friction" else 0) - (n_act if offsets else 0)
+    nm = block_normals(blocks, p, TAU, keep)
+    # joints without a nonzero (kept) entry, e.g. an actuator the data never move, carry
+    # no rows
+    used = [k for k, Gj in enumerate(nm.grams) if np.trace(Gj) > 0.0]
+    if len(used) < len(blocks):
+        blocks = [blocks[k] for k in used]
+        nm = BlockNormals([nm.grams[k] for k in used], [nm.rhs[k] for k in used],
+                          [nm.btb[k] for k in used], [nm.counts[k] for k in used], nm.G)
     # actuator terms (friction, offsets) of an actuator the data never move are fixed at 0
-    n_rigid = p - (2 * act.n if model == "dynamic+friction" else 0) - (act.n if offsets else 0)
     live = np.ones(p, dtype=bool)
-    live[n_rigid:] = np.linalg.norm(A[:, n_rigid:], axis=0) > 0.0
-    cols = data_base_columns(A[:, live])
+    live[n_rigid:] = np.diag(nm.G)[n_rigid:] > 0.0
+    cols = gram_base_columns(nm.G[np.ix_(live, live)])
     if len(cols) < int(live.sum()):
         idx = np.flatnonzero(live)
         missing = [names[c] for c in idx if c not in set(idx[cols].tolist())]
         raise ValueError(f"the data do not excite all parameters of model {model!r}: "
                          f"not identifiable: {', '.join(missing)}")
-    res = wls(A[:, live], b, joint[keep], cluster, cal, calibration_var)
+    res = wls_blocks(blocks, p, TAU, keep, live, cluster, calibration, calibration_var,
+                     normals=nm)
     theta = np.zeros(p)
     std = np.zeros(p)
     std_white = np.zeros(p)
     theta[live] = res.theta
     std[live] = np.sqrt(np.clip(np.diag(res.cov), 0.0, None))
     std_white[live] = np.sqrt(np.clip(np.diag(res.cov_white), 0.0, None))
-    resid = {machine.joint_names[j]: float(res.sigma[j]) for j in range(n) if used[j]}
+    resid = {machine.joint_names[b.joint]: float(sg) for b, sg in zip(blocks, res.sigma,
+                                                                         strict=True)}
     ident = Identification(
         machine=machine.name, model=model, names=names, params=theta, std=std, cond=res.cond,
-        residual_rms=resid, n_samples=int(N), offsets=offsets, actuator_names=act.names,
+        residual_rms=resid, n_samples=int(N), offsets=offsets, actuator_names=act_names,
         std_white=std_white)
     if not live.all():
         ident.extra["fixed_zero"] = [names[c] for c in np.flatnonzero(~live)]
