@@ -269,7 +269,6 @@ def test_fast_pose_and_truth_probe_match_reference(exc: hh.Machine) -> None:
     loop = ClosedLoop(exc, scheme="rate-force", operator="press", env="wall", K_for=2e-5,
                       x_db=0.0)
     pose, probe = FastPose(exc), TruthProbe(loop.plant)
-    assert probe.exact
     contacts = 0
     for _ in range(12):
         loop.run(0.25)

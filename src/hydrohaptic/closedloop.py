@@ -522,60 +522,17 @@ class FastPose:
 
 
 class TruthProbe:
-    """The truth channel's endpoint force for the trace (simulated runs only), cheaply.
-
-    :meth:`Plant.truth` also computes every contact's joint torque through the numpy point
-    Jacobian and the net actuator forces (1-2 ms a call in contact); the trace needs only
-    ``F_end_B``, ``q`` and ``in_contact``. For the environments without soil or grasp this
-    sums the arm-environment contact forces on the tool link exactly as :meth:`Plant.truth`
-    does (tested equal); for the others, or a plant without the attributes it reads, it
-    calls :meth:`Plant.truth`.
+    """The truth channel's endpoint force for the trace (simulated runs only), cheaply:
+    :meth:`Plant.endpoint_truth` (no joint torques, no net cylinder forces), which gives
+    what :meth:`Plant.truth` gives for ``F_end_B``, ``q`` and ``in_contact`` (tested equal).
     """
 
     def __init__(self, plant: Plant) -> None:
         self.plant = plant
-        try:
-            self._chain_index = dict(plant._body_chain_index)
-            self._tool = int(plant._tool_link)
-            self._qpos_adr = np.asarray(plant._qpos_adr)
-            env_name = plant.env.name  # type: ignore[union-attr]
-            self.exact = env_name not in ("soil", "log") and int(plant._grasp_eq) < 0
-        except AttributeError:
-            self.exact = False
-        self._f6 = np.zeros(6)
 
     def endpoint(self) -> tuple[FloatArray, FloatArray, bool]:
         """``(F_end_B, q, in_contact)`` as :meth:`Plant.truth` gives them (N, rad)."""
-        if not self.exact:
-            tr = self.plant.truth()
-            return tr.F_end_B, tr.q, tr.in_contact
-        import mujoco
-
-        m, d = self.plant.model, self.plant.data
-        q = d.qpos[self._qpos_adr].copy()
-        F_end = np.zeros(3)
-        in_contact = False
-        ncon = d.ncon
-        if ncon:
-            idx = self._chain_index
-            body = m.geom_bodyid
-            g1 = d.contact.geom1
-            g2 = d.contact.geom2
-            f6 = self._f6
-            for c in range(ncon):
-                b1 = int(body[g1[c]])
-                b2 = int(body[g2[c]])
-                arm1 = b1 in idx
-                if arm1 == (b2 in idx):
-                    continue
-                mujoco.mj_contactForce(m, d, c, f6)
-                frame = d.contact.frame[c].reshape(3, 3)
-                f_world = frame.T @ f6[:3]
-                f_on_arm = -f_world if arm1 else f_world
-                in_contact = True
-                if idx[b1 if arm1 else b2] == self._tool:
-                    F_end += f_on_arm
-        return F_end, q, in_contact
+        return self.plant.endpoint_truth()
 
 
 class QuasiStaticEstimator:

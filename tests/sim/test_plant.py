@@ -93,6 +93,12 @@ def test_pressing_on_block_contact_force_equals_quasi_static_balance(
     rhs = (excavator.gravity_torque(tr.q) - tau_cyl)[1:]
     F_qs, *_ = np.linalg.lstsq(J.T, rhs, rcond=None)
     assert np.linalg.norm(F_qs - F[[0, 2]]) <= 0.02 * np.linalg.norm(F[[0, 2]])
+    # the truth's external joint torques close the same static balance
+    np.testing.assert_allclose(tr.tau_ext[1:], rhs, rtol=0.02, atol=0.02 * np.abs(rhs).max())
+    F_cheap, q_cheap, touching = plant.endpoint_truth()
+    np.testing.assert_array_equal(F_cheap, tr.F_end_B)
+    np.testing.assert_array_equal(q_cheap, tr.q)
+    assert touching
 
 
 @pytest.mark.parametrize("valve", ["boom", "stick", "bucket"])

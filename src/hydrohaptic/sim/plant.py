@@ -47,7 +47,6 @@ from hydrohaptic.hydraulics import (
     HydraulicSystem,
     hydraulic_step,
 )
-from hydrohaptic.kinematics import point_jacobian
 from hydrohaptic.machine import Machine
 from hydrohaptic.sim.environments import EnvironmentSpec
 from hydrohaptic.sim.sensors import Sensors
@@ -221,6 +220,7 @@ class Plant:
         self._dof_friction = self.model.dof_frictionloss
         self._dof_damping = self.model.dof_damping
         self._bad = np.full(self.hyd.n, np.nan)
+        self._f6 = np.zeros(6)
         self._is_soil = env.name == "soil"
         self.reset()
 
@@ -385,10 +385,6 @@ class Plant:
             return self._bad
         return arr
 
-    @property
-    def _soil_active(self) -> bool:
-        return self.env.name == "soil"  # type: ignore[union-attr]
-
     def _fill_measurement(self) -> None:
         d = self.data
         meas = self.measurement
@@ -468,45 +464,81 @@ class Plant:
 
     # ------------------------------------------------------------------ truth
 
-    def truth(self) -> Truth:
-        """Ground truth at the current step (computed on demand)."""
+    def _external(self, torques: bool) -> tuple[FloatArray, FloatArray | None, bool]:
+        """Force of the environment on the tool link (base frame, N), the external joint
+        torques (N m, when ``torques``) and whether the arm touches anything.
+
+        Contacts are gathered per link as a force and a moment about the base origin, so
+        the torques need one pass over the joints: ``tau_i = z_i . sum_{j >= i}
+        (M_j - p_i x F_j)``.
+        """
         m, d = self.model, self.data
-        q = d.qpos[self._qpos_adr].copy()
-        qd = d.qvel[self._dof_adr].copy()
+        n = self.machine.n
         F_end = np.zeros(3)
-        tau_ext = np.zeros(self.machine.n)
+        F_link = np.zeros((n, 3)) if torques else None
+        M_link = np.zeros((n, 3)) if torques else None
         in_contact = False
-        f6 = np.zeros(6)
-        for c in range(d.ncon):
-            con = d.contact[c]
-            b1 = int(m.geom_bodyid[con.geom1])
-            b2 = int(m.geom_bodyid[con.geom2])
-            arm1 = b1 in self._body_chain_index
-            arm2 = b2 in self._body_chain_index
-            if arm1 == arm2:
-                continue
-            mujoco.mj_contactForce(m, d, c, f6)
-            frame = con.frame.reshape(3, 3)
-            f_world = frame.T @ f6[:3]  # force on geom2 from geom1, world frame
-            f_on_arm = -f_world if arm1 else f_world
-            link = self._body_chain_index[b1 if arm1 else b2]
-            in_contact = True
-            tau_ext += point_jacobian(self.machine.chain, q, link, con.pos).T @ f_on_arm
-            if link == self._tool_link:
-                F_end += f_on_arm
-        if self._soil_active:
+        ncon = d.ncon
+        if ncon:
+            idx = self._body_chain_index
+            body = m.geom_bodyid
+            g1 = d.contact.geom1
+            g2 = d.contact.geom2
+            f6 = self._f6
+            for c in range(ncon):
+                b1 = int(body[g1[c]])
+                b2 = int(body[g2[c]])
+                arm1 = b1 in idx
+                if arm1 == (b2 in idx):
+                    continue
+                mujoco.mj_contactForce(m, d, c, f6)
+                f_world = d.contact.frame[c].reshape(3, 3).T @ f6[:3]  # on geom2, world
+                f_on_arm = -f_world if arm1 else f_world
+                link = idx[b1 if arm1 else b2]
+                in_contact = True
+                if link == self._tool_link:
+                    F_end += f_on_arm
+                if F_link is not None and M_link is not None:
+                    F_link[link] += f_on_arm
+                    M_link[link] += np.cross(d.contact.pos[c], f_on_arm)
+        extra = []
+        if self._is_soil:
             F = self._soil_force()
             if np.any(F):
-                p, _ = self._teeth_state()
-                F_end += F
-                tau_ext += point_jacobian(self.machine.chain, q, self._tool_link, p).T @ F
-                in_contact = True
+                extra.append((self._teeth_state()[0], F))
         if self._grasp_eq >= 0 and d.eq_active[self._grasp_eq]:
-            F = self._grasp_force()
-            p = d.site_xpos[self._teeth]
+            extra.append((d.site_xpos[self._teeth].copy(), self._grasp_force()))
+        for p, F in extra:
             F_end += F
-            tau_ext += point_jacobian(self.machine.chain, q, self._tool_link, p).T @ F
             in_contact = True
+            if F_link is not None and M_link is not None:
+                F_link[self._tool_link] += F
+                M_link[self._tool_link] += np.cross(p, F)
+        tau = None
+        if F_link is not None and M_link is not None:
+            from hydrohaptic.kinematics import joint_poses
+
+            q = d.qpos[self._qpos_adr]
+            R_B, p_B = joint_poses(self.machine.chain, q)
+            F_out = np.cumsum(F_link[::-1], axis=0)[::-1]  # forces on links j >= i
+            M_out = np.cumsum(M_link[::-1], axis=0)[::-1]
+            z = np.einsum("nij,nj->ni", R_B, self.machine.chain.axis)
+            tau = np.einsum("ni,ni->n", z, M_out - np.cross(p_B, F_out))
+        return F_end, tau, in_contact
+
+    def endpoint_truth(self) -> tuple[FloatArray, FloatArray, bool]:
+        """``(F_end_B, q, in_contact)`` of :meth:`truth`, without the joint torques and the
+        net cylinder forces (cheap enough to call at 100 Hz in a closed loop)."""
+        F_end, _, in_contact = self._external(False)
+        return F_end, self.data.qpos[self._qpos_adr].copy(), in_contact
+
+    def truth(self) -> Truth:
+        """Ground truth at the current step (computed on demand)."""
+        d = self.data
+        q = d.qpos[self._qpos_adr].copy()
+        qd = d.qvel[self._dof_adr].copy()
+        F_end, tau_ext, in_contact = self._external(True)
+        assert tau_ext is not None
         S = self.hyd.S
         return Truth(
             t=float(d.time), q=q, qd=qd, F_end_B=F_end, tau_ext=tau_ext,
