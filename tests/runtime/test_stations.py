@@ -68,23 +68,27 @@ def test_30_percent_loss_no_trip_no_nan(pair_factory):
 
 def test_blackout_neutral_within_watchdog_plus_period(pair_factory):
     p = pair_factory(impairment=Impairment(seed=1))
+    p.operator.link.clock = lambda: p.k * 0.001  # the blackout in simulated time
     p.run(1.5)
     latencies = []
-    for _ in range(5):
+    for i in range(5):
+        p.run(0.001 * (2 * i + 1))  # a different phase of the 10 ms control period
         t0 = p.k * 0.001
+        # every run starts with moving valves (else it would prove nothing)
+        assert any(np.any(u != 0) for t, u in p.device.applied if t0 - 0.05 <= t < t0)
         p.operator.link.blackout(1.0)
         p.run(1.0)
         trips = [t for t, k, _ in p.machine.events if k == "watchdog" and t >= t0]
         assert trips
-        last_u = [t for t, u in p.device.applied if t <= trips[0] + 0.011 and np.any(u != 0)]
+        last_u = [t for t, u in p.device.applied if t0 <= t <= t0 + 1.0 and np.any(u != 0)]
         latencies.append(trips[0] - t0)
-        assert not last_u or last_u[-1] <= trips[0] + 0.001
-        # re-arm: the virtual handle keeps enable held, so release it
-        p.operator.device.t_enable = 1e9
-        p.run(0.1)
-        p.operator.device.t_enable = 0.0
+        assert last_u and last_u[-1] < trips[0]  # neutral at the plant from the trip tick
+        # re-arm: release enable with the handle centred, press it again, then move
+        h = p.operator.device
+        h.t_enable, h.t_move = t0 + 1.05, t0 + 1.1
         p.run(0.4)
     assert max(latencies) <= 0.2 + 0.01 + 1e-9
+    assert p.kinds().count("armed") == 6
 
 
 def test_nan_replayed_reordered_frames_rejected_and_never_reach_plant(pair_factory):
