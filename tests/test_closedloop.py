@@ -302,3 +302,35 @@ def test_compiled_loop_gives_the_same_run(exc: hh.Machine, scheme: str, operator
     assert ref.trace.in_contact == fast.trace.in_contact
     assert ref.events() == fast.events()
     assert fast.estimator.fallbacks == 0 and fast.fast_controller.fallbacks == 0
+
+
+# ------------------------------------------------------------------ recorded reference
+
+
+def _reference_module():  # type: ignore[no-untyped-def]
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).parent / "teleop" / "reference_runs.py"
+    spec = importlib.util.spec_from_file_location("_hh_reference_runs", path)
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_seeded_runs_match_the_recorded_traces() -> None:
+    """Seven seeded runs (six schemes, three operators, delay, jitter, loss) give the
+    traces recorded before the per-tick rewrite of the master side, to 1e-9."""
+    ref_mod = _reference_module()
+    with np.load(ref_mod.LOOP_FILE) as f:
+        ref = {k: f[k] for k in f.files}
+    now = ref_mod.loop_runs()
+    assert sorted(now) == sorted(ref)
+    for k, a in ref.items():
+        b = now[k]
+        if a.dtype.kind in "fb":
+            scale = max(1.0, float(np.nanmax(np.abs(a)))) if a.size else 1.0
+            np.testing.assert_allclose(b, a, rtol=1e-9, atol=1e-9 * scale, err_msg=k)
+        else:
+            np.testing.assert_array_equal(b, a, err_msg=k)
