@@ -210,8 +210,10 @@ def test_endpoint_force_against_mujoco_truth(identified, logs, capsys):
     with capsys.disabled():
         print("\nsteady-contact RMS error (N), peak force (N):", report)
     for rms, peak in report.values():
-        assert rms < 0.03 * peak
-    assert report["dynamic+friction"][0] < 1000.0
+        assert rms < 0.02 * peak
+    # measured 485 N (gravity 625, dynamic 607) with the friction-weighted point solve
+    assert report["dynamic+friction"][0] < 700.0
+    assert report["dynamic+friction"][0] < min(report["gravity"][0], report["dynamic"][0])
 
 
 def test_no_false_contacts_in_free_motion(identified, logs):
@@ -329,3 +331,15 @@ def test_block_form_equals_stacked_regressor(excavator, model, offsets):
     Y = model_regressor(excavator, model, q, qd, qdd, offsets=offsets)
     np.testing.assert_allclose(ident.torque(excavator, q, qd, qdd), Y @ ident.params,
                                rtol=1e-12, atol=1e-9)
+
+
+def test_per_sample_weights_of_the_force_solve(excavator):
+    rng = np.random.default_rng(9)
+    q = np.tile([0.0, 0.3, -1.5, -1.0], (3, 1)) + rng.normal(size=(3, 4)) * 0.05
+    tau = rng.normal(size=(3, 4)) * 1e4
+    W = rng.uniform(0.1, 10.0, size=(3, 4))
+    F = endpoint_force(excavator, q, tau, method="point", weights=W)
+    for k in range(3):
+        np.testing.assert_allclose(F[k], endpoint_force(excavator, q[k], tau[k], "point",
+                                                        weights=W[k]), rtol=1e-12)
+    assert np.linalg.norm(F - endpoint_force(excavator, q, tau, method="point")) > 1.0

@@ -201,8 +201,8 @@ def endpoint_force(machine: Machine, q: FloatArray, tau_ext: FloatArray,
         ``"wrench"``: unknowns are F (3) and the moment about the arm-plane normal
         (contact anywhere on the tool link); ``"point"``: F alone, acting at the tool point.
         Non-square systems are solved in the (weighted) least-squares sense.
-    weights : (n,) array, optional
-        Weights of the joint equations (e.g. 1 / torque-error variance).
+    weights : (n,) or (N, n) array, optional
+        Weights of the joint equations (e.g. 1 / torque-error variance), per sample if 2-D.
 
     Returns
     -------
@@ -213,7 +213,8 @@ def endpoint_force(machine: Machine, q: FloatArray, tau_ext: FloatArray,
     Q = np.atleast_2d(np.asarray(q, dtype=float))
     T = np.atleast_2d(np.asarray(tau_ext, dtype=float))
     N, n = Q.shape
-    w = np.ones(n) if weights is None else np.sqrt(np.asarray(weights, dtype=float))
+    W = np.ones((1, n)) if weights is None else np.atleast_2d(np.asarray(weights, dtype=float))
+    W = np.sqrt(np.broadcast_to(W, (N, n)))
     out = np.zeros((N, 3))
     for k in range(N):
         J = machine.jacobian_full(Q[k])
@@ -222,6 +223,7 @@ def endpoint_force(machine: Machine, q: FloatArray, tau_ext: FloatArray,
             A = np.vstack([J[:3], axis @ J[3:]]).T  # tau = A [F; M_n]
         else:
             A = J[:3].T
+        w = W[k]
         sol = np.linalg.lstsq(A * w[:, None], T[k] * w, rcond=1e-10)[0]
         out[k] = sol[:3]
     return out[0] if np.ndim(q) == 1 else out

@@ -255,14 +255,43 @@ class Estimate:
     force_offset: FloatArray
 
 
+def friction_weights(s: Samples, ident: Identification | None = None) -> FloatArray:
+    """Weights (N, n) of the joint equations of the force solve: ``1 / (F_s dl/dq)^2``.
+
+    At rest a cylinder's seal friction is anywhere within its static band ``+-F_s`` (the
+    model cannot know where), so joint j's external-torque error is about ``F_s`` times
+    its moment arm: joints driven through short arms are trusted more. ``F_s``: the
+    identified Coulomb force where the model has one, else the machine description's
+    (equal for all cylinders when neither is known). Joints without an actuator get 1.
+    """
+    act = s.actuators
+    arm = np.abs(act.moment_arms(s.q))
+    band = np.ones(act.n)
+    spec = {c.name: c for c in s.machine.spec.cylinders}
+    for i, name in enumerate(act.names):
+        key = f"{name}.F_c"
+        if ident is not None and key in ident.names and ident.params[ident.names.index(key)] > 0:
+            band[i] = float(ident.params[ident.names.index(key)])
+        elif name in spec and spec[name].friction_coulomb > 0:
+            band[i] = float(spec[name].friction_coulomb)
+    W = np.ones(s.q.shape)
+    sd = np.maximum(arm * band, 1e-9 * float(np.max(arm * band)) + 1e-300)
+    W[:, act.joint_index] = 1.0 / sd**2
+    return W
+
+
 def estimate_samples(s: Samples, ident: Identification, *, tare_s: float = 0.2,
-                     method: str = "wrench") -> Estimate:
+                     method: str = "point", weights: str | None = "friction") -> Estimate:
     """Endpoint force (base frame, N) from the run's pressures with an identified model.
 
     ``tare_s`` > 0: the first ``tare_s`` seconds are taken as contact-free and each
     actuator's mean force residual there becomes its offset for the run (replacing any
-    identified offsets); 0 keeps the identified offsets.
+    identified offsets); 0 keeps the identified offsets. ``method``: see
+    :func:`~hydrohaptic.estimation.endpoint.endpoint_force`; ``weights="friction"`` weights
+    the joint equations by :func:`friction_weights` (None: unweighted).
     """
+    if weights not in (None, "friction"):
+        raise ValueError(f"weights must be None or 'friction', got {weights!r}")
     if ident.machine != s.machine.name:
         raise ValueError(f"parameters are for machine {ident.machine!r}, the log is of "
                          f"{s.machine.name!r}")
@@ -284,7 +313,8 @@ def estimate_samples(s: Samples, ident: Identification, *, tare_s: float = 0.2,
             offset[i] = float(np.mean(F_act[win, i] - tau_model[win, j] / arm[win, i]))
     tau_act = act.torque_from_force(F_act - offset, arm, s.machine.n)
     tau_ext = external_torque(tau_model, tau_act)
-    F = endpoint_force(s.machine, s.q, tau_ext, method=method)
+    W = friction_weights(s, ident) if weights == "friction" else None
+    F = endpoint_force(s.machine, s.q, tau_ext, method=method, weights=W)
     return Estimate(s.t, F, tau_ext, offset)
 
 
