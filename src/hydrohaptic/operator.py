@@ -58,6 +58,7 @@ import random
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 #: Weber fraction for force (Pang, Tan & Durlach 1991).
 WEBER_FORCE = 0.07
@@ -121,10 +122,28 @@ class PassiveHand:
         xd_m: Sequence[float],
     ) -> list[float]:
         """Hand force per axis, N; zero on an axis with a non-finite input."""
-        out = []
-        for a, b, c, d in zip(x_des, xd_des, x_m, xd_m, strict=True):
-            f = self.force_axis(a, b, c, d)
-            out.append(f if math.isfinite(f) else 0.0)
+        n = len(x_des)
+        if len(xd_des) != n or len(x_m) != n or len(xd_m) != n:
+            raise ValueError("force(): x_des, xd_des, x_m and xd_m must have the same length")
+        out = [0.0] * n
+        self.force_into(x_des, xd_des, x_m, xd_m, out)
+        return out
+
+    def force_into(
+        self,
+        x_des: Sequence[float],
+        xd_des: Sequence[float],
+        x_m: Sequence[float],
+        xd_m: Sequence[float],
+        out: list[float],
+    ) -> list[float]:
+        """As :meth:`force`, writing into ``out`` (same length as the inputs, not
+        checked); returns ``out``."""
+        K, B, fm = self.K_h, self.B_h, self.f_max
+        for i in range(len(out)):
+            f = B * (xd_des[i] - xd_m[i]) + K * (x_des[i] - x_m[i])
+            f = fm if f > fm else -fm if f < -fm else f
+            out[i] = f if f - f == 0.0 else 0.0
         return out
 
 
@@ -298,13 +317,26 @@ class _Operator:
         self._tau_nm = 1.0 / (2.0 * math.pi * subj.neuro_cutoff_hz)
         self._x_cmd = [0.0] * n_axes
         self._xd_cmd = [0.0] * n_axes
-        self._queue: deque[tuple[float, ...] | None] = deque()
+        self._queue: deque[Any] = deque()  # percepts: tuples (reach), floats (force)
         self.rejected = 0
+        self._k_nm = self.dt / (self._tau_nm + self.dt)
+        #: The intent :meth:`update` returns: one object, its lists the operator's own.
+        self._intent = Intent(self._x_cmd, self._xd_cmd, None, True, False)
 
     @property
     def hand(self) -> PassiveHand:
         """The subject's hand."""
         return self.subject.hand
+
+    def step(self, obs: Observation) -> Intent:
+        """One step; returns a new :class:`Intent` (see :meth:`update`)."""
+        it = self.update(obs)
+        return Intent(list(it.x_des), list(it.xd_des), it.target_force, it.clutch, it.done)
+
+    def update(self, obs: Observation) -> Intent:
+        """As :meth:`step`, returning the operator's own :class:`Intent`, updated in
+        place (valid until the next call; for the 1 kHz loop)."""
+        raise NotImplementedError
 
     def _delayed(self, sample: tuple[float, ...] | None) -> tuple[float, ...] | None:
         """Push this instant's percept, pop the one from reaction_delay ago (None early)."""
@@ -315,8 +347,9 @@ class _Operator:
         return None
 
     def _act(self, x_goal: Sequence[float]) -> list[float]:
-        """Neuromuscular lag and motor noise towards x_goal; returns x_des."""
-        k = self.dt / (self._tau_nm + self.dt)
+        """Neuromuscular lag and motor noise towards x_goal; returns x_des (the
+        operator's own list)."""
+        k = self._k_nm
         xm = self.x_max
         sd = self.subject.motor_noise
         for i in range(self.n):
@@ -328,7 +361,7 @@ class _Operator:
                 new += sd * k * abs(g - prev) * self.rng.gauss(0.0, 1.0)
             self._xd_cmd[i] = (new - prev) / self.dt
             self._x_cmd[i] = new
-        return list(self._x_cmd)
+        return self._x_cmd
 
 
 class ForceTargetOperator(_Operator):
@@ -400,6 +433,8 @@ class ForceTargetOperator(_Operator):
         #: JND of the channel (a difference they cannot feel is no reason to go on).
         self.stop_band = max(subject.tolerance, w)
         self._noise = _OU(self.rng, subject.percept_tau, dt)
+        self._src = {"stiffness": "stiffness_felt", "force": "f_felt",
+                     "display": "display_force"}[channel]
         self.target: float | None = None
         self.history: list[tuple[float, float, float]] = []
         self._reset_trial()
@@ -413,8 +448,8 @@ class ForceTargetOperator(_Operator):
         self.cue_at_stop = math.nan
         self.f_believed_at_stop = math.nan
         self._queue.clear()
-        self._x_cmd = [0.0] * self.n
-        self._xd_cmd = [0.0] * self.n
+        self._x_cmd[:] = [0.0] * self.n
+        self._xd_cmd[:] = [0.0] * self.n
 
     def begin_trial(self, target_force: float) -> None:
         """Start a trial with target F* (N, f_e convention; sign gives the direction)."""
@@ -434,55 +469,93 @@ class ForceTargetOperator(_Operator):
         """One step: perceive (delayed, noisy), believe, act.
 
         A missing or non-finite cue is counted in ``rejected`` and treated as no news (the
-        operator keeps the last belief).
+        operator keeps the last belief). Returns a new :class:`Intent`; :meth:`update`
+        is the same step returning the operator's own one.
         """
-        if self.target is None:
+        it = self.update(obs)
+        return Intent(list(it.x_des), list(it.xd_des), it.target_force, it.clutch, it.done)
+
+    def update(self, obs: Observation) -> Intent:
+        """:meth:`step`, returning the operator's own :class:`Intent` updated in place
+        (its lists are the operator's command; valid until the next call)."""
+        target = self.target
+        if target is None:
             raise RuntimeError("call begin_trial(target_force) first")
         dt = self.dt
         self.t += dt
-        noise = self._noise.step()
-        cue = self._cue(obs)
-        if cue is None:
+        t = self.t
+        nz = self._noise
+        nz.value = noise = nz.a * nz.value + nz.b * self.rng.gauss(0.0, 1.0)
+        axis = self.axis
+        src = getattr(obs, self._src)
+        q = self._queue
+        if src is None or axis >= len(src) or not (src[axis] - src[axis] == 0.0):
             self.rejected += 1
-            perceived: tuple[float, ...] | None = None
+            q.append(None)
         else:
-            perceived = (cue * (1.0 + self.sigma * noise),)
-        seen = self._delayed(perceived)
-        d = 1.0 if self.target > 0.0 else -1.0
-        goal = [0.0] * self.n
+            q.append(src[axis] * (1.0 + self.sigma * noise))
+        seen = q.popleft() if len(q) > self._delay_steps else None
+        d = 1.0 if target > 0.0 else -1.0
+        goal_axis = 0.0  # the goal is zero on every other axis
+        hold = False
         if seen is not None:
-            c = seen[0]
+            c = seen
             if self.channel == "stiffness":
                 f_hat = self.gain_belief * (c - self.cue_zero)
             else:
                 f_hat = d * self.gain_belief * (c - self.cue_zero)
             self.f_believed = f_hat
-            f_target = abs(self.target)
+            f_target = abs(target)
             e_rel = (f_target - f_hat) / max(f_target, self.f_ref)
             if abs(f_target - f_hat) <= self.stop_band * f_target:
                 self._inside += dt
             else:
                 self._inside = 0.0
-            if not self.done and (self._inside >= self.subject.dwell or self.t >= self.timeout):
+            subj = self.subject
+            if not self.done and (self._inside >= subj.dwell or t >= self.timeout):
                 self.done = True
                 self.cue_at_stop = c
                 self.f_believed_at_stop = f_hat
-            g = self.subject.gain
+            g = subj.gain
+            xmax = self.x_max
             if not self.done:
                 # integral with anti-windup: the integral part alone never exceeds x_max
-                ki = (g if self.integrate else g * self.subject.integral) * self.x_max
-                self._x_int = max(-self.x_max, min(self.x_max, self._x_int + dt * ki * e_rel))
-            p_part = 0.0 if self.integrate else g * e_rel * self.x_max
+                ki = (g if self.integrate else g * subj.integral) * xmax
+                self._x_int = max(-xmax, min(xmax, self._x_int + dt * ki * e_rel))
+            p_part = 0.0 if self.integrate else g * e_rel * xmax
             u = p_part + self._x_int
-            goal[self.axis] = d * max(-self.x_max, min(self.x_max, u))
-        elif self.t >= self.timeout and not self.done:
+            goal_axis = d * max(-xmax, min(xmax, u))
+        elif t >= self.timeout and not self.done:
             self.done = True
-        if self.done and not self.integrate:
-            goal = [0.0] * self.n
-        elif self.done:
-            goal = list(self._x_cmd)
-        x_des = self._act(goal)
-        return Intent(x_des, list(self._xd_cmd), self.target, True, self.done)
+        if self.done:
+            if self.integrate:
+                hold = True
+            else:
+                goal_axis = 0.0
+        # neuromuscular lag and motor noise (_Operator._act, goal zero off the task axis)
+        k = self._k_nm
+        xm = self.x_max
+        sd = self.subject.motor_noise
+        x_cmd, xd_cmd = self._x_cmd, self._xd_cmd
+        gauss = self.rng.gauss
+        for i in range(self.n):
+            prev = x_cmd[i]
+            if hold:
+                g = prev
+            elif i == axis:
+                g = goal_axis
+            else:
+                g = 0.0
+            g = xm if g > xm else -xm if g < -xm else g
+            new = prev + k * (g - prev)
+            if sd > 0.0:
+                new += sd * k * abs(g - prev) * gauss(0.0, 1.0)
+            xd_cmd[i] = (new - prev) / dt
+            x_cmd[i] = new
+        it = self._intent
+        it.target_force = target
+        it.done = self.done
+        return it
 
     def end_trial(self, actual_force: float) -> float:
         """Told the achieved force (N), learn; returns the error actual − target (N).
@@ -570,7 +643,14 @@ class ReachOperator(_Operator):
         self.distance = math.inf
 
     def step(self, obs: Observation) -> Intent:
-        """One step; a missing or non-finite tip position counts as rejected (no news)."""
+        """One step; a missing or non-finite tip position counts as rejected (no news).
+        Returns a new :class:`Intent`; :meth:`update` returns the operator's own one."""
+        it = self.update(obs)
+        return Intent(list(it.x_des), list(it.xd_des), it.target_force, it.clutch, it.done)
+
+    def update(self, obs: Observation) -> Intent:
+        """:meth:`step`, returning the operator's own :class:`Intent` updated in place
+        (valid until the next call)."""
         dt = self.dt
         self.t += dt
         n = [z.step() for z in self._noise]
@@ -606,8 +686,12 @@ class ReachOperator(_Operator):
                 goal = self._index(goal, obs.x_m)
                 xm = self.x_max
                 self._goal = [max(-xm, min(xm, v)) for v in goal]
-        x_des = self._act(goal)
-        return Intent(x_des, list(self._xd_cmd), None, self.clutch, self.done)
+        self._act(goal)
+        it = self._intent
+        it.target_force = None
+        it.clutch = self.clutch
+        it.done = self.done
+        return it
 
     def _index(self, goal: list[float], x_m: Sequence[float]) -> list[float]:
         """Indexing: intent at the edge with error left: release, re-centre, engage near 0."""

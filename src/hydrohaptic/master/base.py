@@ -267,26 +267,41 @@ class MasterDevice(ABC):
         (the device still renders its impedance) and increments ``state.rejected``.
         """
         dt = self.dt
-        ok = (len(f_hand) == self.dof and len(f_fb) == self.dof and _finite_all(f_hand)
-              and _finite_all(f_fb) and math.isfinite(m_added) and m_added >= 0.0)
+        n = self.dof
+        ok = len(f_hand) == n and len(f_fb) == n and m_added - m_added == 0.0 \
+            and m_added >= 0.0
+        if ok:
+            # a - a == 0.0 exactly when a is finite
+            for a in f_hand:
+                if not (a - a == 0.0):
+                    ok = False
+            for a in f_fb:
+                if not (a - a == 0.0):
+                    ok = False
         if not ok:
             state.rejected += 1
-            f_hand = [0.0] * self.dof
-            f_fb = [0.0] * self.dof
+            f_hand = [0.0] * n
+            f_fb = [0.0] * n
             m_added = 0.0
         x, xd = state.x, state.xd
-        for i in range(self.dof):
-            m = self.mass[i] + m_added
-            b = self.damping[i]
-            k = self.stiffness[i]
+        f_cmd, saturated, at_stop = state.f_cmd, state.saturated, state.at_stop
+        mass, damping, stiffness = self.mass, self.damping, self.stiffness
+        lo, hi, fmaxes = self._lo, self._hi, self._fmax
+        extra = None if type(self).extra_force is MasterDevice.extra_force \
+            else self.extra_force
+        for i in range(n):
+            m = mass[i] + m_added
+            b = damping[i]
+            k = stiffness[i]
             xi = x[i]
             vi = xd[i]
-            fh = f_hand[i] + self.extra_force(state, i)
+            fh = f_hand[i] + (0.0 if extra is None else extra(state, i))
+            ffb = f_fb[i]
             # implicit (backward Euler) on the rendered spring-damper
-            v_new = (m * vi + dt * (fh - f_fb[i] - k * xi)) / (m + dt * b + dt * dt * k)
+            v_new = (m * vi + dt * (fh - ffb - k * xi)) / (m + dt * b + dt * dt * k)
             x_new = xi + dt * v_new
-            f_act = -b * v_new - k * x_new - f_fb[i]
-            fmax = self._fmax[i]
+            f_act = -b * v_new - k * x_new - ffb
+            fmax = fmaxes[i]
             sat = False
             if f_act > fmax or f_act < -fmax:
                 sat = True
@@ -294,21 +309,21 @@ class MasterDevice(ABC):
                 v_new = vi + dt * (fh + f_act) / m
                 x_new = xi + dt * v_new
             stop = False
-            if x_new <= self._lo[i]:
-                x_new = self._lo[i]
+            if x_new <= lo[i]:
+                x_new = lo[i]
                 stop = True
                 if v_new < 0.0:
                     v_new = 0.0
-            elif x_new >= self._hi[i]:
-                x_new = self._hi[i]
+            elif x_new >= hi[i]:
+                x_new = hi[i]
                 stop = True
                 if v_new > 0.0:
                     v_new = 0.0
             x[i] = x_new
             xd[i] = v_new
-            state.f_cmd[i] = f_act
-            state.saturated[i] = sat
-            state.at_stop[i] = stop
+            f_cmd[i] = f_act
+            saturated[i] = sat
+            at_stop[i] = stop
         state.t += dt
         return state
 

@@ -186,8 +186,13 @@ class StiffnessFeedback(FeedbackLaw):
         """Rate-limited step of K_c towards :meth:`target`."""
         step = self.Kdot_max * self.dt
         kc = self.K_c
+        K_nom, K_r, K_min, K_max, mag = (self.K_nom, self.K_r, self.K_min, self.K_max,
+                                         self.magnitude)
         for i in range(self.n):
-            tgt = self.target(f_e[i])
+            # self.target(f_e[i]), inlined
+            f = f_e[i]
+            tgt = K_nom + K_r * (abs(f) if mag else f)
+            tgt = K_max if tgt > K_max else K_min if tgt < K_min else tgt
             d = tgt - kc[i]
             kc[i] += step if d > step else -step if d < -step else d
             out[i] = kc[i]

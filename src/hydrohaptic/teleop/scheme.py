@@ -119,6 +119,11 @@ class Scheme:
         self._f_fb = [0.0] * self.n
         self._K = [self.feedback.neutral_stiffness()] * self.n if (
             self.feedback.sets_stiffness or self.feedback.sets_impedance) else None
+        self._out = SchemeOutput(self.mode, [0.0, 0.0, 0.0], [0.0] * self.n,
+                                 None if self._K is None else list(self._K), None, None, False)
+        axes = self.axes.axes
+        self._identity = axes == ((0, 1.0), (1, 1.0), (2, 1.0))
+        self._axes = axes
 
     def set_clutch(self, engaged: bool) -> None:
         """Release or engage the clutch (indexing for position schemes)."""
@@ -153,20 +158,80 @@ class Scheme:
         Returns
         -------
         SchemeOutput
+            A new object (:meth:`update` is the same step without the copies).
         """
+        o = self.update(x_m, xd_m, f_e_C)
+        return SchemeOutput(o.mode, list(o.command), list(o.f_fb),
+                            None if o.stiffness is None else list(o.stiffness), o.damping,
+                            o.mass, o.rejected)
+
+    def update(
+        self, x_m: Sequence[float], xd_m: Sequence[float], f_e_C: Sequence[float]
+    ) -> SchemeOutput:
+        """:meth:`step`, returning the scheme's own :class:`SchemeOutput` updated in
+        place (its lists included; valid until the next call; for the 1 kHz loop)."""
         n = self.n
-        if not (_finite(x_m, n) and _finite(xd_m, n) and _finite(f_e_C, 3)):
+        out = self._out
+        ok = len(x_m) == n and len(xd_m) == n and len(f_e_C) == 3
+        if ok:
+            # a - a == 0.0 exactly when a is finite
+            for a in x_m:
+                if not (a - a == 0.0):
+                    ok = False
+            for a in xd_m:
+                if not (a - a == 0.0):
+                    ok = False
+            for a in f_e_C:
+                if not (a - a == 0.0):
+                    ok = False
+        fb_law = self.feedback
+        if not ok:
             self.rejected += 1
-            return self.neutral()
-        f_e = self._f_e_m
-        self.axes.to_master_into(f_e_C, f_e)
-        x = x_m if isinstance(x_m, list) else list(x_m)
-        cmd = self.command_law.update(x)
-        fb = self._f_fb
-        self.feedback.force(f_e, fb)
-        K = self._K
-        if K is not None:
-            self.feedback.stiffness(f_e, K)
-        b, m = self._impedance()
-        return SchemeOutput(self.mode, self.axes.to_cabin(cmd), list(fb),
-                            None if K is None else list(K), b, m, False)
+            cmd_m = self.command_law.neutral()
+            f_fb = out.f_fb
+            for i in range(n):
+                f_fb[i] = 0.0
+            if self._K is not None:
+                k0 = fb_law.neutral_stiffness()
+                K_out = out.stiffness
+                assert K_out is not None
+                for i in range(n):
+                    K_out[i] = k0
+            out.rejected = True
+        else:
+            f_e = self._f_e_m
+            axes = self._axes
+            if self._identity:
+                f_e[0] = 1.0 * f_e_C[0]
+                f_e[1] = 1.0 * f_e_C[1]
+                f_e[2] = 1.0 * f_e_C[2]
+            else:
+                for i in range(n):
+                    j, sg = axes[i]
+                    f_e[i] = sg * f_e_C[j]
+            cmd_m = self.command_law.update(x_m if isinstance(x_m, list) else list(x_m))
+            fb_law.force(f_e, out.f_fb)
+            K = self._K
+            if K is not None:
+                fb_law.stiffness(f_e, K)
+                K_out = out.stiffness
+                assert K_out is not None
+                for i in range(n):
+                    K_out[i] = K[i]
+            out.rejected = False
+        # command to the cabin frame (AxisMap.to_cabin, undriven components 0)
+        c = out.command
+        if self._identity:
+            c[0] = 1.0 * cmd_m[0]
+            c[1] = 1.0 * cmd_m[1]
+            c[2] = 1.0 * cmd_m[2]
+        else:
+            c[0] = c[1] = c[2] = 0.0
+            axes = self._axes
+            for i in range(n):
+                j, sg = axes[i]
+                c[j] = sg * cmd_m[i]
+        if fb_law.sets_impedance:
+            out.damping = getattr(fb_law, "B_c", None)
+            out.mass = getattr(fb_law, "m_m", None)
+        return out
