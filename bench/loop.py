@@ -14,6 +14,11 @@ receive, operator, scheme, hand, master, link send; p50 / p99 over every step of
 timed runs), ``controller_call_us`` (one machine-side call: force estimate + coordinated
 control, 100 Hz by default; p50 / p99). ``speedup`` is the ratio of the medians,
 compiled over baseline; ``plant_step_us`` is one plant step alone (median).
+``tick_us`` is the per-tick cost split by component (default loop, contact with the
+wall after a 2 s run): each component's own method called 3000 times on the loop's
+objects (operator, scheme, hand + master, link send + receive, plant), the machine
+side amortised over its 100 Hz calls, ``body`` the rest of a whole tick (wall time of a
+timed 2 s run over its ticks).
 
 Usage: ``.venv/bin/python bench/loop.py [--runs 5] [--duration 10]``
 """
@@ -39,6 +44,69 @@ def _pct(values: list[int], q: float) -> float:
     return float(np.percentile(np.asarray(values, dtype=float), q)) / 1e3
 
 
+def _per_call(fn: object, n: int = 3000) -> float:
+    """Median over 3 batches of the wall time of one call of ``fn()``, us."""
+    per = []
+    for _ in range(3):
+        t0 = time.perf_counter()
+        for _ in range(n):
+            fn()  # type: ignore[operator]
+        per.append((time.perf_counter() - t0) / n * 1e6)
+    return statistics.median(per)
+
+
+def tick_breakdown(m: hh.Machine, kw: dict[str, str]) -> dict[str, float]:
+    """Per-tick cost by component, us (see the module docstring)."""
+    from hydrohaptic.operator import Observation
+
+    loop = ClosedLoop(m, **kw, seed=0).run(2.0)
+    op, scheme, master, state, hand = loop.op, loop.scheme, loop.master, loop.state, loop.hand
+    f_e = [0.0, 0.0, -5.0e3]
+    obs = Observation(state.x, state.xd, [0.0, 0.0, 0.0], master.stiffness,
+                      [0.0, 0.0, 0.0], None)
+    op_step = getattr(op, "update", op.step)
+    sch_step = getattr(scheme, "update", scheme.step)
+    out = sch_step(state.x, state.xd, f_e)
+    it = op_step(obs)
+    f_h = [0.0] * 3
+
+    def hand_master() -> None:
+        if hasattr(hand, "force_into"):
+            hand.force_into(it.x_des, it.xd_des, state.x, state.xd, f_h)
+            master.step(state, f_h, out.f_fb, hand.m_h)
+        else:
+            master.step(state, hand.force(it.x_des, it.xd_des, state.x, state.xd),
+                        out.f_fb, hand.m_h)
+
+    link = loop.uplink
+    tick = [loop.tick]
+
+    def link_step() -> None:
+        tick[0] += 1
+        link.send(tick[0], [0.0, 0.0, 0.0])
+        link.receive(tick[0])
+
+    u = np.zeros(loop.plant.n_valves)
+    res = {"operator": _per_call(lambda: op_step(obs)),
+           "scheme": _per_call(lambda: sch_step(state.x, state.xd, f_e)),
+           "hand_master": _per_call(hand_master),
+           "link": _per_call(link_step)}
+    t_loop = ClosedLoop(m, **kw, seed=0)
+    t_loop.run(2.0)
+    res["plant"] = _per_call(lambda: t_loop.plant.step(u), 1000)
+    t_loop = ClosedLoop(m, **kw, seed=0)
+    t_loop.run(2.0)
+    w0 = t_loop.wall_time
+    t_loop.run(2.0)
+    res["whole_tick"] = (t_loop.wall_time - w0) / 2000 * 1e6
+    c_loop = ClosedLoop(m, **kw, seed=0)
+    c_loop.run(4.0, timing=True)
+    res["machine_side"] = float(np.mean(c_loop.controller_ns)) / 1e3 / c_loop.n_ctrl
+    res["body"] = res["whole_tick"] - sum(v for k, v in res.items() if k != "whole_tick")
+    res["real_time_factor"] = 1e3 / res["whole_tick"]
+    return {k: round(v, 2) for k, v in res.items()}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--runs", type=int, default=5)
@@ -46,11 +114,17 @@ def main() -> None:
     ap.add_argument("--scheme", default="rate-stiffness")
     ap.add_argument("--operator", default="force-target")
     ap.add_argument("--env", default="wall")
+    ap.add_argument("--breakdown-only", action="store_true",
+                    help="print only tick_us (the per-component split)")
     args = ap.parse_args()
     m = hh.load_machine("excavator-20t")
     kw = {"scheme": args.scheme, "operator": args.operator, "env": args.env}
     for opts in VARIANTS.values():  # warm-up: numba compilation, caches
         ClosedLoop(m, **kw, **opts).run(0.2)
+    if args.breakdown_only:
+        print(json.dumps({"tick_us": tick_breakdown(m, kw),
+                          "load_average": list(os.getloadavg())}, indent=2))
+        return
     out: dict[str, object] = {"machine": m.name, **kw, "duration_s": args.duration,
                               "runs": args.runs, "python": platform.python_version(),
                               "cpus": os.cpu_count(),
@@ -90,6 +164,7 @@ def main() -> None:
             loop.plant.step(u)
         per.append((time.perf_counter() - t0) / 2000 * 1e6)
     out["plant_step_us"] = {"median": statistics.median(per)}
+    out["tick_us"] = tick_breakdown(m, kw)
     print(json.dumps(out, indent=2))
 
 

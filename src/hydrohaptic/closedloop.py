@@ -678,6 +678,10 @@ class HeldOperator:
         """Always the same intent."""
         return self._intent
 
+    def update(self, obs: Observation) -> Intent:
+        """As :meth:`step` (the intent is the operator's own already)."""
+        return self._intent
+
 
 def _channel(scheme_name: str, p: dict[str, Any]) -> tuple[str, float, float]:
     """Force-target channel, true cue-to-force gain and cue at zero force for a scheme."""
@@ -938,7 +942,12 @@ class ClosedLoop:
         command_law = scheme.command_law
         render_k = not scheme.feedback.sets_impedance
         m_stiff = master.stiffness
-        isfinite = math.isfinite
+        op_update = op.update
+        scheme_update = scheme.update
+        hand_into = hand.force_into
+        master_step = master.step
+        x_m, xd_m = state.x, state.xd  # updated in place by master.step
+        f_hand = [0.0] * len(x_m)
         n_events = len(plant.events)
         perf_ns = time.perf_counter_ns
         master_ns, ctrl_ns = self.master_ns, self.controller_ns
@@ -959,22 +968,25 @@ class ClosedLoop:
                         f_e_C = msg
                         f_e_m = axes.to_master(f_e_C)
                         obs.display_force = f_e_m
-                intent = op.step(obs)
+                # the operator's and the scheme's own output objects, updated in place
+                intent = op_update(obs)
                 if not intent.clutch or not command_law.engaged:
                     scheme.set_clutch(intent.clutch)
-                out = scheme.step(state.x, state.xd, f_e_C)
+                out = scheme_update(x_m, xd_m, f_e_C)
                 K = out.stiffness
                 if K is not None and render_k:
                     # master.set_stiffness_axis inlined: finite, >= 0, else keep
                     for i in range(3):
                         k_i = K[i]
-                        if isfinite(k_i) and k_i >= 0.0:
+                        if k_i - k_i == 0.0 and k_i >= 0.0:
                             m_stiff[i] = k_i
-                obs.f_felt = out.f_fb
-                f_hand = hand.force(intent.x_des, intent.xd_des, state.x, state.xd)
-                master.step(state, f_hand, out.f_fb, m_h)
+                f_fb = out.f_fb
+                obs.f_felt = f_fb
+                hand_into(intent.x_des, intent.xd_des, x_m, xd_m, f_hand)
+                master_step(state, f_hand, f_fb, m_h)
                 if k % n_up == 0:
-                    uplink.send(k, out.command)
+                    c = out.command  # reused by the scheme: the message gets a copy
+                    uplink.send(k, [c[0], c[1], c[2]])
                 if timing:
                     t_b = perf_ns()
                     master_ns.append(t_b - t_a)
