@@ -550,8 +550,10 @@ def live() -> dict[str, Any]:
             p.kill()
             p.wait(timeout=30)
             d = read_log(path)
+            last = max(float(m[-1]["t"]) for m in d.messages.values())  # any topic
             lost.append({"killed_at_s": t_kill, "truncated": d.truncated,
-                         "last_message_s": float(d.topic("/machine/valve_cmd")["t"][-1])})
+                         "messages": sum(len(m) for m in d.messages.values()),
+                         "last_message_s": last})
     finally:
         for p, _, _ in procs:
             if p.poll() is None:
