@@ -894,7 +894,7 @@ class ClosedLoop:
             raise ValueError(f"log_rate must be > 0 Hz, got {log_rate!r}")
         n_log = n_ticks(1.0 / log_rate, self.dt, "log period")
         steps = int(round(duration / self.dt))
-        from hydrohaptic.sim.run import RateEstimator
+        from hydrohaptic.sim.run import RateEstimator, log_plant_sample
 
         log = None
         if log_path is not None:
@@ -1054,14 +1054,8 @@ class ClosedLoop:
                         progress(meas.t)
                 if log is not None:
                     if k % n_log == 0:
-                        truth = plant.truth()
                         t = meas.t
-                        log.write("/machine/joint_state", t, q=meas.q, qd=qd_hat)
-                        log.write("/machine/pressures", t, p_head=meas.p_head,
-                                  p_rod=meas.p_rod)
-                        log.write("/machine/valve_cmd", t, u=meas.valve_cmd)
-                        log.write("/truth/joint_state", t, q=truth.q, qd=truth.qd)
-                        log.write("/truth/endpoint_force", t, f=truth.F_end_B)
+                        log_plant_sample(log, meas, qd_hat, plant.truth())
                         log.write("/estimate/endpoint_force", t, f=f_e_C)
                         log.write("/master/state", t, x=state.x, xd=state.xd,
                                   f_cmd=state.f_cmd, stiffness=master.stiffness)

@@ -187,39 +187,14 @@ def trajectory_input(plant: Any, traj: FourierTrajectory, k_p: float = 0.5) -> I
 
 def record_run(plant: Any, drive: Input, duration: float, log_path: str | Path,
                seed: int = 0, log_rate: float = 200.0, **metadata: Any) -> dict[str, Any]:
-    """Run ``drive`` on ``plant`` from ``reset(seed)`` at its start pose and log the topics
-    of ``hydrohaptic simulate`` (measured and true joint state, pressures, valve command,
-    true endpoint force, events). Returns a short summary."""
-    from hydrohaptic.datalog import LogWriter
-    from hydrohaptic.sim.run import RateEstimator, run_metadata
+    """Run ``drive`` on ``plant`` from ``reset(seed)`` at its start pose (``q0`` in
+    ``metadata``) and log the topics of ``hydrohaptic simulate``
+    (:func:`hydrohaptic.sim.run.run_plant`). Returns its summary."""
+    from hydrohaptic.sim.run import run_plant
 
     q0 = metadata.pop("q0", None)
-    meas = plant.reset(seed=seed, q=q0)
-    steps = int(round(duration / plant.dt))
-    every = max(1, int(round(1.0 / (log_rate * plant.dt))))
-    rate = RateEstimator(plant.machine.n, plant.dt)
-    f_max = 0.0
-    n_events = 0
-    with LogWriter(log_path, run_metadata(plant, duration=duration, seed=seed,
-                                          log_rate=log_rate, **metadata)) as log:
-        for k in range(steps):
-            meas = plant.step(drive(meas.t, meas))
-            qd_hat = rate.update(meas.q)
-            if k % every == 0 or k == steps - 1:
-                truth = plant.truth()
-                f_max = max(f_max, float(np.linalg.norm(truth.F_end_B)))
-                t = meas.t
-                log.write("/machine/joint_state", t, q=meas.q, qd=qd_hat)
-                log.write("/machine/pressures", t, p_head=meas.p_head, p_rod=meas.p_rod)
-                log.write("/machine/valve_cmd", t, u=meas.valve_cmd)
-                log.write("/truth/joint_state", t, q=truth.q, qd=truth.qd)
-                log.write("/truth/endpoint_force", t, f=truth.F_end_B)
-            if len(plant.events) > n_events:
-                for e in plant.events[n_events:]:
-                    log.write("/runtime/events", e.t, kind=e.kind, detail=e.detail)
-                n_events = len(plant.events)
-    return {"log": str(log_path), "sim_time_s": steps * plant.dt, "events": plant.event_counts,
-            "max_endpoint_force_N": f_max}
+    return run_plant(plant, drive, duration, seed=seed, q0=q0, log_path=log_path,
+                     log_rate=log_rate, metadata=metadata)
 
 
 def run_excitation(machine: Machine, log_path: str | Path, duration: float = 40.0,

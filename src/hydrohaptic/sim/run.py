@@ -63,18 +63,31 @@ def run_metadata(plant: Plant, **run: Any) -> dict[str, Any]:
     }
 
 
-def run_open_loop(
-    machine: Machine,
+def log_plant_sample(log: LogWriter, meas: Any, qd_hat: np.ndarray, truth: Any) -> None:
+    """Write one sample of the plant's topics: measured and true joint state, pressures,
+    valve command and the true endpoint force (design.md section 6)."""
+    t = meas.t
+    log.write("/machine/joint_state", t, q=meas.q, qd=qd_hat)
+    log.write("/machine/pressures", t, p_head=meas.p_head, p_rod=meas.p_rod)
+    log.write("/machine/valve_cmd", t, u=meas.valve_cmd)
+    log.write("/truth/joint_state", t, q=truth.q, qd=truth.qd)
+    log.write("/truth/endpoint_force", t, f=truth.F_end_B)
+
+
+def run_plant(
+    plant: Plant,
+    drive: Callable[[float, Any], np.ndarray],
+    duration: float,
     *,
-    env: str | EnvironmentSpec = "none",
-    input_name: str = "steps",
-    duration: float = 10.0,
     seed: int = 0,
+    q0: np.ndarray | None = None,
     log_path: str | Path | None = None,
     log_rate: float = 200.0,
+    metadata: dict[str, Any] | None = None,
     progress: Callable[[float], None] | None = None,
 ) -> dict[str, Any]:
-    """Simulate ``duration`` s with the named input; optionally write an MCAP log.
+    """Run ``drive(t, measurement) -> valve command`` on ``plant`` from ``reset(seed, q0)``
+    for ``duration`` s; optionally log (MCAP) at ``log_rate`` Hz.
 
     Returns
     -------
@@ -87,23 +100,20 @@ def run_open_loop(
         raise ValueError(f"duration must be a positive number of seconds, got {duration!r}")
     if not log_rate > 0.0:
         raise ValueError(f"log_rate must be > 0 Hz, got {log_rate!r}")
-    plant = Plant(machine, env=env)
-    meas = plant.reset(seed=seed)
-    drive = make_input(input_name, plant, duration, seed)
+    meas = plant.reset(seed=seed, q=q0)
     steps = int(round(duration / plant.dt))
     every = max(1, int(round(1.0 / (log_rate * plant.dt))))
     log = None
     if log_path is not None:
-        log = LogWriter(log_path, run_metadata(plant, input=input_name, duration=duration,
-                                               seed=seed, log_rate=log_rate))
-    rate = RateEstimator(machine.n, plant.dt)
+        log = LogWriter(log_path, run_metadata(plant, duration=duration, seed=seed,
+                                               log_rate=log_rate, **(metadata or {})))
+    rate = RateEstimator(plant.machine.n, plant.dt)
     p_max, p_min, f_max = 0.0, math.inf, 0.0
     n_events = 0
     t0 = time.perf_counter()
     try:
         for k in range(steps):
-            u = drive(meas.t, meas)
-            meas = plant.step(u)
+            meas = plant.step(drive(meas.t, meas))
             qd_hat = rate.update(meas.q)
             if k % every == 0 or k == steps - 1:
                 truth = plant.truth()
@@ -111,12 +121,7 @@ def run_open_loop(
                 p_min = min(p_min, float(truth.p_head.min()), float(truth.p_rod.min()))
                 f_max = max(f_max, float(np.linalg.norm(truth.F_end_B)))
                 if log is not None:
-                    t = meas.t
-                    log.write("/machine/joint_state", t, q=meas.q, qd=qd_hat)
-                    log.write("/machine/pressures", t, p_head=meas.p_head, p_rod=meas.p_rod)
-                    log.write("/machine/valve_cmd", t, u=meas.valve_cmd)
-                    log.write("/truth/joint_state", t, q=truth.q, qd=truth.qd)
-                    log.write("/truth/endpoint_force", t, f=truth.F_end_B)
+                    log_plant_sample(log, meas, qd_hat, truth)
                 if progress is not None:
                     progress(meas.t)
             if log is not None and len(plant.events) > n_events:
@@ -129,9 +134,8 @@ def run_open_loop(
     wall = time.perf_counter() - t0
     sim_time = steps * plant.dt
     return {
-        "machine": machine.name,
+        "machine": plant.machine.name,
         "environment": plant.env.name,  # type: ignore[union-attr]
-        "input": input_name,
         "seed": seed,
         "sim_time_s": round(sim_time, 9),
         "wall_time_s": wall,
@@ -144,3 +148,28 @@ def run_open_loop(
         "max_endpoint_force_N": f_max,
         "log": str(log_path) if log_path is not None else None,
     }
+
+
+def run_open_loop(
+    machine: Machine,
+    *,
+    env: str | EnvironmentSpec = "none",
+    input_name: str = "steps",
+    duration: float = 10.0,
+    seed: int = 0,
+    log_path: str | Path | None = None,
+    log_rate: float = 200.0,
+    progress: Callable[[float], None] | None = None,
+) -> dict[str, Any]:
+    """Simulate ``duration`` s with the named input (:data:`hydrohaptic.sim.inputs.INPUTS`);
+    optionally write an MCAP log. Returns the summary of :func:`run_plant` with ``input``.
+    """
+    if not (duration > 0.0 and math.isfinite(duration)):
+        raise ValueError(f"duration must be a positive number of seconds, got {duration!r}")
+    plant = Plant(machine, env=env)
+    plant.reset(seed=seed)
+    drive = make_input(input_name, plant, duration, seed)
+    summary = run_plant(plant, drive, duration, seed=seed, log_path=log_path,
+                        log_rate=log_rate, metadata={"input": input_name}, progress=progress)
+    summary["input"] = input_name
+    return summary
