@@ -9,7 +9,11 @@ again. For each
 phase: p50/p99/max of the tick's execution time (all tasks of both stations), overruns,
 and the stream rate the server achieved. Prints JSON.
 
-    python bench/view.py [--seconds 10]
+    python bench/view.py [--seconds 10] [--browser-cpu 1]
+
+``--browser-cpu N`` runs Chromium on CPU N only and this process (the loop, the server) on
+the other CPUs: the page then stands for an operator's browser on its own computer, which
+is how a live session is used; without it the browser competes for the loop's cores.
 """
 
 from __future__ import annotations
@@ -63,7 +67,14 @@ def ws_reader(port: int, stop: threading.Event) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--seconds", type=float, default=10.0)
+    ap.add_argument("--browser-cpu", type=int, default=None,
+                    help="run Chromium on this CPU only and the session on the others")
     args = ap.parse_args()
+    cpus = sorted(os.sched_getaffinity(0))
+    if args.browser_cpu is not None:
+        if args.browser_cpu not in cpus or len(cpus) < 2:
+            ap.error(f"--browser-cpu must be one of {cpus} and leave another CPU free")
+        os.sched_setaffinity(0, [c for c in cpus if c != args.browser_cpu])
     sys.setswitchinterval(SWITCH_INTERVAL)  # as run_live_session does
     session = LiveSession(SessionConfig())
     server = ViewServer(session, port=0, rate=30.0)
@@ -71,7 +82,9 @@ def main() -> None:
     session.start()
     time.sleep(2.0)  # warm-up
     out: dict[str, object] = {"machine": platform.processor() or platform.machine(),
-                              "cpus": os.cpu_count(), "python": platform.python_version()}
+                              "cpus": os.cpu_count(), "python": platform.python_version(),
+                              "browser_cpu": args.browser_cpu,
+                              "session_cpus": sorted(os.sched_getaffinity(0))}
     out["no_page"] = phase(session, server, args.seconds)
     # the same stream to a plain WebSocket reader: the server's share alone
     stop_r = threading.Event()
@@ -86,8 +99,15 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as profile:
         if exe is not None:
             client = "headless chromium"
-            proc = subprocess.Popen([exe, *FLAGS, f"--user-data-dir={profile}", server.url],
-                                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            cmd = [exe, *FLAGS, f"--user-data-dir={profile}", server.url]
+            pin = args.browser_cpu
+
+            def to_browser_cpu() -> None:
+                if pin is not None:
+                    os.sched_setaffinity(0, [pin])
+
+            proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                    preexec_fn=to_browser_cpu)  # noqa: PLW1509
         else:
             client = "websocket reader (chromium absent)"
             threading.Thread(target=ws_reader, args=(server.port, stop), daemon=True).start()
