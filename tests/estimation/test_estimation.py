@@ -343,3 +343,28 @@ def test_per_sample_weights_of_the_force_solve(excavator):
         np.testing.assert_allclose(F[k], endpoint_force(excavator, q[k], tau[k], "point",
                                                         weights=W[k]), rtol=1e-12)
     assert np.linalg.norm(F - endpoint_force(excavator, q, tau, method="point")) > 1.0
+
+
+def test_end_stops_give_no_phantom_contact(identified, excavator, tmp_path):
+    """`--input steps` drives cylinders into their ends: those samples carry no estimate
+    (NaN, counted), and the rest of the free-motion run shows no contact force."""
+    from hydrohaptic.estimation.pipeline import end_stop_mask
+    from hydrohaptic.sim.run import run_open_loop
+
+    log = tmp_path / "steps.mcap"
+    run_open_loop(excavator, env="none", input_name="steps", duration=8.0, seed=4,
+                  log_path=log)
+    s = load_samples(log)
+    est = estimate_samples(s, identified["dynamic"])
+    at_end = end_stop_mask(s)
+    assert at_end.any(), "the steps input should reach an end stop"
+    assert np.all(np.isnan(est.F_end_B[at_end])) and est.at_end_stop is not None
+    free = np.linalg.norm(est.F_end_B[~at_end], axis=1)
+    # the same run estimated with the end stops kept in: a phantom force of tens of kN
+    raw = estimate_samples(s, identified["dynamic"], end_margin=-1.0)
+    assert not np.isnan(raw.F_end_B).any()
+    phantom = np.linalg.norm(raw.F_end_B, axis=1)
+    assert np.argmax(phantom) in set(np.flatnonzero(at_end))
+    assert np.nanmax(free) < 0.35 * phantom.max()
+    summary = error_summary(est, s.F_true_B)
+    assert summary["end_stop_samples"] == int(at_end.sum())

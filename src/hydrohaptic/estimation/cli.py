@@ -174,8 +174,17 @@ def estimate(
                  "tare_force_N": est.force_offset.tolist()})
     try:
         with LogWriter(tmp, meta) as w:
+            stopped = False
             for k in range(len(est.t)):
-                w.write("/estimate/endpoint_force", float(est.t[k]), f=est.F_end_B[k])
+                at_end = bool(np.isnan(est.F_end_B[k]).any())
+                if at_end != stopped:  # no estimate while a joint sits at its end stop
+                    w.write("/runtime/events", float(est.t[k]),
+                            kind="end_stop" if at_end else "end_stop_cleared",
+                            detail="a joint is at a limit: no endpoint estimate" if at_end
+                            else "joints clear of their limits")
+                    stopped = at_end
+                if not at_end:
+                    w.write("/estimate/endpoint_force", float(est.t[k]), f=est.F_end_B[k])
                 if samples.F_true_B is not None:
                     w.write("/truth/endpoint_force", float(est.t[k]), f=samples.F_true_B[k])
         tmp.replace(out)

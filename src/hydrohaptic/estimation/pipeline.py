@@ -247,12 +247,37 @@ class Estimate:
     tau_ext : (N, n) array, N m
     force_offset : (n_a,) array
         Tare (N) removed from each actuator's force.
+    at_end_stop : (N,) bool array
+        Samples with a cylinder in its end cushion or at its stop (:func:`end_stop_mask`):
+        those forces are not in the model, so there ``F_end_B`` is NaN rather than a
+        phantom contact.
     """
 
     t: FloatArray
     F_end_B: FloatArray
     tau_ext: FloatArray
     force_offset: FloatArray
+    at_end_stop: np.ndarray | None = None
+
+
+def end_stop_mask(s: Samples, margin: float = 0.005) -> np.ndarray:
+    """Samples (N,) where a cylinder is in its end-of-stroke cushion or at its end stop:
+    within ``cushion_length + margin`` (m) of either end. There the cushion's damping and
+    the stop's reaction act on the arm, forces the model does not have.
+
+    Cylinder lengths come from a 401-point table of the exact geometry (four-bar included)
+    over each driven joint's range."""
+    m = s.machine
+    cushion = m.spec.hydraulics.cushion_length
+    near = np.zeros(len(s.t), dtype=bool)
+    for geo in m.cylinders.values():
+        j = geo.joint_index
+        qs = np.linspace(m.lower[j], m.upper[j], 401)
+        lengths = np.array([geo.length(float(qk)) for qk in qs])
+        x = np.interp(s.q[:, j], qs, lengths) - geo.length_min
+        band = cushion + margin
+        near |= (x < band) | (x > geo.spec.stroke - band)
+    return near
 
 
 def friction_weights(s: Samples, ident: Identification | None = None) -> FloatArray:
@@ -281,14 +306,18 @@ def friction_weights(s: Samples, ident: Identification | None = None) -> FloatAr
 
 
 def estimate_samples(s: Samples, ident: Identification, *, tare_s: float = 0.2,
-                     method: str = "point", weights: str | None = "friction") -> Estimate:
+                     method: str = "point", weights: str | None = "friction",
+                     end_margin: float = 0.005) -> Estimate:
     """Endpoint force (base frame, N) from the run's pressures with an identified model.
 
     ``tare_s`` > 0: the first ``tare_s`` seconds are taken as contact-free and each
     actuator's mean force residual there becomes its offset for the run (replacing any
     identified offsets); 0 keeps the identified offsets. ``method``: see
     :func:`~hydrohaptic.estimation.endpoint.endpoint_force`; ``weights="friction"`` weights
-    the joint equations by :func:`friction_weights` (None: unweighted).
+    the joint equations by :func:`friction_weights` (None: unweighted). Samples with a
+    cylinder within its cushion plus ``end_margin`` (m) of an end (:func:`end_stop_mask`)
+    get NaN: cushion and stop push back with forces the model does not have (seen: a 95 kN
+    phantom contact under ``--input steps``).
     """
     if weights not in (None, "friction"):
         raise ValueError(f"weights must be None or 'friction', got {weights!r}")
@@ -315,7 +344,10 @@ def estimate_samples(s: Samples, ident: Identification, *, tare_s: float = 0.2,
     tau_ext = external_torque(tau_model, tau_act)
     W = friction_weights(s, ident) if weights == "friction" else None
     F = endpoint_force(s.machine, s.q, tau_ext, method=method, weights=W)
-    return Estimate(s.t, F, tau_ext, offset)
+    at_end = end_stop_mask(s, end_margin)
+    F = np.asarray(F, dtype=float).copy()
+    F[at_end] = np.nan
+    return Estimate(s.t, F, tau_ext, offset, at_end)
 
 
 def error_summary(est: Estimate, F_true_B: FloatArray, contact_threshold: float = 1000.0,
@@ -323,9 +355,11 @@ def error_summary(est: Estimate, F_true_B: FloatArray, contact_threshold: float 
     """RMS and max error of ``|F_est - F_true|`` (N): all samples, in contact
     (``|F_true| >= contact_threshold`` N), in steady contact (``settle_s`` s after the
     onset) and free; per-axis RMS in contact; peak force."""
-    err = est.F_end_B - F_true_B
+    ok = np.all(np.isfinite(est.F_end_B), axis=1)  # end-stop samples carry NaN
+    err = (est.F_end_B - F_true_B)[ok]
     e = np.linalg.norm(err, axis=1)
-    mag = np.linalg.norm(F_true_B, axis=1)
+    mag = np.linalg.norm(F_true_B, axis=1)[ok]
+    t_ok = est.t[ok]
     c = mag >= contact_threshold
 
     def rms(x: FloatArray) -> float | None:
@@ -338,8 +372,8 @@ def error_summary(est: Estimate, F_true_B: FloatArray, contact_threshold: float 
     since = -np.inf
     for k in range(len(c)):
         if c[k] and (k == 0 or not c[k - 1]):
-            since = est.t[k]
-        steady[k] = c[k] and est.t[k] - since >= settle_s
+            since = t_ok[k]
+        steady[k] = c[k] and t_ok[k] - since >= settle_s
     rs = rms(e[steady])
     return {
         "rms_error_N": rms(e),
@@ -354,6 +388,7 @@ def error_summary(est: Estimate, F_true_B: FloatArray, contact_threshold: float 
         else None,
         "contact_samples": int(c.sum()),
         "samples": int(len(e)),
+        "end_stop_samples": int((~ok).sum()),
         "contact_threshold_N": contact_threshold,
     }
 
