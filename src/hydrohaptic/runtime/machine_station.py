@@ -218,6 +218,14 @@ class MachineStation:
         self.ctl = CoordinatedController(self.machine, v_tip_max=config.v_tip_max)
         self._joint_poses = joint_poses
         names = self.device.valve_names
+        # the same controller compiled (tables of the moment arms; equal to the reference to
+        # 1e-6 m/rad, tests/teleop): a 100 Hz tick of tens of microseconds, not 0.3-0.7 ms
+        from hydrohaptic.closedloop import FastPose
+        from hydrohaptic.estimation.endpoint import Actuators
+        from hydrohaptic.teleop.coordinated import FastCoordinated
+
+        self._fast_ctl = FastCoordinated(self.ctl, names, Actuators.from_machine(self.machine))
+        self._pose = FastPose(self.machine)
         self.force_source: ForceSource = (force_source if force_source is not None
                                           else PressureForce(self.machine, names))
         self.n_valves = len(names)
@@ -326,7 +334,7 @@ class MachineStation:
         if not sensors_ok:
             self.safety.fault(t, "sensor_fault", "stale or non-finite sensor data")
         if sensors_ok:
-            self.p_tip_C = self._cabin(q).T @ self.machine.forward_kinematics(q)
+            self.p_tip_C = np.array(self._pose.tip_cabin(np.asarray(q, dtype=float)))
         motion = self.safety.motion(t) if sensors_ok else None
         if motion is None:
             self.anchor = None
@@ -343,8 +351,8 @@ class MachineStation:
             else:
                 self.anchor = None
                 v = list(vec)
-            out = self.ctl.step(q.tolist(), v)
-            u = np.array([out.u.get(name, 0.0) for name in self.device.valve_names])
+            u = np.zeros(self.n_valves)
+            self._fast_ctl.step_into(np.ascontiguousarray(q, dtype=float), v, u)
         if u.shape != self.u.shape or not np.all(np.isfinite(u)) or np.any(np.abs(u) > 1.0):
             self.safety.reject(t, "controller_output", f"u={u.tolist()}")
             u = np.zeros(self.n_valves)
