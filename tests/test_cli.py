@@ -50,8 +50,8 @@ def test_demo_writes_report_and_summary(tmp_path: Path) -> None:
     assert "Every number in this report comes from simulation" in page
     assert page.count("<figure>") >= 3 and "data:image/png;base64," in page
     assert "http://" not in page.replace("http://www.w3.org", "")  # self-contained
-    assert set(doc["schemes"]) == {"rate-none", "rate-force", "rate-derivative",
-                                   "rate-stiffness"}
+    assert set(doc["schemes"]) == {"rate-none", "rate-force", "rate-force+passivity",
+                                   "rate-derivative", "rate-stiffness"}
     for s in doc["schemes"].values():
         assert {"mean_error_N", "sd_N", "ci95"} <= set(s)
     assert doc["compensation"]["endpoint_rms_N"] < 0.05 * doc["compensation"]["endpoint_peak_N"]

@@ -334,3 +334,21 @@ def test_seeded_runs_match_the_recorded_traces() -> None:
             np.testing.assert_allclose(b, a, rtol=1e-9, atol=1e-9 * scale, err_msg=k)
         else:
             np.testing.assert_array_equal(b, a, err_msg=k)
+
+
+def test_passivity_option_stabilises_delayed_direct_force(exc: hh.Machine) -> None:
+    """Rate + direct force past its stability limit with 0.1 s of link delay oscillates with
+    growing amplitude; the same scheme with the time-domain passivity controller at the
+    master port (option ``passivity=True``) settles, and the port's observed energy never
+    goes negative."""
+    kw = {"scheme": "rate-force", "operator": "press", "env": "wall", "delay": 0.1,
+          "K_for": 5e-5, "x_db": 0.0}
+    plain = ClosedLoop(exc, **kw)
+    plain.run(12.0)
+    assert plain.summary()["force_oscillation"]["growth"] > 1.5
+    guarded = ClosedLoop(exc, passivity=True, **kw)
+    guarded.run(12.0)
+    assert guarded.summary()["force_oscillation"]["growth"] < 1.0
+    port = guarded.scheme.port
+    assert port is not None and np.all(port.energy >= -1e-9)
+    assert float(np.sum(port.dissipated)) > 0.0  # it had to act

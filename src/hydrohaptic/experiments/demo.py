@@ -261,9 +261,8 @@ def section_trials(report: Report, summary: dict[str, Any], logs: Path, *, quick
     comp_targets = [10e3] if quick else [5e3, 10e3, 15e3]
     comp_subjects = subjects[:2] if not quick else subjects
     table = []
-    for scheme in COMPARISON_SCHEMES:
-        opts = {"K_r": 0.1} if scheme == "rate-stiffness" else {}
-        r = rows if scheme == "rate-stiffness" else run_trials(
+    for label, scheme, opts in COMPARISON_SCHEMES:
+        r = rows if label == "rate-stiffness" else run_trials(
             machine, scheme, comp_subjects, comp_targets, 2 if quick else 1,
             workers=workers, trial_time=10.0, options=opts)
         d = summarise(r)
@@ -272,16 +271,19 @@ def section_trials(report: Report, summary: dict[str, Any], logs: Path, *, quick
             st = error_stats(errs).as_dict()
         except ValueError:
             st = {"mean": float("nan"), "sd": float("nan"), "ci95": [float("nan")] * 2}
-        summary["schemes"][scheme] = {"machine": machine, "trials": len(r),
-                                      "mean_error_N": st["mean"], "sd_N": st["sd"],
-                                      "ci95": st["ci95"], "unstable_trials": d["unstable"],
-                                      "time_to_stop_median_s": d["time_to_stop_median_s"]}
-        table.append([scheme, len(r), st["mean"], st["sd"], d["time_to_stop_median_s"],
+        summary["schemes"][label] = {"machine": machine, "scheme": scheme, "options": opts,
+                                     "trials": len(r), "mean_error_N": st["mean"],
+                                     "sd_N": st["sd"], "ci95": st["ci95"],
+                                     "unstable_trials": d["unstable"],
+                                     "time_to_stop_median_s": d["time_to_stop_median_s"]}
+        table.append([label, len(r), st["mean"], st["sd"], d["time_to_stop_median_s"],
                       d["unstable"]])
     sec2 = report.section("Schemes compared on the same protocol")
     sec2.paragraph("The same subjects and targets with each feedback scheme under rate "
                    "control: rate-none shows the force on a display only; rate-force returns "
-                   "the force itself, rate-derivative its filtered derivative.")
+                   "the force itself, rate-force+passivity the same through a time-domain "
+                   "passivity controller at the master port, rate-derivative its filtered "
+                   "derivative.")
     sec2.table(["scheme", "trials", "mean error [N]", "SD [N]", "median time to stop [s]",
                 "trials with growing oscillation"], table)
     summary["trials"] = {"machine": machine, "scheme": "rate-stiffness", "rows": rows,

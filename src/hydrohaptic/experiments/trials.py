@@ -36,8 +36,15 @@ from hydrohaptic.experiments.statistics import error_stats
 PAPER_TARGETS = (-10e3, -5e3, 5e3, 10e3, 15e3)
 #: Seed 000's reported 95 % confidence interval of the force error, N.
 PAPER_CI95 = (-410.0, 125.0)
-#: Schemes of the comparison (CLI names).
-COMPARISON_SCHEMES = ("rate-none", "rate-force", "rate-derivative", "rate-stiffness")
+#: Schemes of the comparison: (label, CLI scheme name, scheme options). The passivity
+#: variant wraps direct force feedback in the time-domain passivity controller.
+COMPARISON_SCHEMES: tuple[tuple[str, str, dict[str, Any]], ...] = (
+    ("rate-none", "rate-none", {}),
+    ("rate-force", "rate-force", {}),
+    ("rate-force+passivity", "rate-force", {"passivity": True}),
+    ("rate-derivative", "rate-derivative", {}),
+    ("rate-stiffness", "rate-stiffness", {"K_r": 0.1}),
+)
 
 
 @dataclass(frozen=True)

@@ -75,6 +75,8 @@ DEFAULTS: dict[str, Any] = {
     "magnitude": True,
     "env": EnvironmentImpedance(m_l=2000.0, B_e=2.0e4, K_e=1.0e5),
     "mass_min": 0.6,
+    "passivity": False,
+    "alpha_max": float("inf"),
 }
 
 
@@ -143,4 +145,7 @@ def make_scheme(
                                      p["Kdot_max"], p["magnitude"])
     else:
         feedback = ImpedanceMatching(p["K_pos"], p["K_for"], p["env"], p["mass_min"])
-    return Scheme(name, command, feedback, axis_map, rate_hz)
+    if not isinstance(p["passivity"], bool):
+        raise ValueError(f"passivity must be True or False, got {p['passivity']!r}")
+    return Scheme(name, command, feedback, axis_map, rate_hz,
+                  passivity=p["passivity"], alpha_max=float(p["alpha_max"]))

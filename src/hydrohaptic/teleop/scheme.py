@@ -25,6 +25,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 from hydrohaptic.teleop.axes import AxisMap
 from hydrohaptic.teleop.commands import PositionCommand, RateCommand
@@ -82,6 +83,15 @@ class Scheme:
         Master axes -> cabin frame; default identity on ``command.n`` axes.
     rate_hz : float
         Step rate, Hz (1000).
+    passivity : bool
+        Pass the feedback force of every master axis through a time-domain passivity
+        observer/controller at the master port
+        (:class:`hydrohaptic.analysis.passivity.PassivityController`, Ryu & Hannaford): the
+        energy the teleoperator returns to the hand never exceeds what it received, so the
+        loop stays passive whatever the link and machine delay. Power into the network is
+        ``f_fb * xd_m`` per axis.
+    alpha_max : float
+        Cap on the controller's added damping, N s/m (inf: the passivity guarantee holds).
     """
 
     def __init__(
@@ -91,6 +101,9 @@ class Scheme:
         feedback: FeedbackLaw,
         axes: AxisMap | None = None,
         rate_hz: float = 1000.0,
+        *,
+        passivity: bool = False,
+        alpha_max: float = math.inf,
     ) -> None:
         self.name = name
         self.command_law = command
@@ -104,6 +117,8 @@ class Scheme:
         self.dt = 1.0 / self.rate_hz
         self.n = command.n
         self.rejected = 0
+        self.passivity = bool(passivity)
+        self.alpha_max = float(alpha_max)
         self.reset()
 
     @property
@@ -124,6 +139,12 @@ class Scheme:
         axes = self.axes.axes
         self._identity = axes == ((0, 1.0), (1, 1.0), (2, 1.0))
         self._axes = axes
+        self.port: Any = None
+        if self.passivity:
+            from hydrohaptic.analysis.passivity import PassivityController
+
+            self.port = PassivityController(self.alpha_max)
+            self.port.reset((self.n,))
 
     def set_clutch(self, engaged: bool) -> None:
         """Release or engage the clutch (indexing for position schemes)."""
@@ -211,6 +232,11 @@ class Scheme:
                     f_e[i] = sg * f_e_C[j]
             cmd_m = self.command_law.update(x_m if isinstance(x_m, list) else list(x_m))
             fb_law.force(f_e, out.f_fb)
+            if self.port is not None:
+                f_pc = self.port.step(out.f_fb, xd_m, self.dt)
+                f_fb_out = out.f_fb
+                for i in range(n):
+                    f_fb_out[i] = float(f_pc[i])
             K = self._K
             if K is not None:
                 fb_law.stiffness(f_e, K)
