@@ -147,8 +147,9 @@ def _hydraulic_step_py(
     friction into MuJoCo's friction-loss and damping parameters.
 
     ``u_in`` is the requested command; when any entry is not finite or outside [-1, 1] the
-    whole command is replaced by neutral (returns 1, else 0); the command used is left in
-    ``u``. ``index[i] = (source id, ctrl id, qpos address)``: the tendon (cylinder) or dof
+    whole command is replaced by neutral (bit 0 of the result set); the command used is
+    left in ``u``. Bit 1 of the result is set when an event counter moved.
+    ``index[i] = (source id, ctrl id, qpos address)``: the tendon (cylinder) or dof
     (motor, linkage cylinder) that gives the actuator's position and velocity, its MuJoCo
     actuator, and the driven joint's qpos address. ``tables[i]`` holds a linkage cylinder's
     length and moment arm on a uniform grid of joint angles (``TAB_Q0``, ``TAB_DQ``); its
@@ -162,6 +163,7 @@ def _hydraulic_step_py(
     """
     n = P.shape[0]
     rejected = 0
+    events_before = counters[0] + counters[1] + counters[2] + counters[3]
     for i in range(n):
         c = u_in[i]
         if not (c >= -1.0 and c <= 1.0):
@@ -315,7 +317,8 @@ def _hydraulic_step_py(
             dof_damping[src] = damping
             ctrl[index[i, 1]] = force
         S[i, S_F] = force
-    return rejected
+    new_events = counters[0] + counters[1] + counters[2] + counters[3] != events_before
+    return rejected + (2 if new_events else 0)
 
 
 hydraulic_step = _jit(_hydraulic_step_py)

@@ -203,7 +203,6 @@ class Plant:
         self._teeth = m.site("tool").id
         self.sensors = Sensors(self.machine.spec.sensors, self.machine.n, self.hyd.n, self.dt)
         self._u = np.zeros(self.hyd.n)
-        self._event_total = 0
         self._last_counts = np.zeros(len(EVENT_NAMES), dtype=np.int64)
         self._load_cell = self.machine.spec.sensors.load_cell
         # the measurement's valve_cmd is the plant's own accepted-command array
@@ -315,7 +314,6 @@ class Plant:
         self.rejected_commands = 0
         self._last_counts[:] = 0
         self._u[:] = 0.0
-        self._event_total = 0
         self.sensors.reset(seed)
         self._fill_measurement()
         return self.measurement
@@ -352,27 +350,30 @@ class Plant:
         Returns the measurement (updated in place; ``.copy()`` it to keep it).
         """
         u_in = valve_cmd
-        if not (isinstance(u_in, np.ndarray) and u_in.dtype == np.float64
+        if not (type(u_in) is np.ndarray and u_in.dtype == np.float64
                 and u_in.shape == self._u.shape):
             u_in = self._coerce(valve_cmd)
         if self._is_soil:
             self._apply_soil()
-        m = self.model
-        rejected = hydraulic_step(
-            self.hyd.P, self.hyd.G, self.hyd.S, self.hyd.buf, self.hyd.counters, self._index,
-            self.hyd.tables, u_in, self._u, self._ten_length, self._ten_velocity, self._qpos,
-            self._qvel, self._ctrl, self._ten_friction, self._ten_damping, self._dof_friction,
-            self._dof_damping)
-        if rejected:
-            self.rejected_commands += 1
-            self.events.append(Event(self.time, "command_rejected",
-                                     _describe(valve_cmd, self.hyd.n)))
-        mujoco.mj_step(m, self.data)
-        counts = self.hyd.counters
-        if counts[0] + counts[1] + counts[2] + counts[3] != self._event_total:
-            self._report_hydraulic_events()
-        self._fill_measurement()
-        return self.measurement
+        hyd = self.hyd
+        flags = hydraulic_step(
+            hyd.P, hyd.G, hyd.S, hyd.buf, hyd.counters, self._index, hyd.tables, u_in, self._u,
+            self._ten_length, self._ten_velocity, self._qpos, self._qvel, self._ctrl,
+            self._ten_friction, self._ten_damping, self._dof_friction, self._dof_damping)
+        if flags:
+            if flags & 1:
+                self.rejected_commands += 1
+                self.events.append(Event(self.time, "command_rejected",
+                                         _describe(valve_cmd, hyd.n)))
+            if flags & 2:
+                self._report_hydraulic_events()
+        mujoco.mj_step(self.model, self.data)
+        meas = self.measurement
+        meas.t = self.data.time
+        self.sensors.read(self._qpos, self._qpos_adr, hyd.S, meas)
+        if self._load_cell:
+            meas.load_cell = self.sensors.load_cell(self.truth().F_end_B)
+        return meas
 
     def _coerce(self, valve_cmd: object) -> FloatArray:
         """Any command as a float array of the right length; NaN-filled when malformed so
@@ -395,7 +396,6 @@ class Plant:
 
     def _report_hydraulic_events(self) -> None:
         counts = self.hyd.counters[: len(EVENT_NAMES)]
-        self._event_total = int(counts.sum())
         for k, kind in enumerate(EVENT_NAMES):
             new = int(counts[k] - self._last_counts[k])
             if new > 0:

@@ -71,6 +71,9 @@ class Sensors:
             )
         self.lsb = spec.pressure_range / 2**spec.pressure_bits
         self.sigma_p = spec.pressure_noise * spec.pressure_range
+        self._res = float(spec.encoder_resolution)
+        self._sigma_q = float(spec.encoder_noise)
+        self._fs = float(spec.pressure_range)
         self._rng = np.random.default_rng(0)
         self.bias = np.zeros(2 * n_valves)
         self.gain = np.zeros(2 * n_valves)
@@ -100,11 +103,10 @@ class Sensors:
         row = k % _BLOCK
         if row == 0 and k > 0:
             self._refill()
-        spec = self.spec
         _read_sensors(qpos, adr, S, self.bias, self.gain, self._noise_q, self._noise_p, row,
-                      k % self.decimation == 0, spec.encoder_resolution, spec.encoder_noise,
-                      spec.pressure_range, self.lsb, self.sigma_p,
-                      meas.q, meas.p_head, meas.p_rod)  # type: ignore[attr-defined]
+                      k % self.decimation == 0, self._res, self._sigma_q, self._fs,
+                      self.lsb, self.sigma_p, meas.q, meas.p_head,  # type: ignore[attr-defined]
+                      meas.p_rod)  # type: ignore[attr-defined]
         self._k = k + 1
 
     def load_cell(self, F_true: NDArray[np.float64]) -> NDArray[np.float64]:
