@@ -72,9 +72,20 @@ def machine_station(
         _fail(str(exc))
     writer = _open_log(log, {"station": "machine", "machine": machine, "plant": plant,
                              "listen": listen, "config": repr(cfg)})
-    try:
+
+    def build() -> Any:
         st = MachineStation(cfg, log=writer)
         st.echo = True
+        return st
+
+    _serve(build, writer, duration)
+
+
+def _serve(build: Any, writer: Any, duration: float | None) -> None:
+    """Build and open a station, run it (until ``duration`` s or a signal), close it and
+    its log, print its JSON summary. A station that cannot open exits with code 2."""
+    try:
+        st = build()
         st.open()
     except (OSError, RuntimeError, ValueError) as exc:
         if writer is not None:
@@ -114,18 +125,4 @@ def operator_station(
         _fail(str(exc))
     writer = _open_log(log, {"station": "operator", "device": device, "scheme": scheme,
                              "connect": connect})
-    try:
-        st = OperatorStation(cfg, make_device(device), log=writer)
-        st.open()
-    except (OSError, RuntimeError, ValueError) as exc:
-        if writer is not None:
-            writer.close()
-        _fail(str(exc))
-    _on_signals(st.stop)
-    try:
-        st.run(duration)
-    finally:
-        st.close()
-        if writer is not None:
-            writer.close()
-    sys.stdout.write(json.dumps(st.summary(), indent=2) + "\n")
+    _serve(lambda: OperatorStation(cfg, make_device(device), log=writer), writer, duration)
