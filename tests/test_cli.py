@@ -56,3 +56,12 @@ def test_demo_writes_report_and_summary(tmp_path: Path) -> None:
         assert {"mean_error_N", "sd_N", "ci95"} <= set(s)
     assert doc["compensation"]["endpoint_rms_N"] < 0.05 * doc["compensation"]["endpoint_peak_N"]
     assert list((tmp_path / "logs").glob("*.mcap"))
+
+
+def test_bench_json() -> None:
+    res = runner.invoke(app, ["bench", "plant", "--json"])
+    assert res.exit_code == 0, res.output
+    p = json.loads(res.stdout)["plant"]
+    assert p["ratio_plant_to_mj_step"] > 1.0 and p["real_time_factor"] > 10.0
+    res = runner.invoke(app, ["bench", "everything"])
+    assert res.exit_code == 2 and "plant, loop or all" in res.output

@@ -199,6 +199,40 @@ def demo(
                   f"in {summary['wall_time_s']:.0f} s")
 
 
+@app.command()
+def bench(
+    which: Annotated[str, typer.Argument(help="plant, loop or all.")] = "all",
+    as_json: JsonOpt = False,
+) -> None:
+    """Quick benchmarks: plant step vs bare mj_step (same run), closed-loop real-time factor.
+
+    The scripts in bench/ measure more (identification, stability sweeps, runtime, view).
+    """
+    from hydrohaptic.benchmarks import loop_bench, plant_bench
+
+    if which not in ("plant", "loop", "all"):
+        _fail(f"bench must be plant, loop or all, got {which!r}")
+    out: dict[str, Any] = {}
+    with console.status("benchmarking"):
+        if which in ("plant", "all"):
+            out["plant"] = plant_bench(steps=3000, repeats=5)
+        if which in ("loop", "all"):
+            out["loop"] = loop_bench(duration=3.0, runs=3)
+    if as_json:
+        _print_json(out)
+        return
+    if "plant" in out:
+        p = out["plant"]
+        console.print(f"plant step {p['plant_step_us_median']:.1f} us, bare mj_step "
+                      f"{p['bare_mj_step_us_median']:.1f} us (ratio "
+                      f"{p['ratio_plant_to_mj_step']:.2f}), {p['real_time_factor']:.0f}x "
+                      "real time")
+    if "loop" in out:
+        lp = out["loop"]
+        console.print(f"closed loop {lp['real_time_factor_median']:.1f}x real time (median of "
+                      f"{lp['runs']})")
+
+
 # --- commands registered by feature modules (one line each, keep sorted) ---
 from hydrohaptic.estimation.cli import estimate, identify; app.command()(estimate); app.command()(identify)  # noqa: E402, E501, E702, I001
 from hydrohaptic.runtime.cli import machine_station; app.command("machine-station")(machine_station)  # noqa: E402, E501, E702, I001
