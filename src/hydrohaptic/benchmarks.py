@@ -42,15 +42,12 @@ def plant_bench(machine: str = "excavator-20t", env: str = "block", steps: int =
         plant.step(c)
 
     def plant_steps(n: int) -> None:
-        plant.reset(seed=0)
         for k in range(n):
             plant.step(cmds[k % len(cmds)])
 
     bare = mujoco.MjData(plant.model)
 
     def bare_steps(n: int) -> None:
-        mujoco.mj_resetData(plant.model, bare)
-        bare.qpos[:] = plant.data.qpos
         for _ in range(n):
             mujoco.mj_step(plant.model, bare)
 
@@ -66,6 +63,9 @@ def plant_bench(machine: str = "excavator-20t", env: str = "block", steps: int =
 
     plant_us, bare_us = [], []
     for _ in range(repeats):  # interleaved: both see the same machine state
+        plant.reset(seed=0)  # (resets outside the timed loops)
+        mujoco.mj_resetData(plant.model, bare)
+        bare.qpos[:] = plant.data.qpos
         plant_us.append(_per_step_us(plant_steps, steps))
         bare_us.append(_per_step_us(bare_steps, steps))
     py_us = [_per_step_us(kernel_py, max(200, steps // 10)) for _ in range(3)]
