@@ -163,8 +163,29 @@ def _check_counts(n_joints: int, n_valves: int) -> None:
                           f"machine has {n_joints} and {n_valves}")
 
 
+class _FrameReceiver:
+    """Rejection counting and checked decoding shared by both ends of the bus."""
+
+    codec: CanCodec
+    counts: dict[str, int]
+    rejected: int
+
+    def _reject(self, reason: str) -> None:
+        self.rejected += 1
+        self.counts[reason] = self.counts.get(reason, 0) + 1
+
+    def _decode(self, frame_id: int, data: bytes | bytearray,
+                is_extended: bool) -> tuple[str, dict[str, float]] | None:
+        """Decoded (message name, signals), or None after counting the rejection."""
+        try:
+            return self.codec.decode(frame_id, data, is_extended)
+        except CanFrameError as exc:
+            self._reject(exc.reason)
+            return None
+
+
 @register_device("can")
-class CanMachine(MachineDevice):
+class CanMachine(_FrameReceiver, MachineDevice):
     """Machine device on a CAN bus.
 
     Parameters
@@ -234,18 +255,13 @@ class CanMachine(MachineDevice):
                 self.ecu.close()
         super().close()
 
-    def _reject(self, reason: str) -> None:
-        self.rejected += 1
-        self.counts[reason] = self.counts.get(reason, 0) + 1
-
     def handle_frame(self, frame_id: int, data: bytes | bytearray, is_extended: bool = False
                      ) -> bool:
         """Check and apply one received frame; False (counted) when rejected. Never raises."""
-        try:
-            name, vals = self.codec.decode(frame_id, data, is_extended)
-        except CanFrameError as exc:
-            self._reject(exc.reason)
+        decoded = self._decode(frame_id, data, is_extended)
+        if decoded is None:
             return False
+        name, vals = decoded
         now = self.clock()
         if name == "ECU_STATUS":
             self.ecu_state = int(vals["STATE"])
@@ -321,7 +337,7 @@ class CanMachine(MachineDevice):
             self.ecu.step()
 
 
-class SimulatedEcu:
+class SimulatedEcu(_FrameReceiver):
     """Machine ECU on a CAN bus driving a simulated plant.
 
     Parameters
@@ -360,18 +376,13 @@ class SimulatedEcu:
         self.rejected = 0
         self._k = 0
 
-    def _reject(self, reason: str) -> None:
-        self.rejected += 1
-        self.counts[reason] = self.counts.get(reason, 0) + 1
-
     def handle_frame(self, frame_id: int, data: bytes | bytearray, is_extended: bool = False
                      ) -> bool:
         """Check and apply one frame from the controller; never raises."""
-        try:
-            name, vals = self.codec.decode(frame_id, data, is_extended)
-        except CanFrameError as exc:
-            self._reject(exc.reason)
+        decoded = self._decode(frame_id, data, is_extended)
+        if decoded is None:
             return False
+        name, vals = decoded
         if not name.startswith("VALVE_CMD_"):
             self._reject("unexpected_id")
             return False
