@@ -51,6 +51,9 @@ from hydrohaptic.machine import Machine
 from hydrohaptic.sim.environments import EnvironmentSpec
 from hydrohaptic.sim.sensors import Sensors
 
+#: Slot of the valve command in ``Plant._kernel_args`` (the kernel's ``u_in``).
+_CMD = 7
+
 
 @dataclass
 class Event:
@@ -219,6 +222,15 @@ class Plant:
         self._dof_friction = self.model.dof_frictionloss
         self._dof_damping = self.model.dof_damping
         self._bad = np.full(self.hyd.n, np.nan)
+        self._f8 = np.dtype(np.float64)
+        hyd = self.hyd
+        # the kernel's arguments bound once (all fixed for the life of the plant: the
+        # hydraulic state is updated in place); slot _CMD takes each step's command
+        self._kernel_args: list[Any] = [
+            hyd.P, hyd.G, hyd.S, hyd.buf, hyd.counters, index, hyd.tables, self._bad,
+            self._u, self._ten_length, self._ten_velocity, self._qpos, self._qvel,
+            self._ctrl, self._ten_friction, self._ten_damping, self._dof_friction,
+            self._dof_damping]
         self._f6 = np.zeros(6)
         self._is_soil = env.name == "soil"
         self.reset()
@@ -350,27 +362,26 @@ class Plant:
         Returns the measurement (updated in place; ``.copy()`` it to keep it).
         """
         u_in = valve_cmd
-        if not (type(u_in) is np.ndarray and u_in.dtype == np.float64
+        if not (type(u_in) is np.ndarray and u_in.dtype is self._f8
                 and u_in.shape == self._u.shape):
             u_in = self._coerce(valve_cmd)
         if self._is_soil:
             self._apply_soil()
-        hyd = self.hyd
-        flags = hydraulic_step(
-            hyd.P, hyd.G, hyd.S, hyd.buf, hyd.counters, self._index, hyd.tables, u_in, self._u,
-            self._ten_length, self._ten_velocity, self._qpos, self._qvel, self._ctrl,
-            self._ten_friction, self._ten_damping, self._dof_friction, self._dof_damping)
+        args = self._kernel_args
+        args[_CMD] = u_in
+        flags = hydraulic_step(*args)
         if flags:
             if flags & 1:
                 self.rejected_commands += 1
                 self.events.append(Event(self.time, "command_rejected",
-                                         _describe(valve_cmd, hyd.n)))
+                                         _describe(valve_cmd, self.hyd.n)))
             if flags & 2:
                 self._report_hydraulic_events()
-        mujoco.mj_step(self.model, self.data)
+        data = self.data
+        mujoco.mj_step(self.model, data)
         meas = self.measurement
-        meas.t = self.data.time
-        self.sensors.read(self._qpos, self._qpos_adr, hyd.S, meas)
+        meas.t = data.time
+        self.sensors.read(self._qpos, self._qpos_adr, args[2], meas)
         if self._load_cell:
             meas.load_cell = self.sensors.load_cell(self.truth().F_end_B)
         return meas
