@@ -40,14 +40,35 @@ K_NOM, X_MAX = 300.0, 5.0e-3
 F_PERC = WEBER_FORCE * K_NOM * X_MAX
 #: Perceivable stiffness change: one stiffness JND (Jones & Hunter 1990) of K_nom, N/m.
 K_PERC = WEBER_STIFFNESS * K_NOM
+#: Hand-force control resolution by feel: mean absolute error below 0.3 N holding 2-6 N
+#: with haptic feedback only (L. A. Jones, "Perception and control of finger forces",
+#: ASME DSC 1998), N.
+F_CONTROL = 0.3
+#: Endpoint-force resolution seed 000 reached on the log loader: 10 % of a typical load.
+TASK_RESOLUTION = 0.1
+#: Smallest K_for with which the operator can resolve TASK_RESOLUTION x F_TASK by feel.
+K_FOR_USABLE = F_CONTROL / (TASK_RESOLUTION * F_TASK)
 
 
 def verdict(loop: ClosedLoop) -> dict[str, Any]:
-    """Stable: the endpoint force settles (peak-to-peak over the last window below 10 % of
-    its mean) with the tool in contact."""
+    """Stable: with the tool in contact, the endpoint force does not oscillate over the last
+    window: the peak-to-peak of its deviation from a straight-line fit is below 10 % of its
+    mean. (The straight line lets a slow, monotonic approach through: at small gains on a
+    soft plate the force is still creeping up at the end of a run, which is not the
+    instability the claim is about.)"""
     o = loop.oscillation()
-    stable = bool(o["p2p_last_N"] <= 0.1 * abs(o["mean_last_N"]) and abs(o["mean_last_N"]) > 0)
-    return {**o, "stable": stable, "max_force_N": loop.summary()["max_endpoint_force_N"]}
+    t = loop.trace.array("t")
+    f = loop.trace.array("f_true")[:, int(loop.options["task_axis"])]
+    last = t > t[-1] - float(o["window_s"])
+    if last.sum() >= 3:
+        fit = np.polyval(np.polyfit(t[last], f[last], 1), t[last])
+        p2p_detrended = float(np.ptp(f[last] - fit))
+    else:
+        p2p_detrended = float("nan")
+    mean = abs(o["mean_last_N"])
+    stable = bool(mean > 0 and p2p_detrended <= 0.1 * mean)
+    return {**o, "p2p_detrended_N": p2p_detrended, "stable": stable,
+            "max_force_N": loop.summary()["max_endpoint_force_N"]}
 
 
 def rate_force(m: hh.Machine, gains: list[float], delays: list[float], dur: float
@@ -65,6 +86,38 @@ def rate_force(m: hh.Machine, gains: list[float], delays: list[float], dur: floa
         res[str(d)] = {"rows": rows, "largest_stable": max(stable) if stable else None,
                        "first_unstable": first_bad}
     return res
+
+
+def rate_force_grid(m: hh.Machine, K_es: list[float], delays: list[float],
+                    gains: list[float], dur: float) -> list[dict[str, Any]]:
+    """Largest stable K_for of rate + direct force over environment stiffness x link delay.
+
+    For each cell the gains are tried from the largest down until one is stable: ``limit``
+    is that gain (every larger one tried is unstable), ``first_unstable`` the next larger,
+    ``f_limit_N`` the feedback the limit returns at the task force ``F_TASK``. (Scanning
+    down keeps the soft plate's smallest gains, which need more force than its travel
+    allows, out of the verdict.)
+    """
+    rows = []
+    for K_e in K_es:
+        for d in delays:
+            verdicts: list[tuple[float, bool]] = []
+            for g in sorted(gains, reverse=True):
+                loop = ClosedLoop(m, scheme="rate-force", operator="press", env="wall",
+                                  K_for=g, x_db=0.0, delay=d, window=2.0,
+                                  env_params={"K_e": K_e})
+                loop.run(dur)
+                verdicts.append((g, verdict(loop)["stable"]))
+                if verdicts[-1][1]:
+                    break
+            limit = verdicts[-1][0] if verdicts[-1][1] else None
+            first_bad = verdicts[-2][0] if len(verdicts) >= 2 else None
+            rows.append({"K_e": K_e, "delay_s": d, "verdicts": verdicts, "limit": limit,
+                         "first_unstable": first_bad,
+                         "f_limit_N": None if limit is None else limit * F_TASK,
+                         "perceivable_and_stable": bool(limit is not None
+                                                        and limit * F_TASK >= F_PERC)})
+    return rows
 
 
 def rate_stiffness(m: hh.Machine, gains: list[float], delays: list[float], dur: float
@@ -136,6 +189,19 @@ def main() -> None:
                              "K_r_perceivable": K_PERC / F_TASK}
     rf = rate_force(m, gains, delays, dur)
     facts["rate_force"] = rf
+    K_es = [5.0e4, 2.0e5, 1.0e6, 5.0e6, 2.0e7]
+    grid_delays = [0.0, 0.2, 0.4] if args.quick else [0.0, 0.1, 0.2, 0.3, 0.4]
+    grid_gains = [5e-6, 7e-6, 1e-5, 1.1e-5, 1.2e-5, 1.3e-5, 1.5e-5, 2e-5, 2.5e-5, 3e-5, 4e-5,
+                  5e-5, 7e-5, 1e-4, 2e-4, 3e-4]
+    rfg = rate_force_grid(m, K_es, grid_delays, grid_gains, dur)
+    facts["K_for_usable"] = K_FOR_USABLE
+    facts["rate_force_grid"] = {
+        "rows": rfg, "cells": len(rfg),
+        "perceivable_and_stable": sum(r["perceivable_and_stable"] for r in rfg),
+        "usable_and_stable": sum(r["limit"] is not None and r["limit"] >= K_FOR_USABLE
+                                 for r in rfg),
+        "limit_max": max(r["limit"] or 0.0 for r in rfg),
+        "limit_min": min(r["limit"] or 0.0 for r in rfg)}
     k_rs = [0.005, 0.01, 0.02, 0.05, 0.1, 0.2]
     rs = rate_stiffness(m, k_rs, delays, dur)
     facts["rate_stiffness"] = rs
@@ -177,6 +243,31 @@ def main() -> None:
     ax[1].set_title("rate + stiffness feedback (deadband 0.5 mm)")
     fig.tight_layout()
     fig.savefig(OUT / "closedloop_stability.png", dpi=110)
+    plt.close(fig)
+
+    # ---- figure 1b: stability limit of rate + direct force over K_e x link delay
+    fig, ax = plt.subplots(figsize=(7, 4))
+    lim = np.array([[next(r["limit"] or np.nan for r in rfg
+                          if r["K_e"] == K_e and r["delay_s"] == d) for d in grid_delays]
+                    for K_e in K_es])
+    im = ax.imshow(np.log10(lim * F_TASK), origin="lower", aspect="auto", cmap="viridis")
+    for i in range(len(K_es)):
+        for j in range(len(grid_delays)):
+            v = lim[i, j] * F_TASK
+            ax.text(j, i, f"{v:.2f} N\n{v / F_PERC:.2f} JND", ha="center", va="center",
+                    fontsize=7, color="w" if v < 1.5 * F_PERC else "k")
+    ax.set_xticks(range(len(grid_delays)))
+    ax.set_xticklabels([f"{d:.1f}" for d in grid_delays])
+    ax.set_yticks(range(len(K_es)))
+    ax.set_yticklabels([f"{k:.0e}" for k in K_es])
+    ax.set_xlabel("link delay (s)")
+    ax.set_ylabel("plate stiffness K_e (N/m)")
+    ax.set_title(f"rate + direct force: feedback at {F_TASK / 1e3:.0f} kN at the largest stable "
+                 f"K_for\n(1 JND = {F_PERC:.3f} N; usable for 10 % by feel: "
+                 f"{K_FOR_USABLE * F_TASK:.0f} N)", fontsize=9)
+    fig.colorbar(im, ax=ax, label="log10 feedback (N)")
+    fig.tight_layout()
+    fig.savefig(OUT / "closedloop_rate_force_grid.png", dpi=110)
     plt.close(fig)
 
     # ---- figure 2: time traces
@@ -229,11 +320,14 @@ def main() -> None:
 
     (OUT / "closedloop_facts.json").write_text(json.dumps(facts, indent=1, default=float))
     print(json.dumps({k: v for k, v in facts.items() if k not in ("rate_force", "rate_stiffness",
-                                                                  "convergence_grid")}
+                                                                  "convergence_grid",
+                                                                  "rate_force_grid")}
                      | {"rate_force": {d: {k: v for k, v in r.items() if k != "rows"}
                                        for d, r in rf.items()},
                         "convergence": {k: v for k, v in facts["convergence_grid"].items()
-                                        if k != "rows"}}, indent=1))
+                                        if k != "rows"},
+                        "rate_force_grid": {k: v for k, v in facts["rate_force_grid"].items()
+                                            if k != "rows"}}, indent=1))
 
 
 if __name__ == "__main__":
