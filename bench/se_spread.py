@@ -61,6 +61,7 @@ def main() -> None:
     est: dict[str, list[np.ndarray]] = {k: [] for k in MODELS}
     std: dict[str, list[np.ndarray]] = {k: [] for k in MODELS}
     names: dict[str, tuple[str, ...]] = {}
+    info: dict[str, list[tuple[object, ...]]] = {k: [] for k in MODELS}
     for r in range(args.runs):
         seed = 100 + r
         s = simulate(m, seed=seed, duration=args.duration,
@@ -75,6 +76,8 @@ def main() -> None:
             est[model].append(ident.params)
             std[model].append(ident.std)
             names[model] = ident.names
+            info[model].append((ident.extra.get("se_clusters"), ident.extra.get("se_block_s"),
+                                ident.extra.get("static_samples")))
     out: dict[str, object] = {"machine": m.name, "runs": args.runs,
                               "duration_s": args.duration,
                               "fixed_trajectory": args.fixed_trajectory}
@@ -92,7 +95,19 @@ def main() -> None:
                        for i, n in enumerate(names[model]) if ok[i]},
             "ratio_min": float(np.nanmin(ratio)), "ratio_max": float(np.nanmax(ratio)),
             "ratio_median": float(np.nanmedian(ratio)),
+            "within_0.67_1.5": int(np.sum((ratio >= 1 / 1.5) & (ratio <= 1.5))),
+            "n_params": int(np.sum(ok)),
+            "runs_identified": len(est[model]),
         }
+        clusters = [c for c, _, _ in info[model] if c is not None]
+        blocks = [b for _, b, _ in info[model] if b is not None]
+        static = [n for _, _, n in info[model] if n is not None]
+        if clusters:
+            out[model]["se_clusters_mean"] = float(np.mean(clusters))  # type: ignore[index]
+        if blocks:
+            out[model]["se_block_s_mean"] = float(np.mean(blocks))  # type: ignore[index]
+        if static:
+            out[model]["static_samples_mean"] = float(np.mean(static))  # type: ignore[index]
     print(json.dumps(out, indent=2))
 
 

@@ -318,8 +318,10 @@ def test_block_form_equals_stacked_regressor(excavator, model, offsets):
     for kw in ({}, {"t": t, "rows": rows, "cal": cal, "var": var}):
         ref_theta, ref_std, ref_cond = _dense_reference(excavator, model, q, qd, qdd, tau,
                                                         offsets, **kw)
+        # no times: one cluster per sample (CR2 on both paths)
         res = identify_torques(excavator, model, q, qd, qdd, tau, offsets=offsets,
-                               t=kw.get("t"), rows=kw.get("rows"),
+                               t=kw.get("t"), block_s=1.0, rows=kw.get("rows"),
+                               cluster=None if "t" in kw else np.arange(len(q)),
                                calibration=kw.get("cal"), calibration_var=kw.get("var"))
         # both solve normal equations (cond^2 ~ 1e6 here): rounding-level differences
         np.testing.assert_allclose(res.params, ref_theta, rtol=1e-8, atol=1e-9)

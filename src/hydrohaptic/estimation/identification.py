@@ -41,6 +41,8 @@ True
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -410,7 +412,8 @@ def wls(A: FloatArray, b: FloatArray, group: np.ndarray, cluster: np.ndarray | N
         Row group (joint) of each row; each group gets weight ``1 / sigma_g^2`` from the
         residuals of an unweighted first fit.
     cluster : (R,) int array, optional
-        Block of each row for the cluster-robust covariance (default: every row its own).
+        Block of each row for the cluster-robust covariance, bias-reduced (CR2,
+        :func:`_cr2_cov`); default: every row its own (HC0).
     calibration : (R, c) array, optional
         Sensitivity of ``b`` to each of c calibration errors (e.g. transducer offsets and
         gains), with variances ``calibration_var`` (c,): propagated into ``cov``.
@@ -456,22 +459,114 @@ def wls(A: FloatArray, b: FloatArray, group: np.ndarray, cluster: np.ndarray | N
     cond = float(sv[-1] / sv[0]) if sv[0] > 0 else float("inf")
     # white-residual covariance with the refit variances
     cov_white = Ninv * float(np.sum(w * e**2) / max(len(b) - len(x), 1))
-    # cluster-robust sandwich
+    # robust sandwich: per row (HC0), or bias-reduced cluster-robust (CR2)
     score = As * (w * e)[:, None]
     if cluster is None:
-        meat = score.T @ score
+        cov = Ninv @ (score.T @ score) @ Ninv
     else:
-        _, inv = np.unique(cluster, return_inverse=True)
-        S = np.zeros((int(inv.max()) + 1, As.shape[1]))
-        np.add.at(S, inv, score)
-        meat = S.T @ S
-    cov = Ninv @ meat @ Ninv
+        perm, starts = _cluster_order(np.asarray(cluster))
+        Aw_all = As * w[:, None]
+        if perm is not None:
+            score, Aw_all, As_c = score[perm], Aw_all[perm], As[perm]
+        else:
+            As_c = As
+        Sg = np.add.reduceat(score, starts, axis=0)
+        ends = np.r_[starts[1:], len(score)]
+        grams = [Aw_all[a:z].T @ As_c[a:z] for a, z in zip(starts, ends, strict=True)]
+        cov = _cr2_cov(Nm, Sg, grams)
     if calibration is not None and calibration_var is not None:
         L = Ninv @ ((As * w[:, None]).T @ np.asarray(calibration, dtype=float))
         cov = cov + (L * np.asarray(calibration_var)[None, :]) @ L.T
     D = np.diag(1.0 / scale)
     return WLSResult(theta=x / scale, cov=D @ cov @ D, cov_white=D @ cov_white @ D,
                      cond=cond, sigma=sigma)
+
+
+# --------------------------------------------------------------------------- robust covariance
+
+
+def andrews_block_length(S: FloatArray, max_rho: float = 0.995) -> int:
+    """Automatic block length (samples) for the cluster-robust covariance of time-series
+    scores: Andrews' (1991) AR(1) plug-in bandwidth of the Bartlett (Newey-West) kernel.
+
+    Each score column a gets its lag-one coefficient ``rho_a`` and innovation variance
+    ``s_a^2``; ``alpha = sum 4 rho^2 s^4 / ((1 - rho)^6 (1 + rho)^2) / sum s^4 / (1 -
+    rho)^4`` and ``L = 1.1447 (alpha N)^(1/3)``, the mean-squared-error-optimal bandwidth.
+    Non-overlapping blocks of length L (batch means) are asymptotically equivalent to the
+    Bartlett estimator of that bandwidth.
+
+    Parameters
+    ----------
+    S : (N, p) array
+        Score rows ``x_t w e_t`` in time order (equal sample spacing).
+    max_rho : float
+        Upper clip of the lag-one coefficients (a unit root has no finite bandwidth).
+
+    Returns
+    -------
+    int
+        Block length in samples, 1..N.
+    """
+    S = np.asarray(S, dtype=float)
+    N = S.shape[0]
+    if N < 3:
+        return max(N, 1)
+    x0, x1 = S[:-1], S[1:]
+    den = np.einsum("ij,ij->j", x0, x0)
+    ok = den > 0.0
+    rho = np.zeros(S.shape[1])
+    rho[ok] = np.einsum("ij,ij->j", x0[:, ok], x1[:, ok]) / den[ok]
+    rho = np.clip(rho, -max_rho, max_rho)
+    s2 = np.mean((x1 - x0 * rho) ** 2, axis=0)
+    num = np.sum(4.0 * rho**2 * s2**2 / ((1.0 - rho) ** 6 * (1.0 + rho) ** 2))
+    dnm = np.sum(s2**2 / (1.0 - rho) ** 4)
+    if not dnm > 0.0:
+        return 1
+    L = 1.1447 * (num / dnm * N) ** (1.0 / 3.0)
+    return int(min(max(math.ceil(L), 1), N))
+
+
+def hold_clusters(t: FloatArray, q: FloatArray, gap_s: float = 0.25,
+                  q_tol: float = 5e-3) -> np.ndarray:
+    """Cluster ids (N,) of static samples by hold: a new hold starts where consecutive
+    samples are more than ``gap_s`` (s) apart or the pose jumped by more than ``q_tol``
+    (rad, any joint). At rest a seal holds a force anywhere within its static band, the
+    same for the whole hold and new at the next one: samples of one hold share that error,
+    so a hold is one cluster of the robust covariance."""
+    tt = np.asarray(t, dtype=float)
+    Q = np.asarray(q, dtype=float)
+    if tt.size == 0:
+        return np.zeros(0, dtype=np.int64)
+    new = np.r_[False, (np.diff(tt) > gap_s) | (np.max(np.abs(np.diff(Q, axis=0)), axis=1)
+                                                 > q_tol)]
+    return np.cumsum(new).astype(np.int64)
+
+
+def _cr2_cov(Nl: FloatArray, S: FloatArray, grams: list[FloatArray]) -> FloatArray:
+    """Bias-reduced cluster-robust covariance (CR2, Bell & McCaffrey 2002) in the fit's
+    scaled coordinates.
+
+    ``Nl`` = X'WX, ``S`` (G, p) the cluster score sums ``X_g' W e_g``, ``grams`` the
+    cluster Gram matrices ``B_g = X_g' W X_g``. Each cluster's residuals are
+    shrunk by its leverage, ``e_g -> (I - H_gg)^(-1/2) e_g``, which in parameter space is
+    ``X_g' (I - H_gg)^(-1/2) e_g = (I - B_g N^-1)^(-1/2) s_g``; with ``R = N^(1/2)``,
+    ``C_g = R^-1 B_g R^-1 = Q L Q'`` the adjusted, whitened score is ``v_g = Q (1 - L)^(-1/2)
+    Q' R^-1 s_g`` and ``cov = R^-1 (sum v_g v_g') R^-1``. Unbiased for independent
+    clusters with equal-variance errors (CR0 underestimates by about the leverage; with
+    few clusters per parameter, badly).
+    """
+    lam, V = np.linalg.eigh(Nl)
+    lam = np.clip(lam, lam.max() * 1e-14, None)
+    Rinv = (V / np.sqrt(lam)) @ V.T
+    U = S @ Rinv  # rows R^-1 s_g (Rinv symmetric)
+    out = np.zeros_like(Nl)
+    for g, Bg in enumerate(grams):
+        C = Rinv @ Bg @ Rinv
+        lg, Qg = np.linalg.eigh(0.5 * (C + C.T))
+        f = 1.0 / np.sqrt(np.clip(1.0 - lg, 1e-6, None))
+        v = Qg @ (f * (Qg.T @ U[g]))
+        out += np.outer(v, v)
+    return Rinv @ out @ Rinv
 
 
 def gram_base_columns(G: FloatArray, rtol: float = 1e-8) -> np.ndarray:
@@ -503,6 +598,17 @@ def _cluster_sums(S: FloatArray, cluster: np.ndarray) -> FloatArray:
         return np.add.reduceat(S, starts, axis=0)
     _, inv = np.unique(c, return_inverse=True)
     return np.stack([np.bincount(inv, weights=S[:, a]) for a in range(S.shape[1])], axis=1)
+
+
+def _cluster_order(cluster: np.ndarray) -> tuple[np.ndarray | None, np.ndarray]:
+    """(permutation or None, start index of each cluster) to visit clusters as slices."""
+    c = np.asarray(cluster)
+    perm = None
+    if c.size > 1 and not np.all(c[1:] >= c[:-1]):
+        perm = np.argsort(c, kind="stable")
+        c = c[perm]
+    starts = np.flatnonzero(np.r_[True, c[1:] != c[:-1]]) if c.size else np.zeros(0, int)
+    return perm, starts
 
 
 @dataclass
@@ -560,7 +666,8 @@ def block_normals(blocks: list[JointBlock], p: int, tau: FloatArray,
 
 def wls_blocks(blocks: list[JointBlock], p: int, tau: FloatArray,
                keep: np.ndarray | None = None, live: np.ndarray | None = None,
-               cluster: np.ndarray | None = None, calibration: FloatArray | None = None,
+               cluster: np.ndarray | Callable[[FloatArray], np.ndarray] | None = None,
+               calibration: FloatArray | None = None,
                calibration_var: FloatArray | None = None,
                normals: BlockNormals | None = None) -> WLSResult:
     """:func:`wls` on the stacked rows of reduced joint blocks, from normal equations.
@@ -581,8 +688,11 @@ def wls_blocks(blocks: list[JointBlock], p: int, tau: FloatArray,
         Joint equations to use.
     live : (p,) bool array, optional
         Parameters to fit (the others are fixed at 0).
-    cluster : (N,) int array, optional
-        Cluster (block) of each sample for the robust covariance; default: each sample.
+    cluster : (N,) int array or callable, optional
+        Cluster of each sample for the robust covariance, bias-reduced (CR2,
+        :func:`_cr2_cov`); default: each sample its own (HC0). A callable gets the score
+        rows ``x_t w e_t`` (N, p_live) of the final fit, in scaled coordinates, and returns
+        the ids (e.g. blocks of :func:`andrews_block_length`).
     calibration : (N, n, c) array, optional
         Torque sensitivities to calibration errors of variances ``calibration_var`` (c,).
     normals : BlockNormals, optional
@@ -647,10 +757,28 @@ def wls_blocks(blocks: list[JointBlock], p: int, tau: FloatArray,
         f = w[k] * e if kk[k] is None else w[k] * kk[k] * e
         S[:, ix[k]] += b.A * f[:, None]
     S = S[:, L] if len(L) < p else S
-    if cluster is not None:
-        S = _cluster_sums(S, cluster)
     sl = scale[L]
-    cov = Ninv @ ((S.T @ S) / np.outer(sl, sl)) @ Ninv
+    if callable(cluster):
+        cluster = np.asarray(cluster(S / sl))
+    if cluster is None:
+        cov = Ninv @ ((S.T @ S) / np.outer(sl, sl)) @ Ninv
+    else:
+        perm, starts = _cluster_order(np.asarray(cluster))
+        ends = np.r_[starts[1:], S.shape[0]]
+        Sg = np.add.reduceat(S if perm is None else S[perm], starts, axis=0) / sl
+        grams = [np.zeros((len(L), len(L))) for _ in starts]
+        pos = {int(c): r for r, c in enumerate(L)}
+        for k, b in enumerate(blocks):
+            f = np.full(tau.shape[0], w[k]) if kk[k] is None else w[k] * kk[k]
+            A = b.A if perm is None else b.A[perm]
+            f = f if perm is None else f[perm]
+            at = [r for r, c in enumerate(b.cols) if int(c) in pos]
+            dst = np.array([pos[int(b.cols[r])] for r in at], dtype=int)
+            Ak = A[:, at] / scale[b.cols[at]]
+            Awk = Ak * f[:, None]
+            for g, (a0, z0) in enumerate(zip(starts, ends, strict=True)):
+                grams[g][np.ix_(dst, dst)] += Awk[a0:z0].T @ Ak[a0:z0]
+        cov = _cr2_cov(Nl, Sg, grams)
     if calibration is not None and calibration_var is not None:
         cal = np.asarray(calibration, dtype=float)
         M = np.zeros((p, cal.shape[2]))
@@ -744,17 +872,22 @@ class Identification:
 
 def identify_torques(machine: Machine, model: str, q: FloatArray, qd: FloatArray,
                      qdd: FloatArray, tau: FloatArray, actuators: Actuators | None = None,
-                     offsets: bool = False, t: FloatArray | None = None, block_s: float = 1.0,
+                     offsets: bool = False, t: FloatArray | None = None,
+                     block_s: float | None = None,
                      calibration: FloatArray | None = None,
                      calibration_var: FloatArray | None = None,
-                     rows: np.ndarray | None = None) -> Identification:
+                     rows: np.ndarray | None = None,
+                     cluster: np.ndarray | None = None) -> Identification:
     """Fit ``model`` to joint torques ``tau`` (N, n), N m, at states (q, qd, qdd).
 
     Samples are used as given (select static ones beforehand for the static models, see
     :func:`static_mask`). ``rows`` (N, n) bool optionally drops single joint equations
-    (e.g. where friction is undetermined). ``t`` (s) groups rows into ``block_s`` blocks
-    for the robust standard errors. ``calibration`` (N, n, c) / ``calibration_var`` (c,):
-    see :func:`wls`.
+    (e.g. where friction is undetermined). Robust standard errors (bias-reduced CR2):
+    ``cluster`` (N,) int gives the clusters (e.g. :func:`hold_clusters`); else ``t`` (s,
+    equally spaced samples in time order) groups samples into blocks of ``block_s`` s,
+    by default of the automatic length of :func:`andrews_block_length` for this fit's
+    scores; neither: per sample. ``calibration`` (N, n, c) / ``calibration_var`` (c,):
+    see :func:`wls`. ``extra`` records ``se_clusters`` and ``se_block_s``.
     """
     act = actuators
     if act is None and (model == "dynamic+friction" or offsets):
@@ -765,10 +898,25 @@ def identify_torques(machine: Machine, model: str, q: FloatArray, qd: FloatArray
     TAU = np.asarray(tau, dtype=float)
     N, n = TAU.shape
     keep = None if rows is None else np.asarray(rows, dtype=bool)
-    cluster = None
-    if t is not None:
+    info: dict[str, Any] = {}
+    clus: np.ndarray | Callable[[FloatArray], np.ndarray] | None = None
+    if cluster is not None:
+        clus = np.asarray(cluster)
+    elif t is not None:
         tt = np.asarray(t, dtype=float)
-        cluster = np.floor((tt - tt[0]) / block_s).astype(np.int64)
+        if block_s is not None:
+            clus = np.floor((tt - tt[0]) / block_s).astype(np.int64)
+            info["se_block_s"] = float(block_s)
+        else:
+            dt = float(np.median(np.diff(tt))) if len(tt) > 1 else 1.0
+
+            def auto_blocks(S: FloatArray) -> np.ndarray:
+                L = andrews_block_length(S)
+                info["se_block_s"] = L * dt
+                info["se_clusters"] = int(math.ceil(len(tt) / L))
+                return np.asarray(np.arange(len(tt)) // L, dtype=np.int64)
+
+            clus = auto_blocks
     names = parameter_names(machine, model, act, offsets)
     n_rigid = p - (2 * n_act if model == "dynamic+friction" else 0) - (n_act if offsets else 0)
     nm = block_normals(blocks, p, TAU, keep)
@@ -788,7 +936,7 @@ def identify_torques(machine: Machine, model: str, q: FloatArray, qd: FloatArray
         missing = [names[c] for c in idx if c not in set(idx[cols].tolist())]
         raise ValueError(f"the data do not excite all parameters of model {model!r}: "
                          f"not identifiable: {', '.join(missing)}")
-    res = wls_blocks(blocks, p, TAU, keep, live, cluster, calibration, calibration_var,
+    res = wls_blocks(blocks, p, TAU, keep, live, clus, calibration, calibration_var,
                      normals=nm)
     theta = np.zeros(p)
     std = np.zeros(p)
@@ -804,4 +952,7 @@ def identify_torques(machine: Machine, model: str, q: FloatArray, qd: FloatArray
         std_white=std_white)
     if not live.all():
         ident.extra["fixed_zero"] = [names[c] for c in np.flatnonzero(~live)]
+    if isinstance(clus, np.ndarray):
+        info["se_clusters"] = int(np.unique(clus).size)
+    ident.extra.update(info)
     return ident

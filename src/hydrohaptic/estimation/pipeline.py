@@ -37,6 +37,7 @@ from hydrohaptic.estimation.identification import (
     MODELS,
     STATIC_MODELS,
     Identification,
+    hold_clusters,
     identify_torques,
     static_mask,
 )
@@ -224,9 +225,13 @@ def identify_samples(s: Samples, model: str, *, offsets: bool | None = None,
     if calibration:
         cal, var = calibration_sensitivity(s)
         cal = cal[sel]
+    # robust standard errors: a hold is one cluster of the static fits (its seal friction
+    # is one draw from the static band); the dynamic fits use blocks of the automatic
+    # (Andrews) length of their scores
+    clusters = hold_clusters(s.t[sel], s.q[sel]) if model in STATIC_MODELS else None
     ident = identify_torques(s.machine, model, s.q[sel], s.qd[sel], s.qdd[sel], tau[sel],
                              s.actuators, offsets, t=s.t[sel], calibration=cal,
-                             calibration_var=var, rows=rows)
+                             calibration_var=var, rows=rows, cluster=clusters)
     ident.extra.update({"static_samples": int(sel.sum()) if model in STATIC_MODELS else None,
                         "qd_static": qd_static, "qdd_static": qdd_static,
                         "v_moving": v_moving})

@@ -31,15 +31,39 @@ def _arm_valves(plant: Plant) -> list[int]:
     return [i for i in range(plant.n_valves) if int(plant.hyd.joint_index[i]) > 0]
 
 
-def joint_rate_to_valve(plant: Plant, q: FloatArray, qd_des: FloatArray) -> FloatArray:
+#: Command scale (-) over which :func:`joint_rate_to_valve` phases in its overlap
+#: compensation (smoothly, so that a rate passing through zero gives no command step).
+OVERLAP_EPS = 0.01
+
+
+def joint_rate_to_valve(plant: Plant, q: FloatArray, qd_des: FloatArray,
+                        overlap: bool = False, p_head: FloatArray | None = None,
+                        p_rod: FloatArray | None = None) -> FloatArray:
     """Inverse flow model: valve commands (-1..1) for desired joint rates (rad/s).
 
     The actuator speed ``v = (dl/dq) qd`` needs the flow ``A v`` through a land with about
     the rated pressure drop, so ``u = A v / Q_rated`` (clipped), with the head area when
     extending and the rod annulus when retracting.
+
+    With the measured chamber pressures ``p_head``, ``p_rod`` (Pa, per valve) a cylinder's
+    command instead inverts the steady flow through both lands of the critical-centre
+    spool at the present load ``F = p_head A_head - p_rod A_rod``: metering in from the
+    supply ``p_s`` and out to the tank ``p_t`` at one opening ``k``, ``A_in v = k
+    sqrt(dp_in)``, ``A_out v = k sqrt(dp_out)`` and the force balance give ``(v / k)^2 =
+    (A_A p_s - A_B p_t - F) / (A_A^3 + A_B^3)`` extending and ``(F - A_A p_t + A_B p_s) /
+    (A_A^3 + A_B^3)`` retracting, so ``u = k / K_v`` (a lowering load needs far less
+    opening than the rated drop suggests).
+
+    ``overlap``: also invert the closed-centre spool overlap ``x_ov`` (the land opens by
+    ``(|x| - x_ov) / (1 - x_ov)``): ``u = (1 - x_ov) u_lin + x_ov tanh(u_lin / eps)`` with
+    ``eps`` = :data:`OVERLAP_EPS`, so small rates are not lost in the overlap.
     """
     u = np.zeros(plant.n_valves)
-    dp_rated = plant.machine.spec.hydraulics.pressure_drop_rated
+    hyd = plant.machine.spec.hydraulics
+    dp_rated = hyd.pressure_drop_rated
+    ov = float(hyd.spool_overlap) if overlap else 0.0
+    p_s = float(plant.machine.spec.supply.p_working)
+    p_t = float(plant.machine.spec.supply.p_tank)
     for i, name in enumerate(plant.valve_names):
         j = int(plant.hyd.joint_index[i])
         P = plant.hyd.P[i]
@@ -49,7 +73,20 @@ def joint_rate_to_valve(plant: Plant, q: FloatArray, qd_des: FloatArray) -> Floa
         else:
             v = plant.machine.cylinders[name].moment_arm(float(q[j])) * float(qd_des[j])
         area = P[A_A] if v >= 0.0 else P[A_B]
-        u[i] = max(-1.0, min(1.0, area * v / q_rated))
+        ul = area * v / q_rated
+        if p_head is not None and p_rod is not None and P[KIND] != KIND_MOTOR:
+            aa, ab = float(P[A_A]), float(P[A_B])
+            force = float(p_head[i]) * aa - float(p_rod[i]) * ab
+            if v >= 0.0:
+                drive = aa * p_s - ab * p_t - force
+            else:
+                drive = force - aa * p_t + ab * p_s
+            # v / k from the lands' flows; no drive left: fully open
+            ul = (v * math.sqrt((aa**3 + ab**3) / drive) / float(P[K_V]) if drive > 0.0
+                  else math.copysign(1.0, v) if v != 0.0 else 0.0)
+        if ov > 0.0:
+            ul = (1.0 - ov) * ul + ov * math.tanh(ul / OVERLAP_EPS)
+        u[i] = max(-1.0, min(1.0, ul))
     return u
 
 
@@ -131,16 +168,78 @@ def _press_input(plant: Plant, duration: float) -> Input:
     return press
 
 
+#: Excitation hold schedule (``--input excite``): after the start blend the path parameter
+#: holds for ``HOLD_S``, accelerates over ``RAMP_S``, moves at full speed for ``MOVE_S`` and
+#: decelerates over ``RAMP_S``, over and over (s).
+BLEND_S = 2.0
+HOLD_S = 1.5
+RAMP_S = 0.6
+MOVE_S = 0.5
+
+
+def _smootherstep(x: float) -> tuple[float, float, float]:
+    """Quintic ``6x^5 - 15x^4 + 10x^3`` on [0, 1]: value, derivative, integral from 0."""
+    v = x * x * x * (x * (6.0 * x - 15.0) + 10.0)
+    d = 30.0 * x * x * (1.0 - x) ** 2
+    integ = x**4 * (x * (x - 3.0) + 2.5)
+    return v, d, integ
+
+
+def hold_schedule(duration: float, hold_s: float = HOLD_S, ramp_s: float = RAMP_S,
+                  move_s: float = MOVE_S, blend_s: float = BLEND_S) -> list[tuple[float, float]]:
+    """Commanded hold intervals ``(start, end)`` (s) of :func:`excitation_trajectory` within
+    ``duration``: the path's rate is zero on each (the plant, 0.35 s behind, settles into
+    them)."""
+    out = []
+    cycle = hold_s + 2.0 * ramp_s + move_s
+    t = blend_s
+    while t < duration:
+        out.append((t, min(t + hold_s, duration)))
+        t += cycle
+    return out
+
+
+def _warp(t: float, hold_s: float, ramp_s: float, move_s: float) -> tuple[float, float]:
+    """Path parameter s (s) and its rate ds/dt at time t after the blend: hold, ramp up,
+    move, ramp down, repeat (speed profile C2, :func:`_smootherstep`)."""
+    cycle = hold_s + 2.0 * ramp_s + move_s
+    advance = ramp_s + move_s  # path time per cycle (each ramp covers ramp_s / 2)
+    c, tau = divmod(t, cycle)
+    s = c * advance
+    if tau < hold_s:
+        return s, 0.0
+    tau -= hold_s
+    if tau < ramp_s:
+        v, _, integ = _smootherstep(tau / ramp_s)
+        return s + ramp_s * integ, v
+    s += 0.5 * ramp_s
+    tau -= ramp_s
+    if tau < move_s:
+        return s + tau, 1.0
+    s += move_s
+    tau -= move_s
+    v, _, integ = _smootherstep(tau / ramp_s)
+    return s + tau - ramp_s * integ, 1.0 - v
+
+
 def excitation_trajectory(
-    plant: Plant, duration: float, seed: int = 0, harmonics: int = 3, margin: float = 0.15
+    plant: Plant, duration: float, seed: int = 0, harmonics: int = 3, margin: float = 0.15,
+    holds: bool = True,
 ) -> Callable[[float], tuple[FloatArray, FloatArray]]:
-    """A band-limited Fourier-series joint trajectory within the limits (less ``margin`` of
-    each range) with a base period of ``duration`` / 2, returning (q, qd) at time t.
+    """A band-limited Fourier-series joint path within the limits (less ``margin`` of each
+    range) with a base period of ``duration`` / 2, traversed with stop-and-hold phases;
+    returns (q, qd) at time t.
 
     The swing joint is left still; the others swing about the middle of their range (less
     ``margin``), starting from the plant's current pose with a 2 s blend. Coefficients are
-    seeded; amplitudes are scaled so that each joint uses 80 % of its allowed half-range
-    and stays below 0.25 rad/s.
+    seeded; amplitudes are scaled so that each joint reaches at most 80 % of its allowed
+    half-range and 0.25 rad/s along the path (over one base period).
+
+    With ``holds`` (default) the path is time-warped by :func:`hold_schedule`: the path
+    parameter ``s(t)`` stops for :data:`HOLD_S` s after every :data:`MOVE_S` s of motion,
+    decelerating and accelerating along the same path with a quintic (C2) speed profile,
+    so the static (gravity) models get many distinct poses at rest, each one a cluster of
+    the robust standard errors (see :mod:`hydrohaptic.estimation.identification`).
     """
     rng = np.random.default_rng(seed)
     m = plant.machine
@@ -158,38 +257,59 @@ def excitation_trajectory(
     centre[0] = q0[0]
     half = np.minimum(centre - lo, hi - centre) * 0.8
     scale = np.zeros(n)
+    k = np.arange(1, harmonics + 1)
+    # the largest excursion and rate over one base period (sampled: the sum of the
+    # coefficients' magnitudes bounds them loosely and would shrink the motion)
+    ph = np.linspace(0.0, 2.0 * math.pi, 720, endpoint=False)[:, None] * k
     for j in range(n):
         if m.joint_names[j] in ("swing", "cabin"):
             continue
-        bound = np.sum(np.abs(a[j]) + np.abs(b[j]))
-        rate_bound = np.sum((np.abs(a[j]) + np.abs(b[j])) * w0 * np.arange(1, harmonics + 1))
+        bound = np.max(np.abs(np.sin(ph) @ a[j] + (np.cos(ph) - 1.0) @ b[j]))
+        rate_bound = w0 * np.max(np.abs(np.cos(ph) @ (a[j] * k) - np.sin(ph) @ (b[j] * k)))
         scale[j] = min(half[j] / bound, 0.25 / rate_bound)
-    k = np.arange(1, harmonics + 1)
 
-    blend = 2.0  # s
+    def path(s: float) -> tuple[FloatArray, FloatArray]:
+        sn = np.sin(k * w0 * s)
+        c = np.cos(k * w0 * s)
+        q = centre + scale * ((a * sn).sum(axis=1) + (b * (c - 1.0)).sum(axis=1))
+        dq = scale * ((a * k * w0 * c).sum(axis=1) - (b * k * w0 * sn).sum(axis=1))
+        return q, dq
 
     def traj(t: float) -> tuple[FloatArray, FloatArray]:
-        s = np.sin(k * w0 * t)
-        c = np.cos(k * w0 * t)
-        q = centre + scale * ((a * s).sum(axis=1) + (b * (c - 1.0)).sum(axis=1))
-        qd = scale * ((a * k * w0 * c).sum(axis=1) - (b * k * w0 * s).sum(axis=1))
-        if t < blend:  # smooth start from the initial pose
-            x = t / blend
+        if holds:
+            if t >= BLEND_S:
+                s, ds = _warp(t - BLEND_S, HOLD_S, RAMP_S, MOVE_S)
+                q, dq = path(s)
+                return q, dq * ds
+            q, dq = centre, np.zeros(n)  # the blend ends at rest on the path's start
+        else:
+            q, dq = path(t)
+        if t < BLEND_S:  # smooth start from the initial pose
+            x = t / BLEND_S
             w = x * x * (3.0 - 2.0 * x)
-            dw = 6.0 * x * (1.0 - x) / blend
-            q_out = start + w * (q - start)
-            return q_out, w * qd + dw * (q - start)
-        return q, qd
+            dw = 6.0 * x * (1.0 - x) / BLEND_S
+            return start + w * (q - start), w * dq + dw * (q - start)
+        return q, dq
     return traj
 
 
 def _excite_input(plant: Plant, duration: float, seed: int) -> Input:
+    """Track :func:`excitation_trajectory` (with holds): the feed-forward rate is taken
+    ``lead`` s ahead on the path (the valves' transport delay plus spool time constant,
+    0.35 s) through the overlap-compensated inverse flow model, so the arm reaches each
+    hold when the path does; the position error is corrected with ``k_p`` through the
+    plain inverse (its small commands stay inside the spool overlap, so a hold is not
+    dithered by the correction)."""
     traj = excitation_trajectory(plant, duration, seed)
+    hyd = plant.machine.spec.hydraulics
+    lead = float(hyd.transport_delay + hyd.spool_time_constant)
     k_p = 0.5  # 1/s: position error to joint-rate correction (2 1/s limit-cycles against
     # the valves' 0.35 s lag)
 
     def excite(t: float, meas: Measurement) -> FloatArray:
-        q_des, qd_des = traj(t)
-        qd_cmd = qd_des + k_p * (q_des - meas.q)
-        return joint_rate_to_valve(plant, meas.q, qd_cmd)
+        q_des, _ = traj(t)
+        _, qd_ff = traj(t + lead)
+        u = joint_rate_to_valve(plant, meas.q, qd_ff + k_p * (q_des - meas.q), overlap=True,
+                                p_head=meas.p_head, p_rod=meas.p_rod)
+        return np.clip(u, -1.0, 1.0)
     return excite
