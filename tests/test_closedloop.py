@@ -321,7 +321,7 @@ def _reference_module():  # type: ignore[no-untyped-def]
 
 def test_seeded_runs_match_the_recorded_traces() -> None:
     """Seven seeded runs (six schemes, three operators, delay, jitter, loss) give the
-    traces recorded before the per-tick rewrite of the master side, to 1e-9."""
+    traces recorded by tests/teleop/reference_runs.py (see there), to 1e-9."""
     ref_mod = _reference_module()
     with np.load(ref_mod.LOOP_FILE) as f:
         ref = {k: f[k] for k in f.files}

@@ -48,7 +48,10 @@ each trial how closely the desired force was achieved"). :class:`ReachOperator` 
 tip to a point by sight, with indexing (clutch) in position mode.
 
 Subjects (:data:`SUBJECTS`) are named parameter sets; every random draw comes from a
-:class:`random.Random` seeded by the caller, so a run is reproducible.
+numpy :class:`~numpy.random.Generator` seeded by the caller, so a run is reproducible. The
+standard normals of the perception and motor noise are drawn :data:`NOISE_BLOCK` steps at a
+time (one row per step: a block of numpy draws costs far less in the 1 kHz loop than a
+``random.gauss`` call per draw).
 """
 
 from __future__ import annotations
@@ -60,6 +63,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
+import numpy as np
+
 #: Weber fraction for force (Pang, Tan & Durlach 1991).
 WEBER_FORCE = 0.07
 #: Weber fraction for stiffness (Jones & Hunter 1990).
@@ -68,6 +73,8 @@ WEBER_STIFFNESS = 0.23
 DISPLAY_NOISE = 0.01
 #: z-score of 75 % correct.
 _Z75 = 0.6744897501960817
+#: Steps of standard normals an operator draws at a time.
+NOISE_BLOCK = 1024
 
 
 def weber_sigma(weber: float) -> float:
@@ -287,32 +294,45 @@ class Intent:
     done: bool
 
 
-class _OU:
-    """Unit-variance Ornstein-Uhlenbeck noise sampled every dt."""
+def operator_rng(seed: int | str | bytes | None) -> np.random.Generator:
+    """The numpy generator of an operator seeded with ``seed`` (anything
+    :class:`random.Random` takes): seeded through ``random.Random(seed)``, so that its
+    stream is not the one ``np.random.default_rng(seed)`` gives the plant's sensors."""
+    return np.random.default_rng(random.Random(seed).getrandbits(128))
 
-    def __init__(self, rng: random.Random, tau: float, dt: float) -> None:
-        self.rng = rng
+
+class _OU:
+    """Unit-variance Ornstein-Uhlenbeck noise sampled every dt, driven by the standard
+    normals it is given (``z0`` the initial value)."""
+
+    def __init__(self, z0: float, tau: float, dt: float) -> None:
         self.a = math.exp(-dt / tau) if tau > 0.0 else 0.0
         self.b = math.sqrt(1.0 - self.a * self.a)
-        self.value = rng.gauss(0.0, 1.0)
+        self.value = z0
 
-    def step(self) -> float:
-        self.value = self.a * self.value + self.b * self.rng.gauss(0.0, 1.0)
+    def step(self, z: float) -> float:
+        """Advance one sample with the standard normal ``z``; returns the new value."""
+        self.value = self.a * self.value + self.b * z
         return self.value
 
 
 class _Operator:
-    """Shared machinery: delay line, neuromuscular lag, motor noise."""
+    """Shared machinery: delay line, neuromuscular lag, motor noise, and the noise stream:
+    ``n_noise`` standard normals a step (:meth:`_normals`), drawn :data:`NOISE_BLOCK`
+    steps at a time from :attr:`rng`."""
 
     def __init__(self, subj: Subject, n_axes: int, x_max: float, seed: int,
-                 dt: float) -> None:
+                 dt: float, n_noise: int) -> None:
         if not (math.isfinite(x_max) and x_max > 0.0):
             raise ValueError(f"x_max must be finite and > 0, got {x_max}")
         self.subject = subj
         self.n = n_axes
         self.x_max = float(x_max)
         self.dt = float(dt)
-        self.rng = random.Random(seed)
+        self.rng = operator_rng(seed)
+        self._n_noise = n_noise
+        self._noise_rows: list[list[float]] = []
+        self._noise_row = NOISE_BLOCK  # the first call of _normals draws a block
         self._delay_steps = max(0, round(subj.reaction_delay / dt))
         self._tau_nm = 1.0 / (2.0 * math.pi * subj.neuro_cutoff_hz)
         self._x_cmd = [0.0] * n_axes
@@ -327,6 +347,15 @@ class _Operator:
     def hand(self) -> PassiveHand:
         """The subject's hand."""
         return self.subject.hand
+
+    def _normals(self) -> list[float]:
+        """This step's ``n_noise`` standard normals (one row of the current block)."""
+        i = self._noise_row
+        if i == NOISE_BLOCK:
+            self._noise_rows = self.rng.standard_normal((NOISE_BLOCK, self._n_noise)).tolist()
+            i = 0
+        self._noise_row = i + 1
+        return self._noise_rows[i]
 
     def step(self, obs: Observation) -> Intent:
         """One step; returns a new :class:`Intent` (see :meth:`update`)."""
@@ -346,9 +375,9 @@ class _Operator:
             return q.popleft()
         return None
 
-    def _act(self, x_goal: Sequence[float]) -> list[float]:
-        """Neuromuscular lag and motor noise towards x_goal; returns x_des (the
-        operator's own list)."""
+    def _act(self, x_goal: Sequence[float], z: Sequence[float]) -> list[float]:
+        """Neuromuscular lag and motor noise towards x_goal, with the standard normals
+        ``z`` (one per axis); returns x_des (the operator's own list)."""
         k = self._k_nm
         xm = self.x_max
         sd = self.subject.motor_noise
@@ -358,7 +387,7 @@ class _Operator:
             prev = self._x_cmd[i]
             new = prev + k * (g - prev)
             if sd > 0.0:
-                new += sd * k * abs(g - prev) * self.rng.gauss(0.0, 1.0)
+                new += sd * k * abs(g - prev) * z[i]
             self._xd_cmd[i] = (new - prev) / self.dt
             self._x_cmd[i] = new
         return self._x_cmd
@@ -418,7 +447,8 @@ class ForceTargetOperator(_Operator):
                              f"{channel!r}")
         if not (math.isfinite(gain_true) and gain_true > 0.0):
             raise ValueError(f"gain_true must be finite and > 0, got {gain_true}")
-        super().__init__(subject, n_axes, x_max, seed, dt)
+        # noise a step: the percept's, then the motor noise of every axis
+        super().__init__(subject, n_axes, x_max, seed, dt, 1 + n_axes)
         self.channel = channel
         self.cue_zero = float(cue_zero)
         self.axis = axis
@@ -432,7 +462,7 @@ class ForceTargetOperator(_Operator):
         #: Stop band, fraction of the target: the subject's tolerance, never finer than one
         #: JND of the channel (a difference they cannot feel is no reason to go on).
         self.stop_band = max(subject.tolerance, w)
-        self._noise = _OU(self.rng, subject.percept_tau, dt)
+        self._noise = _OU(float(self.rng.standard_normal()), subject.percept_tau, dt)
         self._src = {"stiffness": "stiffness_felt", "force": "f_felt",
                      "display": "display_force"}[channel]
         self.target: float | None = None
@@ -484,8 +514,9 @@ class ForceTargetOperator(_Operator):
         dt = self.dt
         self.t += dt
         t = self.t
+        z = self._normals()
         nz = self._noise
-        nz.value = noise = nz.a * nz.value + nz.b * self.rng.gauss(0.0, 1.0)
+        nz.value = noise = nz.a * nz.value + nz.b * z[0]
         axis = self.axis
         src = getattr(obs, self._src)
         q = self._queue
@@ -506,7 +537,9 @@ class ForceTargetOperator(_Operator):
                 f_hat = d * self.gain_belief * (c - self.cue_zero)
             self.f_believed = f_hat
             f_target = abs(target)
-            e_rel = (f_target - f_hat) / max(f_target, self.f_ref)
+            f_ref = self.f_ref
+            # min() / max() written out (the same choices, NaN included: 1 kHz loop)
+            e_rel = (f_target - f_hat) / (f_ref if f_ref > f_target else f_target)
             if abs(f_target - f_hat) <= self.stop_band * f_target:
                 self._inside += dt
             else:
@@ -521,10 +554,13 @@ class ForceTargetOperator(_Operator):
             if not self.done:
                 # integral with anti-windup: the integral part alone never exceeds x_max
                 ki = (g if self.integrate else g * subj.integral) * xmax
-                self._x_int = max(-xmax, min(xmax, self._x_int + dt * ki * e_rel))
+                x_int = self._x_int + dt * ki * e_rel
+                x_int = x_int if x_int < xmax else xmax
+                self._x_int = x_int if x_int > -xmax else -xmax
             p_part = 0.0 if self.integrate else g * e_rel * xmax
             u = p_part + self._x_int
-            goal_axis = d * max(-xmax, min(xmax, u))
+            u = u if u < xmax else xmax
+            goal_axis = d * (u if u > -xmax else -xmax)
         elif t >= self.timeout and not self.done:
             self.done = True
         if self.done:
@@ -537,7 +573,6 @@ class ForceTargetOperator(_Operator):
         xm = self.x_max
         sd = self.subject.motor_noise
         x_cmd, xd_cmd = self._x_cmd, self._xd_cmd
-        gauss = self.rng.gauss
         for i in range(self.n):
             prev = x_cmd[i]
             if hold:
@@ -549,7 +584,7 @@ class ForceTargetOperator(_Operator):
             g = xm if g > xm else -xm if g < -xm else g
             new = prev + k * (g - prev)
             if sd > 0.0:
-                new += sd * k * abs(g - prev) * gauss(0.0, 1.0)
+                new += sd * k * abs(g - prev) * z[i + 1]
             xd_cmd[i] = (new - prev) / dt
             x_cmd[i] = new
         it = self._intent
@@ -625,7 +660,8 @@ class ReachOperator(_Operator):
             raise ValueError(f"mode must be 'rate' or 'position', got {mode!r}")
         if len(target) != 3 or not _finite(target):
             raise ValueError(f"target must be 3 finite values, got {target}")
-        super().__init__(subject, len(axes), x_max, seed, dt)
+        # noise a step: the seen error's (3 components), then the motor noise per axis
+        super().__init__(subject, len(axes), x_max, seed, dt, 3 + len(axes))
         self.target = [float(v) for v in target]
         self.axes = tuple(axes)
         self.mode = mode
@@ -633,7 +669,8 @@ class ReachOperator(_Operator):
         self.d_ref = float(d_ref)
         self.tolerance = float(tolerance)
         self.visual_noise = float(visual_noise)
-        self._noise = [_OU(self.rng, subject.percept_tau, dt) for _ in range(3)]
+        self._noise = [_OU(float(z0), subject.percept_tau, dt)
+                       for z0 in self.rng.standard_normal(3)]
         self.t = 0.0
         self.done = False
         self.clutch = True
@@ -653,7 +690,8 @@ class ReachOperator(_Operator):
         (valid until the next call)."""
         dt = self.dt
         self.t += dt
-        n = [z.step() for z in self._noise]
+        z = self._normals()
+        n = [ou.step(z[j]) for j, ou in enumerate(self._noise)]
         p = obs.p_tip
         if p is None or len(p) != 3 or not _finite(p) or not _finite(obs.x_m):
             self.rejected += 1
@@ -686,7 +724,7 @@ class ReachOperator(_Operator):
                 goal = self._index(goal, obs.x_m)
                 xm = self.x_max
                 self._goal = [max(-xm, min(xm, v)) for v in goal]
-        self._act(goal)
+        self._act(goal, z[3:])
         it = self._intent
         it.target_force = None
         it.clutch = self.clutch

@@ -2,7 +2,9 @@
 
 The arrays in ``data/reference_steps.npz`` and ``data/reference_loop.npz`` were written by
 this module from the code *before* the per-tick rewrite of the operator, scheme, master,
-link and loop body (commit 0c9534a); the tests recompute them with the current code and
+link and loop body (commit 0c9534a), and written again when the operators' noise moved from
+``random.gauss`` to blocks of numpy draws (a new random stream, the same distribution:
+schemes and masters unchanged bitwise); the tests recompute them with the current code and
 compare (operators, schemes, masters: exactly; closed loop: 1e-9).
 
 Regenerate (only when a change of behaviour is intended)::
