@@ -985,8 +985,8 @@ class ClosedLoop:
                 hand_into(intent.x_des, intent.xd_des, x_m, xd_m, f_hand)
                 master_step(state, f_hand, f_fb, m_h)
                 if k % n_up == 0:
-                    c = out.command  # reused by the scheme: the message gets a copy
-                    uplink.send(k, [c[0], c[1], c[2]])
+                    # the scheme reuses its command list: the message gets a copy
+                    uplink.send(k, out.command[:])
                 if timing:
                     t_b = perf_ns()
                     master_ns.append(t_b - t_a)
@@ -999,8 +999,9 @@ class ClosedLoop:
                 if k % n_ctrl == 0:
                     q = meas.q
                     f_hat = est.update(q, meas.p_head, meas.p_rod)
-                    downlink.send(k, [f_hat[0], f_hat[1], f_hat[2]])
-                    qd_hat = rate_est.update(q)
+                    downlink.send(k, f_hat[:])
+                    if log is not None:  # the rate estimate is only logged
+                        qd_hat = rate_est.update(q)
                     if reach or not rate_mode:
                         p_tip[:] = self._tip_cabin(q)
                     if k - last_rx > watchdog_ticks:
