@@ -24,12 +24,14 @@ from hydrohaptic.estimation import (
     zero_phase_derivatives,
 )
 from hydrohaptic.estimation.contact import contact_onsets
+from hydrohaptic.estimation.identification import andrews_block_length
 from hydrohaptic.estimation.pipeline import (
     error_summary,
     estimate_samples,
     identify_samples,
     load_samples,
 )
+from hydrohaptic.sim.inputs import excitation_blend, hold_schedule
 
 
 def _states(m: hh.Machine, N: int, seed: int, still_swing: bool = True):
@@ -370,3 +372,117 @@ def test_end_stops_give_no_phantom_contact(identified, excavator, tmp_path):
     assert np.nanmax(free) < 0.35 * phantom.max()
     summary = error_summary(est, s.F_true_B)
     assert summary["end_stop_samples"] == int(at_end.sum())
+
+
+# ----------------------------------------------------------------- standard errors
+
+
+def test_excite_input_holds_are_static_and_one_cluster_each(excavator):
+    """`--input excite` stops and holds along its path: every commanded hold is static by
+    seed 000's thresholds once the valves' 0.35 s lag has passed, and the hold clusters of
+    the robust standard errors are exactly the holds (plus the rest before the valves act)."""
+    from hydrohaptic.estimation.identification import hold_clusters, static_mask
+    from hydrohaptic.sim import Plant
+    from hydrohaptic.sim.inputs import make_input
+
+    duration = 16.0
+    plant = Plant(excavator, env="none")
+    meas = plant.reset(seed=5)
+    holds = hold_schedule(duration, blend_s=excitation_blend(plant))
+    drive = make_input("excite", plant, duration, seed=5)
+    t, q = [], []
+    for k in range(int(round(duration / plant.dt))):
+        meas = plant.step(drive(meas.t, meas))
+        if k % 5 == 0:
+            t.append(meas.t)
+            q.append(meas.q.copy())
+    T, Q = np.array(t), np.array(q)
+    qd, qdd = zero_phase_derivatives(Q, 0.005, f_c=5.0)
+    static = static_mask(qd, qdd, 0.03, 0.1)
+    assert len(holds) == 4
+    # the input leads the path by the valves' lag, so the arm stops and starts with it;
+    # the boom may ring for a while after it stops (its oil column, ~2.5 Hz), longest
+    # after the brisk start blend: every hold has static samples, most of them plenty
+    held = []
+    for a, b in holds:
+        window = (T >= a) & (T <= b)
+        held.append(static[window].sum() * 0.005)
+    assert min(held) >= 0.1 and np.median(held) >= 0.6, held
+    # the arm moves between holds (the dynamic models need that too)
+    moving = np.zeros(len(T), dtype=bool)
+    for (_, b), (a2, _) in zip(holds[:-1], holds[1:], strict=True):
+        moving |= (T > b + 0.5) & (T < a2)
+    assert np.all(np.max(np.abs(qd[moving][:, 1:]), axis=0) > 0.05)
+    c = hold_clusters(T[static], Q[static])
+    spans = [(T[static][c == g].min(), T[static][c == g].max()) for g in np.unique(c)]
+    assert spans[0][1] < 0.4  # at rest until the valves respond
+    assert len(spans) == len(holds) + 1
+    for (a, b), (lo, hi) in zip(holds, spans[1:], strict=True):
+        assert a - 0.5 < lo and hi < b + 0.6  # (the gentle ramps start below the thresholds)
+
+
+def _ar1(rng, N, rho, size=()):
+    x = np.zeros((N, *size))
+    eps = rng.normal(size=(N, *size)) * np.sqrt(1.0 - rho**2)
+    x[0] = rng.normal(size=size)
+    for k in range(1, N):
+        x[k] = rho * x[k - 1] + eps[k]
+    return x
+
+
+def test_automatic_block_std_matches_monte_carlo_for_ar1_residuals():
+    """Regression with AR(1) residuals (correlation time 20 samples) and slowly varying
+    regressors: the standard errors from blocks of the automatic (Andrews) length match
+    the Monte Carlo spread within 1.5x; per-sample errors would be ~4x too small."""
+    from hydrohaptic.estimation.identification import JointBlock, wls_blocks
+
+    rng = np.random.default_rng(11)
+    N, rho = 3000, float(np.exp(-1.0 / 20.0))
+    tt = np.arange(N)
+    A = np.column_stack([np.ones(N), np.sin(2 * np.pi * tt / 700.0),
+                         _ar1(rng, N, 0.99)])
+    blk = [JointBlock(0, np.arange(3), A)]
+    est, std, naive, L = [], [], [], []
+    for _ in range(300):
+        e = _ar1(rng, N, rho) * 50.0
+        tau = (A @ np.array([10.0, -3.0, 2.0]) + e)[:, None]
+
+        def blocks(S):
+            L.append(andrews_block_length(S))
+            return np.arange(N) // L[-1]
+        r = wls_blocks(blk, 3, tau, cluster=blocks)
+        est.append(r.theta)
+        std.append(np.sqrt(np.diag(r.cov)))
+        naive.append(np.sqrt(np.diag(wls_blocks(blk, 3, tau).cov)))
+    spread = np.std(est, axis=0, ddof=1)
+    ratio = np.mean(std, axis=0) / spread
+    assert np.all((ratio > 1 / 1.5) & (ratio < 1.5)), ratio
+    assert np.all(np.mean(naive, axis=0) / spread < 0.4)
+    assert 40 < np.median(L) < 400  # several correlation times, many blocks
+
+
+def test_cr2_corrects_few_cluster_bias():
+    """Ten clusters with a random effect each and six parameters: the CR2 (leverage-
+    adjusted) variance matches the Monte Carlo variance; the plain CR0 sum is too small."""
+    rng = np.random.default_rng(12)
+    G, n_g, p = 10, 50, 6
+    cl = np.repeat(np.arange(G), n_g)
+    est, std, std0 = [], [], []
+    for _ in range(400):
+        Z = rng.normal(size=(G, p))
+        A = Z[cl] + 0.05 * rng.normal(size=(G * n_g, p))
+        b = A @ np.arange(1.0, p + 1.0) + rng.normal(size=G)[cl] + 0.01 * rng.normal(
+            size=G * n_g)
+        r = wls(A, b, np.zeros(G * n_g, dtype=int), cl)
+        est.append(r.theta)
+        std.append(np.sqrt(np.diag(r.cov)))
+        e = b - A @ r.theta
+        S = np.stack([A[cl == g].T @ e[cl == g] for g in range(G)])
+        Ninv = np.linalg.inv(A.T @ A)
+        std0.append(np.sqrt(np.diag(Ninv @ S.T @ S @ Ninv)))
+    # CR2 is unbiased for the variance (the mean of its square roots is lower by
+    # Jensen's inequality, ~0.9 with G - p = 4)
+    var = np.var(est, axis=0, ddof=1)
+    ratio = np.mean(np.square(std), axis=0) / var
+    assert np.all((ratio > 0.8) & (ratio < 1.25)), ratio
+    assert np.all(np.mean(np.square(std0), axis=0) / var < 0.6)

@@ -172,9 +172,11 @@ def _press_input(plant: Plant, duration: float) -> Input:
 #: holds for ``HOLD_S``, accelerates over ``RAMP_S``, moves at full speed for ``MOVE_S`` and
 #: decelerates over ``RAMP_S``, over and over (s).
 BLEND_S = 2.0
-HOLD_S = 1.5
-RAMP_S = 0.6
-MOVE_S = 0.5
+#: Joint-rate limit of the excitation path and of its start blend, rad/s.
+QD_MAX = 0.25
+HOLD_S = 1.2
+RAMP_S = 1.0
+MOVE_S = 0.3
 
 
 def _smootherstep(x: float) -> tuple[float, float, float]:
@@ -197,6 +199,27 @@ def hold_schedule(duration: float, hold_s: float = HOLD_S, ramp_s: float = RAMP_
         out.append((t, min(t + hold_s, duration)))
         t += cycle
     return out
+
+
+def _excite_centre(plant: Plant, margin: float) -> FloatArray:
+    """Start pose of the excitation path: the middle of each joint's range less ``margin``
+    (the swing / cabin stays where the default pose has it)."""
+    m = plant.machine
+    lo = m.lower + margin * (m.upper - m.lower)
+    hi = m.upper - margin * (m.upper - m.lower)
+    centre = np.asarray(0.5 * (lo + hi), dtype=float)
+    centre[0] = plant.default_pose()[0]
+    return centre
+
+
+def excitation_blend(plant: Plant, margin: float = 0.15) -> float:
+    """Duration (s) of the excitation's smooth start (quintic, :func:`_smootherstep`) from
+    the plant's present pose to the path's start when it holds: at least :data:`BLEND_S`,
+    and long enough for the peak rate ``1.875 dq / T`` to stay within ``2 QD_MAX`` (about
+    the peak of the former 2 s cubic blend; the quintic's gentle end lets the arm arrive
+    at rest, so the first hold is static)."""
+    dq = float(np.max(np.abs(_excite_centre(plant, margin) - plant.truth().q)))
+    return max(BLEND_S, 1.875 * dq / (2.0 * QD_MAX))
 
 
 def _warp(t: float, hold_s: float, ramp_s: float, move_s: float) -> tuple[float, float]:
@@ -231,19 +254,20 @@ def excitation_trajectory(
     returns (q, qd) at time t.
 
     The swing joint is left still; the others swing about the middle of their range (less
-    ``margin``), starting from the plant's current pose with a 2 s blend. Coefficients are
-    seeded; amplitudes are scaled so that each joint reaches at most 80 % of its allowed
-    half-range and 0.25 rad/s along the path (over one base period).
+    ``margin``), starting from the plant's current pose with a smooth blend (2 s; with
+    holds :func:`excitation_blend`). Coefficients are seeded; amplitudes are scaled so
+    that each joint reaches at most 80 % of its allowed half-range and :data:`QD_MAX`
+    along the path (over one base period).
 
-    With ``holds`` (default) the path is time-warped by :func:`hold_schedule`: the path
-    parameter ``s(t)`` stops for :data:`HOLD_S` s after every :data:`MOVE_S` s of motion,
-    decelerating and accelerating along the same path with a quintic (C2) speed profile,
+    With ``holds`` (default) the path is time-warped (:func:`hold_schedule`): the path
+    parameter ``s(t)`` stops for :data:`HOLD_S` s between moves (:data:`RAMP_S` up, a
+    :data:`MOVE_S` cruise, :data:`RAMP_S` down; a quintic, C2 speed profile along the same
+    path), first right after the blend,
     so the static (gravity) models get many distinct poses at rest, each one a cluster of
     the robust standard errors (see :mod:`hydrohaptic.estimation.identification`).
     """
     rng = np.random.default_rng(seed)
     m = plant.machine
-    q0 = plant.default_pose()
     n = m.n
     start = plant.truth().q
     w0 = 2 * math.pi / max(duration / 2.0, 1.0)
@@ -252,9 +276,9 @@ def excitation_trajectory(
     lo = m.lower + margin * (m.upper - m.lower)
     hi = m.upper - margin * (m.upper - m.lower)
     # excite about the middle of each range (the working pose can sit near a limit); the
-    # trajectory starts from the plant's pose and blends into the excitation over 2 s
-    centre = 0.5 * (lo + hi)
-    centre[0] = q0[0]
+    # trajectory starts from the plant's pose and blends into the excitation
+    centre = _excite_centre(plant, margin)
+    blend = excitation_blend(plant, margin) if holds else BLEND_S
     half = np.minimum(centre - lo, hi - centre) * 0.8
     scale = np.zeros(n)
     k = np.arange(1, harmonics + 1)
@@ -266,7 +290,7 @@ def excitation_trajectory(
             continue
         bound = np.max(np.abs(np.sin(ph) @ a[j] + (np.cos(ph) - 1.0) @ b[j]))
         rate_bound = w0 * np.max(np.abs(np.cos(ph) @ (a[j] * k) - np.sin(ph) @ (b[j] * k)))
-        scale[j] = min(half[j] / bound, 0.25 / rate_bound)
+        scale[j] = min(half[j] / bound, QD_MAX / rate_bound)
 
     def path(s: float) -> tuple[FloatArray, FloatArray]:
         sn = np.sin(k * w0 * s)
@@ -277,17 +301,21 @@ def excitation_trajectory(
 
     def traj(t: float) -> tuple[FloatArray, FloatArray]:
         if holds:
-            if t >= BLEND_S:
-                s, ds = _warp(t - BLEND_S, HOLD_S, RAMP_S, MOVE_S)
+            if t >= blend:
+                s, ds = _warp(t - blend, HOLD_S, RAMP_S, MOVE_S)
                 q, dq = path(s)
                 return q, dq * ds
             q, dq = centre, np.zeros(n)  # the blend ends at rest on the path's start
         else:
             q, dq = path(t)
-        if t < BLEND_S:  # smooth start from the initial pose
-            x = t / BLEND_S
-            w = x * x * (3.0 - 2.0 * x)
-            dw = 6.0 * x * (1.0 - x) / BLEND_S
+        if t < blend:  # smooth start from the initial pose
+            x = t / blend
+            if holds:
+                w, dw, _ = _smootherstep(x)
+                dw /= blend
+            else:
+                w = x * x * (3.0 - 2.0 * x)
+                dw = 6.0 * x * (1.0 - x) / blend
             return start + w * (q - start), w * dq + dw * (q - start)
         return q, dq
     return traj
@@ -296,10 +324,11 @@ def excitation_trajectory(
 def _excite_input(plant: Plant, duration: float, seed: int) -> Input:
     """Track :func:`excitation_trajectory` (with holds): the feed-forward rate is taken
     ``lead`` s ahead on the path (the valves' transport delay plus spool time constant,
-    0.35 s) through the overlap-compensated inverse flow model, so the arm reaches each
-    hold when the path does; the position error is corrected with ``k_p`` through the
-    plain inverse (its small commands stay inside the spool overlap, so a hold is not
-    dithered by the correction)."""
+    0.35 s) through the load-aware, overlap-compensated inverse flow model
+    (:func:`joint_rate_to_valve`), so the arm stops and starts with the path; the position
+    error is corrected with ``k_p`` through the inverse without overlap compensation (its
+    small commands stay inside the spool overlap: compensated, they make the boom
+    limit-cycle at ~2.5 Hz in a hold)."""
     traj = excitation_trajectory(plant, duration, seed)
     hyd = plant.machine.spec.hydraulics
     lead = float(hyd.transport_delay + hyd.spool_time_constant)
@@ -309,7 +338,8 @@ def _excite_input(plant: Plant, duration: float, seed: int) -> Input:
     def excite(t: float, meas: Measurement) -> FloatArray:
         q_des, _ = traj(t)
         _, qd_ff = traj(t + lead)
-        u = joint_rate_to_valve(plant, meas.q, qd_ff + k_p * (q_des - meas.q), overlap=True,
-                                p_head=meas.p_head, p_rod=meas.p_rod)
+        u = joint_rate_to_valve(plant, meas.q, qd_ff, overlap=True, p_head=meas.p_head,
+                                p_rod=meas.p_rod)
+        u += joint_rate_to_valve(plant, meas.q, k_p * (q_des - meas.q))
         return np.clip(u, -1.0, 1.0)
     return excite
