@@ -877,7 +877,8 @@ def identify_torques(machine: Machine, model: str, q: FloatArray, qd: FloatArray
                      calibration: FloatArray | None = None,
                      calibration_var: FloatArray | None = None,
                      rows: np.ndarray | None = None,
-                     cluster: np.ndarray | None = None) -> Identification:
+                     cluster: np.ndarray | None = None,
+                     holds: np.ndarray | None = None) -> Identification:
     """Fit ``model`` to joint torques ``tau`` (N, n), N m, at states (q, qd, qdd).
 
     Samples are used as given (select static ones beforehand for the static models, see
@@ -886,7 +887,8 @@ def identify_torques(machine: Machine, model: str, q: FloatArray, qd: FloatArray
     ``cluster`` (N,) int gives the clusters (e.g. :func:`hold_clusters`); else ``t`` (s,
     equally spaced samples in time order) groups samples into blocks of ``block_s`` s,
     by default of the automatic length of :func:`andrews_block_length` for this fit's
-    scores; neither: per sample. ``calibration`` (N, n, c) / ``calibration_var`` (c,):
+    scores; ``holds`` (N,) int (hold id, -1 for motion) makes each hold one cluster of
+    its own within that; neither: per sample. ``calibration`` (N, n, c) / ``calibration_var`` (c,):
     see :func:`wls`. ``extra`` records ``se_clusters`` and ``se_block_s``.
     """
     act = actuators
@@ -904,8 +906,18 @@ def identify_torques(machine: Machine, model: str, q: FloatArray, qd: FloatArray
         clus = np.asarray(cluster)
     elif t is not None:
         tt = np.asarray(t, dtype=float)
+        hid = None if holds is None else np.asarray(holds, dtype=np.int64)
+
+        def with_holds(ids: np.ndarray) -> np.ndarray:
+            # a hold is one cluster, whatever the block boundaries
+            if hid is None or not np.any(hid >= 0):
+                return ids
+            out = ids.copy()
+            out[hid >= 0] = int(ids.max()) + 1 + hid[hid >= 0]
+            return np.unique(out, return_inverse=True)[1].astype(np.int64)
+
         if block_s is not None:
-            clus = np.floor((tt - tt[0]) / block_s).astype(np.int64)
+            clus = with_holds(np.floor((tt - tt[0]) / block_s).astype(np.int64))
             info["se_block_s"] = float(block_s)
         else:
             dt = float(np.median(np.diff(tt))) if len(tt) > 1 else 1.0
@@ -913,8 +925,9 @@ def identify_torques(machine: Machine, model: str, q: FloatArray, qd: FloatArray
             def auto_blocks(S: FloatArray) -> np.ndarray:
                 L = andrews_block_length(S)
                 info["se_block_s"] = L * dt
-                info["se_clusters"] = int(math.ceil(len(tt) / L))
-                return np.asarray(np.arange(len(tt)) // L, dtype=np.int64)
+                ids = with_holds(np.asarray(np.arange(len(tt)) // L, dtype=np.int64))
+                info["se_clusters"] = int(np.unique(ids).size)
+                return ids
 
             clus = auto_blocks
     names = parameter_names(machine, model, act, offsets)

@@ -189,7 +189,7 @@ def calibration_sensitivity(s: Samples) -> tuple[FloatArray, FloatArray]:
 def identify_samples(s: Samples, model: str, *, offsets: bool | None = None,
                      qd_static: float = 0.01, qdd_static: float = 0.05,
                      v_moving: float = 0.0, calibration: bool = True,
-                     limit_margin: float = 0.05) -> Identification:
+                     limit_margin: float = 0.05, hold_cluster: bool = True) -> Identification:
     """Identify ``model`` (one of ``MODELS``) from a run.
 
     Static models use the samples that pass :func:`static_mask` (``qd_static`` rad/s,
@@ -228,10 +228,16 @@ def identify_samples(s: Samples, model: str, *, offsets: bool | None = None,
     # robust standard errors: a hold is one cluster of the static fits (its seal friction
     # is one draw from the static band); the dynamic fits use blocks of the automatic
     # (Andrews) length of their scores
-    clusters = hold_clusters(s.t[sel], s.q[sel]) if model in STATIC_MODELS else None
+    clusters = holds = None
+    if model in STATIC_MODELS:
+        clusters = hold_clusters(s.t[sel], s.q[sel])
+    elif hold_cluster:
+        st = static_mask(s.qd[sel], s.qdd[sel], qd_static, qdd_static)
+        holds = np.full(int(sel.sum()), -1, dtype=np.int64)
+        holds[st] = hold_clusters(s.t[sel][st], s.q[sel][st])
     ident = identify_torques(s.machine, model, s.q[sel], s.qd[sel], s.qdd[sel], tau[sel],
                              s.actuators, offsets, t=s.t[sel], calibration=cal,
-                             calibration_var=var, rows=rows, cluster=clusters)
+                             calibration_var=var, rows=rows, cluster=clusters, holds=holds)
     ident.extra.update({"static_samples": int(sel.sum()) if model in STATIC_MODELS else None,
                         "qd_static": qd_static, "qdd_static": qdd_static,
                         "v_moving": v_moving})
