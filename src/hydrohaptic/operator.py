@@ -512,23 +512,26 @@ class ForceTargetOperator(_Operator):
         if target is None:
             raise RuntimeError("call begin_trial(target_force) first")
         dt = self.dt
-        self.t += dt
-        t = self.t
+        t = self.t + dt
+        self.t = t
         z = self._normals()
         nz = self._noise
         nz.value = noise = nz.a * nz.value + nz.b * z[0]
         axis = self.axis
         src = getattr(obs, self._src)
         q = self._queue
-        if src is None or axis >= len(src) or not (src[axis] - src[axis] == 0.0):
+        cue = src[axis] if src is not None and axis < len(src) else None
+        if cue is None or not (cue - cue == 0.0):
             self.rejected += 1
             q.append(None)
         else:
-            q.append(src[axis] * (1.0 + self.sigma * noise))
+            q.append(cue * (1.0 + self.sigma * noise))
         seen = q.popleft() if len(q) > self._delay_steps else None
         d = 1.0 if target > 0.0 else -1.0
         goal_axis = 0.0  # the goal is zero on every other axis
         hold = False
+        done = self.done
+        xmax = self.x_max
         if seen is not None:
             c = seen
             if self.channel == "stiffness":
@@ -541,36 +544,38 @@ class ForceTargetOperator(_Operator):
             # min() / max() written out (the same choices, NaN included: 1 kHz loop)
             e_rel = (f_target - f_hat) / (f_ref if f_ref > f_target else f_target)
             if abs(f_target - f_hat) <= self.stop_band * f_target:
-                self._inside += dt
+                inside = self._inside + dt
             else:
-                self._inside = 0.0
+                inside = 0.0
+            self._inside = inside
             subj = self.subject
-            if not self.done and (self._inside >= subj.dwell or t >= self.timeout):
-                self.done = True
+            if not done and (inside >= subj.dwell or t >= self.timeout):
+                self.done = done = True
                 self.cue_at_stop = c
                 self.f_believed_at_stop = f_hat
             g = subj.gain
-            xmax = self.x_max
-            if not self.done:
+            integrate = self.integrate
+            x_int = self._x_int
+            if not done:
                 # integral with anti-windup: the integral part alone never exceeds x_max
-                ki = (g if self.integrate else g * subj.integral) * xmax
-                x_int = self._x_int + dt * ki * e_rel
+                ki = (g if integrate else g * subj.integral) * xmax
+                x_int = x_int + dt * ki * e_rel
                 x_int = x_int if x_int < xmax else xmax
-                self._x_int = x_int if x_int > -xmax else -xmax
-            p_part = 0.0 if self.integrate else g * e_rel * xmax
-            u = p_part + self._x_int
+                x_int = x_int if x_int > -xmax else -xmax
+                self._x_int = x_int
+            p_part = 0.0 if integrate else g * e_rel * xmax
+            u = p_part + x_int
             u = u if u < xmax else xmax
             goal_axis = d * (u if u > -xmax else -xmax)
-        elif t >= self.timeout and not self.done:
-            self.done = True
-        if self.done:
+        elif t >= self.timeout and not done:
+            self.done = done = True
+        if done:
             if self.integrate:
                 hold = True
             else:
                 goal_axis = 0.0
         # neuromuscular lag and motor noise (_Operator._act, goal zero off the task axis)
         k = self._k_nm
-        xm = self.x_max
         sd = self.subject.motor_noise
         x_cmd, xd_cmd = self._x_cmd, self._xd_cmd
         for i in range(self.n):
@@ -581,7 +586,7 @@ class ForceTargetOperator(_Operator):
                 g = goal_axis
             else:
                 g = 0.0
-            g = xm if g > xm else -xm if g < -xm else g
+            g = xmax if g > xmax else -xmax if g < -xmax else g
             new = prev + k * (g - prev)
             if sd > 0.0:
                 new += sd * k * abs(g - prev) * z[i + 1]
@@ -589,7 +594,7 @@ class ForceTargetOperator(_Operator):
             x_cmd[i] = new
         it = self._intent
         it.target_force = target
-        it.done = self.done
+        it.done = done
         return it
 
     def end_trial(self, actual_force: float) -> float:
