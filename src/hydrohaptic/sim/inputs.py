@@ -270,7 +270,13 @@ def excitation_trajectory(
     m = plant.machine
     n = m.n
     start = plant.truth().q
-    w0 = 2 * math.pi / max(duration / 2.0, 1.0)
+    blend = excitation_blend(plant, margin) if holds else BLEND_S
+    if holds:  # one base period over the path the run traverses: a closed path, so every
+        # joint moves both ways (friction's sign and the offsets are then told apart)
+        path_s = _warp(max(duration - blend, 0.0), HOLD_S, RAMP_S, MOVE_S)[0]
+        w0 = 2 * math.pi / max(path_s, 1.0)
+    else:
+        w0 = 2 * math.pi / max(duration / 2.0, 1.0)
     a = rng.normal(size=(n, harmonics)) / np.arange(1, harmonics + 1)
     b = rng.normal(size=(n, harmonics)) / np.arange(1, harmonics + 1)
     lo = m.lower + margin * (m.upper - m.lower)
@@ -278,7 +284,6 @@ def excitation_trajectory(
     # excite about the middle of each range (the working pose can sit near a limit); the
     # trajectory starts from the plant's pose and blends into the excitation
     centre = _excite_centre(plant, margin)
-    blend = excitation_blend(plant, margin) if holds else BLEND_S
     half = np.minimum(centre - lo, hi - centre) * 0.8
     scale = np.zeros(n)
     k = np.arange(1, harmonics + 1)
