@@ -48,11 +48,11 @@ class FeedbackLaw:
         """Clear the state for ``n`` axes stepped every ``dt`` seconds."""
         self.n = n
         self.dt = dt
+        self._zeros = [0.0] * n
 
     def force(self, f_e: list[float], out: list[float]) -> None:
         """Write the feedback force per axis (N) into ``out``."""
-        for i in range(self.n):
-            out[i] = 0.0
+        out[: self.n] = self._zeros
 
     def stiffness(self, f_e: list[float], out: list[float]) -> None:
         """Write the handle stiffness per axis (N/m) into ``out`` (laws that set it)."""

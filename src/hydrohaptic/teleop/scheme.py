@@ -139,6 +139,7 @@ class Scheme:
         axes = self.axes.axes
         self._identity = axes == ((0, 1.0), (1, 1.0), (2, 1.0))
         self._axes = axes
+        self._sets_impedance = self.feedback.sets_impedance  # looked up once
         self.port: Any = None
         if self.passivity:
             from hydrohaptic.analysis.passivity import PassivityController
@@ -230,7 +231,7 @@ class Scheme:
                 for i in range(n):
                     j, sg = axes[i]
                     f_e[i] = sg * f_e_C[j]
-            cmd_m = self.command_law.update(x_m if isinstance(x_m, list) else list(x_m))
+            cmd_m = self.command_law.update(x_m if type(x_m) is list else list(x_m))
             fb_law.force(f_e, out.f_fb)
             if self.port is not None:
                 f_pc = self.port.step(out.f_fb, xd_m, self.dt)
@@ -242,8 +243,7 @@ class Scheme:
                 fb_law.stiffness(f_e, K)
                 K_out = out.stiffness
                 assert K_out is not None
-                for i in range(n):
-                    K_out[i] = K[i]
+                K_out[:] = K  # both n long
             out.rejected = False
         # command to the cabin frame (AxisMap.to_cabin, undriven components 0)
         c = out.command
@@ -257,7 +257,7 @@ class Scheme:
             for i in range(n):
                 j, sg = axes[i]
                 c[j] = sg * cmd_m[i]
-        if fb_law.sets_impedance:
+        if self._sets_impedance:
             out.damping = getattr(fb_law, "B_c", None)
             out.mass = getattr(fb_law, "m_m", None)
         return out
