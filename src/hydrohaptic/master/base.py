@@ -163,6 +163,8 @@ class MasterDevice(ABC):
         self._lo = [lim.lower for lim in self.limits]
         self._hi = [lim.upper for lim in self.limits]
         self._fmax = [lim.force_max for lim in self.limits]
+        # whether a subclass adds a passive force (looked up once, not every step)
+        self._has_extra = type(self).extra_force is not MasterDevice.extra_force
         self.mass: list[float] = list(self.mass_min)
         self.damping: list[float] = [0.0] * n
         self.stiffness: list[float] = [0.0] * n
@@ -287,8 +289,7 @@ class MasterDevice(ABC):
         f_cmd, saturated, at_stop = state.f_cmd, state.saturated, state.at_stop
         mass, damping, stiffness = self.mass, self.damping, self.stiffness
         lo, hi, fmaxes = self._lo, self._hi, self._fmax
-        extra = None if type(self).extra_force is MasterDevice.extra_force \
-            else self.extra_force
+        extra = self.extra_force if self._has_extra else None
         for i in range(n):
             m = mass[i] + m_added
             b = damping[i]
