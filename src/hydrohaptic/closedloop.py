@@ -46,12 +46,12 @@ from __future__ import annotations
 
 import dataclasses
 import gc
-import heapq
 import math
 import random
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from heapq import heappop, heappush
 from pathlib import Path
 from typing import Any
 
@@ -203,14 +203,15 @@ class Link:
     def send(self, tick: int, payload: Any) -> None:
         """Send ``payload`` at base tick ``tick``."""
         self.stats.sent += 1
-        self._seq += 1
+        seq = self._seq + 1
+        self._seq = seq
         if self.loss > 0.0 and self.rng.random() < self.loss:
             self.stats.lost += 1
             return
         arrive = tick + self.d_ticks
         if self.j_ticks > 0.0:
             arrive += int(round(self.rng.random() * self.j_ticks))
-        heapq.heappush(self._heap, (arrive, self._seq, payload))
+        heappush(self._heap, (arrive, seq, payload))
 
     def receive(self, tick: int) -> Any | None:
         """The newest payload arrived by ``tick`` and not delivered before, else None."""
@@ -219,7 +220,7 @@ class Link:
             return None
         out = None
         while heap and heap[0][0] <= tick:
-            _, seq, payload = heapq.heappop(heap)
+            _, seq, payload = heappop(heap)
             if seq > self._last_seq:
                 if out is not None:
                     self.stats.stale += 1
@@ -510,15 +511,21 @@ class FastPose:
     def tip_cabin(self, q: FloatArray) -> list[float]:
         """Tool point in the cabin frame, m."""
         self.update(q)
-        R, p = self.R_B[0], self.tip
-        return [float(R[0, r] * p[0] + R[1, r] * p[1] + R[2, r] * p[2]) for r in range(3)]
+        return self._rotate_T(self.tip.tolist(), 1.0)
 
     def to_cabin(self, v_B: FloatArray, q: FloatArray, sign: float = 1.0) -> list[float]:
         """``sign R_C^T v_B``: a base-frame vector in the cabin frame at ``q``."""
         self.update(q)
-        R = self.R_B[0]
-        v0, v1, v2 = float(v_B[0]), float(v_B[1]), float(v_B[2])
-        return [sign * float(R[0, r] * v0 + R[1, r] * v1 + R[2, r] * v2) for r in range(3)]
+        return self._rotate_T([float(v_B[0]), float(v_B[1]), float(v_B[2])], sign)
+
+    def _rotate_T(self, v: list[float], sign: float) -> list[float]:
+        """``sign R_C^T v`` with the cabin rotation of the last :meth:`update`, in Python
+        floats (the same operations, in the same order, as on numpy scalars)."""
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = self.R_B[0].tolist()
+        v0, v1, v2 = v
+        return [sign * (r00 * v0 + r10 * v1 + r20 * v2),
+                sign * (r01 * v0 + r11 * v1 + r21 * v2),
+                sign * (r02 * v0 + r12 * v1 + r22 * v2)]
 
 
 class TruthProbe:
