@@ -2,7 +2,9 @@
 pinocchio ``computeJointTorqueRegressor`` least-squares baseline, same run, medians.
 
 Prints JSON: seconds for 1e6 samples (gravity, rho_G) and 1e5 samples (dynamic base
-parameters), the baseline's seconds and the ratio.  Usage: ``python bench/identify.py``.
+parameters), the baseline's seconds and the ratio; and the same fits with the robust
+standard errors the pipeline uses (dynamic: automatic blocks, CR2; gravity: 5000 hold
+clusters, CR2).  Usage: ``python bench/identify.py``.
 """
 
 from __future__ import annotations
@@ -74,6 +76,17 @@ def main() -> None:
     out["dynamic_1e5_s"] = t_d
     out["dynamic_pinocchio_1e5_s"] = t_pd
     out["dynamic_speedup"] = t_pd / t_d
+    # as the pipeline fits a log: sample times given, so the robust std uses blocks of the
+    # automatic (Andrews) length and the bias-reduced CR2 sandwich
+    tt = np.arange(len(q)) * 0.005
+    t_dr = _median(lambda: identify_torques(m, "dynamic", q, qd, qdd, tau, t=tt), 3)
+    out["dynamic_1e5_robust_std_s"] = t_dr
+    q, _, _ = states(1_000_000)
+    tau = np.concatenate([m.gravity_torque(q[:2000])] * 500)
+    z = np.zeros_like(q)
+    holds = np.arange(len(q)) // 200  # 1 s holds at 200 Hz
+    t_gr = _median(lambda: identify_torques(m, "gravity", q, z, z, tau, cluster=holds), 3)
+    out["gravity_1e6_hold_clusters_s"] = t_gr
     print(json.dumps(out, indent=2))
 
 

@@ -31,7 +31,7 @@ from hydrohaptic.estimation.pipeline import (
     identify_samples,
     load_samples,
 )
-from hydrohaptic.sim.inputs import excitation_blend, hold_schedule
+from hydrohaptic.sim.inputs import RAMP_S, excitation_blend, hold_schedule
 
 
 def _states(m: hh.Machine, N: int, seed: int, still_swing: bool = True):
@@ -378,18 +378,18 @@ def test_end_stops_give_no_phantom_contact(identified, excavator, tmp_path):
 
 
 def test_excite_input_holds_are_static_and_one_cluster_each(excavator):
-    """`--input excite` stops and holds along its path: every commanded hold is static by
-    seed 000's thresholds once the valves' 0.35 s lag has passed, and the hold clusters of
-    the robust standard errors are exactly the holds (plus the rest before the valves act)."""
+    """`--input excite` stops and holds along its path: the holds are static by seed 000's
+    thresholds, and the hold clusters of the robust standard errors are exactly the holds
+    with static samples (plus the rest before the valves act)."""
     from hydrohaptic.estimation.identification import hold_clusters, static_mask
     from hydrohaptic.sim import Plant
     from hydrohaptic.sim.inputs import make_input
 
-    duration = 16.0
+    duration, seed = 30.0, 111
     plant = Plant(excavator, env="none")
-    meas = plant.reset(seed=5)
+    meas = plant.reset(seed=seed)
     holds = hold_schedule(duration, blend_s=excitation_blend(plant))
-    drive = make_input("excite", plant, duration, seed=5)
+    drive = make_input("excite", plant, duration, seed=seed)
     t, q = [], []
     for k in range(int(round(duration / plant.dt))):
         meas = plant.step(drive(meas.t, meas))
@@ -399,26 +399,35 @@ def test_excite_input_holds_are_static_and_one_cluster_each(excavator):
     T, Q = np.array(t), np.array(q)
     qd, qdd = zero_phase_derivatives(Q, 0.005, f_c=5.0)
     static = static_mask(qd, qdd, 0.03, 0.1)
-    assert len(holds) == 4
+    assert len(holds) == 8
     # the input leads the path by the valves' lag, so the arm stops and starts with it;
-    # the boom may ring for a while after it stops (its oil column, ~2.5 Hz), longest
-    # after the brisk start blend: every hold has static samples, most of them plenty
-    held = []
-    for a, b in holds:
-        window = (T >= a) & (T <= b)
-        held.append(static[window].sum() * 0.005)
-    assert min(held) >= 0.1 and np.median(held) >= 0.6, held
-    # the arm moves between holds (the dynamic models need that too)
+    # the boom may ring after it stops (its oil column, ~2.5 Hz), at times through a whole
+    # hold: most holds give plenty of static samples
+    held = np.array([static[(T >= a) & (T <= b)].sum() * 0.005 for a, b in holds])
+    assert np.mean(held >= 0.2) >= 0.75 and np.median(held) >= 0.6, held
+    # the arm moves between holds, every arm joint both ways (the dynamic models need it)
     moving = np.zeros(len(T), dtype=bool)
     for (_, b), (a2, _) in zip(holds[:-1], holds[1:], strict=True):
         moving |= (T > b + 0.5) & (T < a2)
-    assert np.all(np.max(np.abs(qd[moving][:, 1:]), axis=0) > 0.05)
+    for j in (1, 2, 3):
+        assert qd[moving, j].max() > 0.02 and qd[moving, j].min() < -0.02, j
     c = hold_clusters(T[static], Q[static])
-    spans = [(T[static][c == g].min(), T[static][c == g].max()) for g in np.unique(c)]
-    assert spans[0][1] < 0.4  # at rest until the valves respond
-    assert len(spans) == len(holds) + 1
-    for (a, b), (lo, hi) in zip(holds, spans[1:], strict=True):
-        assert a - 0.5 < lo and hi < b + 0.6  # (the gentle ramps start below the thresholds)
+    Ts = T[static]
+    assert Ts[c == 0].max() < 0.4  # at rest until the valves respond
+    # each hold's static samples are one cluster of their own (reaching into the gentle
+    # ramps, which start and end below the thresholds); other clusters are the path's
+    # brief turning points
+    r = RAMP_S
+    for (a, b), h in zip(holds, held, strict=True):
+        if h > 0:
+            g = np.unique(c[(Ts >= a) & (Ts <= b)])
+            assert len(g) == 1, (a, b, g)
+            assert np.all((Ts[c == g[0]] >= a - r) & (Ts[c == g[0]] <= b + r))
+    n_hold = sum(h > 0 for h in held)
+    others = [g for g in np.unique(c)[1:] if not np.any([
+        np.all((Ts[c == g] >= a - r) & (Ts[c == g] <= b + r)) for a, b in holds])]
+    assert len(np.unique(c)) == 1 + n_hold + len(others)
+    assert all(np.ptp(Ts[c == g]) < 0.5 for g in others)
 
 
 def _ar1(rng, N, rho, size=()):

@@ -172,7 +172,7 @@ def _press_input(plant: Plant, duration: float) -> Input:
 #: holds for ``HOLD_S``, accelerates over ``RAMP_S``, moves at full speed for ``MOVE_S`` and
 #: decelerates over ``RAMP_S``, over and over (s).
 BLEND_S = 2.0
-#: Joint-rate limit of the excitation path and of its start blend, rad/s.
+#: Joint-rate limit of the excitation path, rad/s.
 QD_MAX = 0.25
 HOLD_S = 1.2
 RAMP_S = 1.0
