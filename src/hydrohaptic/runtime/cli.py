@@ -25,6 +25,9 @@ DeviceOpt = Annotated[str, typer.Option(
 SchemeOpt = Annotated[str, typer.Option("--scheme", help="Teleoperation scheme.")]
 DurationOpt = Annotated[float | None, typer.Option("--duration", help="Run time, s.")]
 LogOpt = Annotated[Path | None, typer.Option("--log", help="MCAP log file.")]
+ParamsOpt = Annotated[Path | None, typer.Option(
+    "--params", help="PARAMS.toml of 'hydrohaptic identify': feed back the identified "
+    "model's endpoint force (IdentifiedForce) instead of the static pressure model.")]
 
 
 def _fail(message: str) -> None:
@@ -58,20 +61,26 @@ def machine_station(
     listen: ListenOpt = "127.0.0.1:47800",
     duration: DurationOpt = None,
     log: LogOpt = None,
+    params: ParamsOpt = None,
 ) -> None:
-    """Run the machine station: UDP commands -> safety gate -> valves, feedback back."""
+    """Run the machine station: UDP commands -> safety gate -> valves, feedback back.
+
+    With ``--params`` the feedback force is the identified model's estimate (flagged
+    estimator); an unreadable file or parameters of another machine exit with code 2
+    before any socket or bus is opened."""
     from hydrohaptic.runtime.machine_station import MachineStation, MachineStationConfig
 
     try:
         addr = parse_address(listen)
-        cfg = MachineStationConfig(machine=machine, plant=plant, listen=addr)
-        cfg.validate()
+        cfg = MachineStationConfig(machine=machine, plant=plant, listen=addr, params=params)
+        cfg.validate()  # reads and checks --params against the machine
         if duration is not None and not duration > 0.0:
             raise ValueError(f"--duration must be > 0, got {duration}")
     except ValueError as exc:
         _fail(str(exc))
     writer = _open_log(log, {"station": "machine", "machine": machine, "plant": plant,
-                             "listen": listen, "config": repr(cfg)})
+                             "listen": listen, "params": None if params is None else str(params),
+                             "config": repr(cfg)})
 
     def build() -> Any:
         st = MachineStation(cfg, log=writer)

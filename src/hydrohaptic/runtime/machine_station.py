@@ -24,21 +24,27 @@ Example
 
 from __future__ import annotations
 
+import math
 import sys
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from hydrohaptic.devices.base import MachineDevice, MachineReading
+from hydrohaptic.runtime.force_source import (  # noqa: F401 - re-exported
+    ForceSource,
+    IdentifiedForce,
+    PressureForce,
+    ZeroForce,
+)
 from hydrohaptic.runtime.link import Address, UdpLink
 from hydrohaptic.runtime.loop import LoopStats, MultiRateLoop, Task, compute_n_ticks, run_ticks
 from hydrohaptic.runtime.protocol import (
-    FORCE_PLACEHOLDER,
-    FORCE_PRESSURE,
     Feedback,
     Heartbeat,
     HelloAck,
@@ -46,82 +52,6 @@ from hydrohaptic.runtime.protocol import (
     encode,
 )
 from hydrohaptic.runtime.safety import MachineSafety, SafetyConfig
-
-
-class ForceSource(Protocol):
-    """Endpoint force for the feedback: ``code`` is a ``FORCE_*`` flag sent with it."""
-
-    code: int
-
-    def __call__(self, q: NDArray[np.float64], reading: MachineReading) -> NDArray[np.float64]:
-        """Force of the machine on the environment, base frame, N, (3,)."""
-        ...
-
-
-class ZeroForce:
-    """Placeholder: no force (flagged ``FORCE_PLACEHOLDER`` in every feedback frame)."""
-
-    code = FORCE_PLACEHOLDER
-
-    def __call__(self, q: NDArray[np.float64], reading: MachineReading) -> NDArray[np.float64]:
-        """Zeros, N."""
-        return np.zeros(3)
-
-
-class PressureForce:
-    """Endpoint force from the chamber pressures (static, rigid model).
-
-    Cylinder force F = p_head A_head − p_rod A_rod, joint torque τ = F · moment arm, less
-    the model's gravity torque; the endpoint force solves J_cᵀ f = τ_c in least squares
-    over the cylinder joints. No friction or inertia model: a stand-in until the
-    estimator (``hydrohaptic.estimation``) is plugged in; flagged ``FORCE_PRESSURE``.
-
-    Parameters
-    ----------
-    machine : Machine
-    valve_names : tuple of str
-        Valve order of the pressure arrays.
-    """
-
-    code = FORCE_PRESSURE
-
-    def __init__(self, machine: Any, valve_names: tuple[str, ...]) -> None:
-        self.machine = machine
-        self.rows: list[tuple[int, int, Any]] = []
-        for i, name in enumerate(valve_names):
-            geo = machine.cylinders.get(name)
-            if geo is not None:
-                self.rows.append((i, int(geo.joint_index), geo))
-        self.joints = [j for _, j, _ in self.rows]
-        self._pin: tuple[Any, Any, Any] | None = None
-        try:  # pinocchio's gravity is ~1 us; the chain's Python version ~1 ms
-            import pinocchio as pin
-
-            model = pin.buildModelFromXML(machine.to_urdf())
-            if model.nq == machine.n:
-                self._pin = (pin, model, model.createData())
-        except Exception:  # noqa: BLE001 - fall back to the chain model
-            self._pin = None
-
-    def gravity(self, q: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Joint torques balancing gravity, N m."""
-        if self._pin is not None:
-            pin, model, data = self._pin
-            return np.asarray(pin.computeGeneralizedGravity(model, data, q), dtype=float)
-        return np.asarray(self.machine.gravity_torque(q), dtype=float)
-
-    def __call__(self, q: NDArray[np.float64], reading: MachineReading) -> NDArray[np.float64]:
-        """Force of the machine on the environment, base frame, N."""
-        if not self.rows:
-            return np.zeros(3)
-        tau = np.zeros(self.machine.n)
-        for i, j, geo in self.rows:
-            f_cyl = reading.p_head[i] * geo.area_head - reading.p_rod[i] * geo.area_rod
-            tau[j] += f_cyl * geo.moment_arm(float(q[j]))
-        tau_ext = tau - self.gravity(q)
-        J = self.machine.jacobian(q)[:, self.joints]
-        f, *_ = np.linalg.lstsq(J.T, tau_ext[self.joints], rcond=None)
-        return np.asarray(f, dtype=float)
 
 
 @dataclass
@@ -145,6 +75,11 @@ class MachineStationConfig:
         Tip-speed clip of coordinated control, m/s.
     K_servo : float
         Tip position servo gain for position schemes, 1/s.
+    params : str or Path, optional
+        PARAMS.toml of ``hydrohaptic identify``: the force source is then
+        :class:`IdentifiedForce` (else :class:`PressureForce`).
+    tare_s : float
+        Tare window of :class:`IdentifiedForce`, s.
     """
 
     machine: str = "excavator-20t"
@@ -157,6 +92,8 @@ class MachineStationConfig:
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     v_tip_max: float = 1.0
     K_servo: float = 1.0
+    params: str | Path | None = None
+    tare_s: float = 0.2
 
     def validate(self) -> None:
         """Raise ValueError naming the first bad setting (before any bus is opened)."""
@@ -164,7 +101,11 @@ class MachineStationConfig:
 
         if self.plant not in ("sim", "can"):
             raise ValueError(f"--plant must be 'sim' or 'can', got {self.plant!r}")
-        hh.load_machine(self.machine)  # MachineError (a ValueError) names the problem
+        machine = hh.load_machine(self.machine)  # MachineError (a ValueError) names it
+        if self.params is not None:
+            self.identification(machine)
+        if not (math.isfinite(self.tare_s) and self.tare_s >= 0.0):
+            raise ValueError(f"tare_s must be finite and >= 0 s, got {self.tare_s!r}")
         compute_n_ticks(self.control_period, self.base_period)
         compute_n_ticks(self.heartbeat_period, self.base_period)
         if self.control_period > self.safety.watchdog / 2:
@@ -172,6 +113,30 @@ class MachineStationConfig:
         host, port = self.listen
         if not (0 <= port <= 65535) or not host:
             raise ValueError(f"bad listen address {self.listen}")
+
+
+    def identification(self, machine: Any) -> Any:
+        """The identified model of :attr:`params`, checked against ``machine``
+        (:func:`~hydrohaptic.runtime.force_source.check_identification`); None without.
+
+        Raises
+        ------
+        ValueError
+            Naming the file and the field (unreadable file, missing field, another
+            machine, other actuators, parameter names, non-finite values).
+        """
+        if self.params is None:
+            return None
+        from hydrohaptic.estimation.cli import read_params
+        from hydrohaptic.runtime.force_source import check_identification
+
+        path = Path(self.params)
+        ident = read_params(path)  # ValueError naming the file and the field
+        try:
+            check_identification(machine, ident)
+        except ValueError as exc:
+            raise ValueError(f"{path}: {exc}") from None
+        return ident
 
 
 def make_machine_device(cfg: MachineStationConfig) -> MachineDevice:
@@ -194,7 +159,9 @@ class MachineStation:
         Default :func:`make_machine_device`.
     log : LogWriter, optional
     force_source : ForceSource, optional
-        Default :class:`PressureForce`.
+        Default :class:`IdentifiedForce` when ``config.params`` is set, else
+        :class:`PressureForce`. A source with an ``on_event`` attribute that is None gets
+        the station's event hook (``(kind, detail)``, logged at the station's time).
     on_event : callable(t, kind, detail), optional
         Also receives every event.
     """
@@ -226,8 +193,15 @@ class MachineStation:
 
         self._fast_ctl = FastCoordinated(self.ctl, names, Actuators.from_machine(self.machine))
         self._pose = FastPose(self.machine)
-        self.force_source: ForceSource = (force_source if force_source is not None
-                                          else PressureForce(self.machine, names))
+        if force_source is None:
+            ident = config.identification(self.machine)
+            force_source = (PressureForce(self.machine, names) if ident is None else
+                            IdentifiedForce(self.machine, names, ident, config.tare_s,
+                                            dt=config.control_period))
+        self.force_source: ForceSource = force_source
+        if getattr(force_source, "on_event", False) is None:  # end stops, tare -> events
+            force_source.on_event = (  # type: ignore[attr-defined]
+                lambda kind, detail: self._event(self._now, kind, detail))
         self.n_valves = len(names)
         self.u = np.zeros(self.n_valves)          # command applied to the valves
         self._u_ctl = np.zeros(self.n_valves)     # last coordinated-control output
@@ -431,7 +405,12 @@ class MachineStation:
             "paired_session": self.safety.session,
             "counts": dict(sorted(self.safety.counts.items())),
             "device_rejected": self.device.rejected, "moved": self.moved,
+            "force_source": {"name": type(self.force_source).__name__,
+                             "code": int(self.force_source.code)},
         }
+        more = getattr(self.force_source, "summary", None)
+        if callable(more):
+            out["force_source"].update(more())
         if self.loop is not None:
             out["loop"] = self.loop.stats.summary()
         return out

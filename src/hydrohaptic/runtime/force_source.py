@@ -1,0 +1,631 @@
+"""Force sources of the machine station: the endpoint force sent back to the operator.
+
+A force source is anything with a ``code`` (a ``FORCE_*`` flag of
+:mod:`hydrohaptic.runtime.protocol`, sent in every feedback frame) and
+``__call__(q, reading) -> f_B``: the force of the machine on the environment, base frame,
+N, (3,), from the joint angles (rad) and the :class:`~hydrohaptic.devices.base.MachineReading`
+(``p_head``, ``p_rod`` in valve order, Pa; ``u`` the valve command last applied). The
+station calls it at its feedback rate (100 Hz) and replaces a non-finite answer or an
+exception by zeros. Optional: an ``on_event`` attribute that is ``None`` is set by the
+station to a ``(kind, detail)`` hook that logs an event at the station's time; a
+``summary()`` method whose dict the station adds to its JSON summary.
+
+* :class:`ZeroForce` — placeholder, zeros (``FORCE_PLACEHOLDER``).
+* :class:`PressureForce` — static rigid model from the pressures (``FORCE_PRESSURE``).
+* :class:`IdentifiedForce` — the estimator of :mod:`hydrohaptic.estimation` with an
+  identified model (``FORCE_ESTIMATOR``): causal rates, model torque, tare, friction
+  weights, point solve, zeros at an end stop.
+
+Example
+-------
+>>> import numpy as np, hydrohaptic as hh
+>>> from hydrohaptic.devices.base import MachineReading
+>>> m = hh.load_machine("excavator-20t")
+>>> src = ZeroForce()
+>>> r = MachineReading(0.0, np.zeros(4), np.zeros(4), np.zeros(4), np.zeros(4))
+>>> src(np.zeros(4), r).tolist()
+[0.0, 0.0, 0.0]
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING, Any, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from hydrohaptic.devices.base import MachineReading
+from hydrohaptic.runtime.protocol import FORCE_ESTIMATOR, FORCE_PLACEHOLDER, FORCE_PRESSURE
+
+if TYPE_CHECKING:
+    from hydrohaptic.estimation.identification import Identification
+    from hydrohaptic.machine import Machine
+
+#: Points of the cylinder-length tables of the end-stop test (as
+#: :func:`hydrohaptic.estimation.pipeline.end_stop_mask`).
+END_STOP_TABLE_POINTS = 401
+
+
+class ForceSource(Protocol):
+    """Endpoint force for the feedback: ``code`` is a ``FORCE_*`` flag sent with it."""
+
+    code: int
+
+    def __call__(self, q: NDArray[np.float64], reading: MachineReading) -> NDArray[np.float64]:
+        """Force of the machine on the environment, base frame, N, (3,)."""
+        ...
+
+
+class ZeroForce:
+    """Placeholder: no force (flagged ``FORCE_PLACEHOLDER`` in every feedback frame)."""
+
+    code = FORCE_PLACEHOLDER
+
+    def __call__(self, q: NDArray[np.float64], reading: MachineReading) -> NDArray[np.float64]:
+        """Zeros, N."""
+        return np.zeros(3)
+
+
+class PressureForce:
+    """Endpoint force from the chamber pressures (static, rigid model).
+
+    Cylinder force F = p_head A_head − p_rod A_rod, joint torque τ = F · moment arm, less
+    the model's gravity torque; the endpoint force solves J_cᵀ f = τ_c in least squares
+    over the cylinder joints. No friction or inertia model and no tare: offsets of a few
+    hundred newtons at rest; flagged ``FORCE_PRESSURE``.
+
+    Parameters
+    ----------
+    machine : Machine
+    valve_names : tuple of str
+        Valve order of the pressure arrays.
+    """
+
+    code = FORCE_PRESSURE
+
+    def __init__(self, machine: Any, valve_names: tuple[str, ...]) -> None:
+        self.machine = machine
+        self.rows: list[tuple[int, int, Any]] = []
+        for i, name in enumerate(valve_names):
+            geo = machine.cylinders.get(name)
+            if geo is not None:
+                self.rows.append((i, int(geo.joint_index), geo))
+        self.joints = [j for _, j, _ in self.rows]
+        self._pin: tuple[Any, Any, Any] | None = None
+        try:  # pinocchio's gravity is ~1 us; the chain's Python version ~1 ms
+            import pinocchio as pin
+
+            model = pin.buildModelFromXML(machine.to_urdf())
+            if model.nq == machine.n:
+                self._pin = (pin, model, model.createData())
+        except Exception:  # noqa: BLE001 - fall back to the chain model
+            self._pin = None
+
+    def gravity(self, q: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Joint torques balancing gravity, N m."""
+        if self._pin is not None:
+            pin, model, data = self._pin
+            return np.asarray(pin.computeGeneralizedGravity(model, data, q), dtype=float)
+        return np.asarray(self.machine.gravity_torque(q), dtype=float)
+
+    def __call__(self, q: NDArray[np.float64], reading: MachineReading) -> NDArray[np.float64]:
+        """Force of the machine on the environment, base frame, N."""
+        if not self.rows:
+            return np.zeros(3)
+        tau = np.zeros(self.machine.n)
+        for i, j, geo in self.rows:
+            f_cyl = reading.p_head[i] * geo.area_head - reading.p_rod[i] * geo.area_rod
+            tau[j] += f_cyl * geo.moment_arm(float(q[j]))
+        tau_ext = tau - self.gravity(q)
+        J = self.machine.jacobian(q)[:, self.joints]
+        f, *_ = np.linalg.lstsq(J.T, tau_ext[self.joints], rcond=None)
+        return np.asarray(f, dtype=float)
+
+
+# --------------------------------------------------------------------------- identified model
+
+
+def check_identification(machine: Machine, ident: Identification,
+                         valve_names: Sequence[str] | None = None) -> None:
+    """Check that identified parameters belong to ``machine`` (and its valves).
+
+    Raises
+    ------
+    ValueError
+        Naming the PARAMS.toml field and its value: ``model.model`` (unknown model, or
+        ``seed000`` on a machine without exactly two planar joints), ``model.machine``
+        (another machine), ``model.actuators`` (other actuators or order), ``params``
+        (names not those of the model on this machine; a non-finite value) or
+        ``valve_names`` (the device's valves are not the machine's actuators).
+
+    Example
+    -------
+    >>> import hydrohaptic as hh
+    >>> from hydrohaptic.estimation.identification import Identification
+    >>> ident = Identification("log-loader-215", "seed000", ("a", "b", "c", "d"),
+    ...                        np.ones(4), np.zeros(4), 1.0, {}, 10)
+    >>> try:
+    ...     check_identification(hh.load_machine("excavator-20t"), ident)
+    ... except ValueError as exc:
+    ...     print(str(exc).split(",")[0])
+    model.machine: the parameters are for machine 'log-loader-215'
+    """
+    from hydrohaptic.estimation.endpoint import actuator_names
+    from hydrohaptic.estimation.identification import MODELS, parameter_names
+
+    if ident.model not in MODELS:
+        raise ValueError(f"model.model: must be one of {', '.join(MODELS)}, got "
+                         f"{ident.model!r}")
+    if ident.machine != machine.name:
+        raise ValueError(f"model.machine: the parameters are for machine {ident.machine!r}, "
+                         f"this machine is {machine.name!r}")
+    acts = actuator_names(machine)
+    if ident.actuator_names and tuple(ident.actuator_names) != acts:
+        raise ValueError(f"model.actuators: the parameters are for actuators "
+                         f"{list(ident.actuator_names)}, machine {machine.name!r} has "
+                         f"{list(acts)}")
+    if valve_names is not None and sorted(valve_names) != sorted(acts):
+        raise ValueError(f"valve_names: the device's valves {list(valve_names)} are not the "
+                         f"actuators {list(acts)} of machine {machine.name!r}")
+    k = len(machine.planar_index)
+    if ident.model == "seed000" and k != 2:
+        raise ValueError(f"model.model: 'seed000' needs exactly two planar joints; machine "
+                         f"{machine.name!r} has {k}")
+    if k == 0:
+        raise ValueError(f"model.model: machine {machine.name!r} has no planar joints")
+    expected = parameter_names(machine, ident.model, offsets=ident.offsets)
+    names = tuple(ident.names)
+    if names != expected:
+        missing = [n for n in expected if n not in names]
+        extra = [n for n in names if n not in expected]
+        raise ValueError(f"params: the names are not those of model {ident.model!r} "
+                         f"(offsets {ident.offsets}) on {machine.name!r}: missing {missing}, "
+                         f"unexpected {extra}" + ("" if missing or extra else
+                                                  f", order {list(names)}"))
+    params = np.asarray(ident.params, dtype=float)
+    if params.shape != (len(names),):
+        raise ValueError(f"params: {params.size} values for {len(names)} names")
+    for n, v in zip(names, params.tolist(), strict=True):
+        if not math.isfinite(v):
+            raise ValueError(f"params.{n}: must be finite, got {v!r}")
+
+
+def end_stop_tables(machine: Machine) -> list[tuple[str, int, NDArray[np.float64],
+                                                    NDArray[np.float64], float, float]]:
+    """Cylinder-length tables of the end-stop test, made exactly as
+    :func:`hydrohaptic.estimation.pipeline.end_stop_mask` makes them.
+
+    Returns
+    -------
+    list of (name, joint index, q grid (rad), length - length_min on it (m), stroke (m),
+    cushion length (m))
+    """
+    cushion = float(machine.spec.hydraulics.cushion_length)
+    out = []
+    for name, geo in machine.cylinders.items():
+        j = int(geo.joint_index)
+        qs = np.linspace(machine.lower[j], machine.upper[j], END_STOP_TABLE_POINTS)
+        lengths = np.array([geo.length(float(qk)) for qk in qs])
+        out.append((name, j, qs, lengths - geo.length_min, float(geo.spec.stroke), cushion))
+    return out
+
+
+class IdentifiedForce:
+    """Endpoint force from the pressures with an identified model, sample by sample.
+
+    The chain of :func:`hydrohaptic.estimation.pipeline.estimate_samples` (``method="point"``,
+    ``weights="friction"``), causal, one call per feedback period:
+
+    1. ``qd``, ``qdd`` from the angles by
+       :class:`~hydrohaptic.estimation.filters.CausalDifferentiator` (Butterworth order 2 at
+       ``f_c``, backward differences): late by :attr:`lag_qd` / :attr:`lag_qdd`
+       (49.6 / 54.6 ms at the default 5 Hz and 100 Hz calls);
+    2. actuator forces ``p_head A_head - p_rod A_rod`` (valve order mapped to actuators),
+       moment arms from the tables of :class:`~hydrohaptic.estimation.endpoint.Actuators`;
+    3. model torque ``Y(q, qd, qdd) theta`` with the identified parameters (what
+       :meth:`Identification.torque` gives, ``with_offsets=False`` when taring; computed
+       in Python floats with the parameters unpacked once — equal to it to 1e-9, tested);
+    4. tare (``tare_s`` > 0): the calls of the first ``tare_s`` seconds (call count times
+       ``dt``) are the tare window; each actuator's offset is the mean of
+       ``F_act - tau_model_j / arm`` over its samples. Assumed: the tool touches nothing
+       then, the arm is at rest or moving slowly enough for the model (the station starts
+       with the valves neutral and the operator not yet armed), the residual left by the
+       model at that pose is a constant per-actuator force for the rest of the session
+       (the transducer offsets, but also whatever seal friction the cylinders hold at that
+       moment, and the model's error at that pose), no drift afterwards. A sample whose
+       ``reading.u`` is not all zero (valves not neutral) closes the window early; samples
+       at an end stop or with non-finite data are left out. The window's calls answer
+       zeros (``tare_calls``). A window with no usable sample keeps the identified
+       ``F_0`` (or none) and logs ``tare_failed``. ``tare_s = 0``: no tare, the identified
+       offsets are used;
+    5. ``tau_ext = tau_model - tau_act``; the force at the tool point by weighted least
+       squares of ``J^T F = tau_ext`` with the weights ``1 / (F_c dl/dq)^2``
+       (:func:`~hydrohaptic.estimation.pipeline.friction_weights`, ``F_c`` identified or
+       the description's);
+    6. a cylinder within its cushion plus ``end_margin`` of an end (the geometry of
+       :func:`~hydrohaptic.estimation.pipeline.end_stop_mask`): zeros instead, counted
+       (``end_stop_calls``, ``end_stop_events``) with an ``end_stop`` /
+       ``end_stop_cleared`` event pair through :attr:`on_event`.
+
+    Non-finite angles (the filter is then not fed) or pressures give zeros
+    (``invalid_calls``); the answer is never NaN. Returns the force of the machine on
+    the environment, ``-F_end_B``.
+
+    Parameters
+    ----------
+    machine : Machine
+    valve_names : sequence of str
+        The device's valve order (that of ``reading.p_head``).
+    ident : Identification
+        From :func:`hydrohaptic.estimation.cli.read_params` or ``identify_samples``.
+    tare_s : float
+        Tare window, s (0: no tare).
+    dt : float
+        Period of the calls, s (the station's feedback period).
+    f_c : float
+        Cutoff of the causal differentiator, Hz: 5 Hz, the offline filter's cutoff (on a
+        5 s press run the inertia term's noise at 10 Hz doubled the steady-contact error,
+        at 2 Hz the lag is 117 ms; docs/runtime.md).
+    weights : {"friction", None}
+        Weights of the joint equations of the point solve.
+    end_margin : float
+        Added to the cushion length for the end-stop test, m.
+    on_event : callable(kind, detail), optional
+        Event hook (the station sets it when left None).
+    compiled : bool
+        Model torque and weights in Python floats (default) or by
+        :meth:`Identification.torque`, :func:`friction_weights`-style arrays and
+        :func:`~hydrohaptic.estimation.endpoint.endpoint_force` (reference, ~0.4 ms).
+
+    Raises
+    ------
+    ValueError
+        Bad parameters (:func:`check_identification`), ``tare_s`` < 0, ``dt`` <= 0, a
+        cutoff outside (0, 1 / (2 dt)), an unknown ``weights``.
+    """
+
+    code = FORCE_ESTIMATOR
+
+    def __init__(self, machine: Machine, valve_names: Sequence[str], ident: Identification,
+                 tare_s: float = 0.2, *, dt: float = 0.01, f_c: float = 5.0,
+                 weights: str | None = "friction", end_margin: float = 0.005,
+                 on_event: Callable[[str, str], None] | None = None,
+                 compiled: bool = True) -> None:
+        from hydrohaptic.closedloop import FastPose
+        from hydrohaptic.estimation.endpoint import Actuators
+        from hydrohaptic.estimation.filters import CausalDifferentiator, causal_lag
+        from hydrohaptic.estimation.identification import V_EPS
+
+        names = tuple(valve_names)
+        check_identification(machine, ident, names)
+        if not (math.isfinite(tare_s) and tare_s >= 0.0):
+            raise ValueError(f"tare_s: must be finite and >= 0 s, got {tare_s!r}")
+        if not (math.isfinite(dt) and dt > 0.0):
+            raise ValueError(f"dt: must be finite and > 0 s, got {dt!r}")
+        if weights not in (None, "friction"):
+            raise ValueError(f"weights: must be None or 'friction', got {weights!r}")
+        if not (math.isfinite(end_margin) and end_margin >= 0.0):
+            raise ValueError(f"end_margin: must be finite and >= 0 m, got {end_margin!r}")
+        self.diff = CausalDifferentiator(machine.n, dt, f_c)  # ValueError for a bad f_c
+        #: Delay of the rate / acceleration estimates for slow signals, s.
+        self.lag_qd = float(self.diff.lag)
+        self.lag_qdd = causal_lag(f_c, dt, derivative=2)
+        self.machine = machine
+        self.ident = ident
+        self.act = act = Actuators.from_machine(machine)
+        self.tare_s = float(tare_s)
+        self.dt = float(dt)
+        self.weights = weights
+        self.compiled = bool(compiled)
+        self.on_event = on_event
+        self._v_eps = float(V_EPS)
+        self._pose = FastPose(machine)
+        n = machine.n
+        self._n = n
+        self._order = [names.index(a) for a in act.names]  # actuator i <- valve _order[i]
+        # actuators: (joint, A_head, A_rod, q grid, arm grid, F_c, b, F_0)
+        par = dict(zip(ident.names, np.asarray(ident.params, dtype=float).tolist(),
+                       strict=True))
+        self._acts: list[tuple[int, float, float, NDArray[np.float64],
+                               NDArray[np.float64], float, float, float]] = []
+        spec = {c.name: c for c in machine.spec.cylinders}
+        band = []
+        friction = ident.model == "dynamic+friction"
+        for i, a in enumerate(act.names):
+            self._acts.append((int(act.joint_index[i]), float(act.area_head[i]),
+                               float(act.area_rod[i]), np.ascontiguousarray(act.q_grid[i]),
+                               np.ascontiguousarray(act.arm_grid[i]),
+                               par[f"{a}.F_c"] if friction else 0.0,
+                               par[f"{a}.b"] if friction else 0.0,
+                               par.get(f"{a}.F_0", 0.0) if ident.offsets else 0.0))
+            # friction_weights: identified F_c if > 0, else the description's, else 1
+            if par.get(f"{a}.F_c", 0.0) > 0.0:
+                band.append(par[f"{a}.F_c"])
+            elif a in spec and spec[a].friction_coulomb > 0:
+                band.append(float(spec[a].friction_coulomb))
+            else:
+                band.append(1.0)
+        self._band = band
+        self._beta = np.asarray(ident.params, dtype=float)[: ident.rigid_count()].tolist()
+        self._planar = [int(j) for j in machine.planar_index]
+        self._l = [float(x) for x in machine.planar_arm.l]
+        self._g = float(machine.spec.gravity)
+        self._model = ident.model
+        self._stops = end_stop_tables(machine)
+        self._end_margin = float(end_margin)
+        #: Per-actuator force removed (N, N m for a motor), actuator order: the tare once
+        #: done, the identified ``F_0`` before (with ``tare_s`` = 0 the model adds ``F_0``
+        #: and this is zero).
+        self.force_offset = (np.array([r[7] for r in self._acts]) if tare_s > 0.0
+                             else np.zeros(act.n))
+        self._tare_sum = [0.0] * act.n
+        self._n_tare = int(math.floor(self.tare_s / self.dt + 1e-9)) + 1 if tare_s > 0 else 0
+        #: Whether the tare is done (True from the start when ``tare_s`` is 0).
+        self.tare_done = tare_s <= 0.0
+        self.calls = 0
+        self.estimates = 0
+        self.tare_calls = 0
+        self.tare_samples = 0
+        self.end_stop_calls = 0
+        self.end_stop_events = 0
+        self.invalid_calls = 0
+        self.at_end_stop = False
+        #: What the last call answered: "estimate", "tare", "end_stop" or "invalid".
+        self.status = "tare" if not self.tare_done else "estimate"
+        self._zero = [0.0, 0.0, 0.0]
+
+    # ------------------------------------------------------------------ pieces
+
+    def end_stop(self, q: Sequence[float]) -> list[str]:
+        """Names of the cylinders within their cushion plus ``end_margin`` of an end at
+        ``q`` (rad): the test of :func:`~hydrohaptic.estimation.pipeline.end_stop_mask`."""
+        out = []
+        for name, j, qs, x_tab, stroke, cushion in self._stops:
+            x = float(np.interp(q[j], qs, x_tab))
+            band = cushion + self._end_margin
+            if x < band or x > stroke - band:
+                out.append(name)
+        return out
+
+    def model_torque(self, q: Sequence[float], qd: Sequence[float], qdd: Sequence[float],
+                     arms: Sequence[float], with_offsets: bool) -> list[float]:
+        """Model joint torques (n,), N m, at one sample: ``Identification.torque``.
+
+        Parameters
+        ----------
+        q, qd, qdd : sequences of n floats
+            rad, rad/s, rad/s^2.
+        arms : sequence of n_a floats
+            Moment arms of the actuators at ``q``, m/rad.
+        with_offsets : bool
+            Add the identified ``F_0``.
+        """
+        tau = [0.0] * self._n
+        idx = self._planar
+        rigid = _rigid_torque(self._model, self._beta, [q[j] for j in idx],
+                              [qd[j] for j in idx], [qdd[j] for j in idx], self._l, self._g)
+        for r, j in enumerate(idx):
+            tau[j] = rigid[r]
+        v_eps = self._v_eps
+        for i, (j, _, _, _, _, F_c, b, F_0) in enumerate(self._acts):
+            arm = arms[i]
+            v = arm * qd[j]
+            extra = F_c * math.tanh(v / v_eps) + b * v
+            if with_offsets:
+                extra += F_0
+            tau[j] += arm * extra
+        return tau
+
+    # ------------------------------------------------------------------ the estimate
+
+    def update(self, q: NDArray[np.float64], p_head: NDArray[np.float64],
+               p_rod: NDArray[np.float64], neutral: bool = True,
+               qd: NDArray[np.float64] | None = None,
+               qdd: NDArray[np.float64] | None = None) -> list[float]:
+        """One sample; the environment's force on the tool ``F_end_B`` (N, base frame) as
+        :func:`~hydrohaptic.estimation.pipeline.estimate_samples` gives it, zeros during
+        the tare, at an end stop or for non-finite input (:attr:`status` says which).
+
+        Parameters
+        ----------
+        q : (n,) array
+            Joint angles, rad.
+        p_head, p_rod : (n_a,) arrays
+            Chamber pressures in valve order, Pa.
+        neutral : bool
+            Whether the valves are neutral (a False closes the tare window).
+        qd, qdd : (n,) arrays, optional
+            Rates (rad/s) and accelerations (rad/s^2) to use instead of the causal
+            differentiator's (which is then not fed): tests, replays.
+        """
+        k = self.calls
+        self.calls += 1
+        in_window = not self.tare_done and neutral and k < self._n_tare
+        if not self.tare_done and not in_window:
+            self._finish_tare()
+        ql = q.tolist() if isinstance(q, np.ndarray) else [float(x) for x in q]
+        if not all(map(math.isfinite, ql)):
+            return self._answer_invalid(in_window)
+        if qd is None or qdd is None:
+            qd_a, qdd_a = self.diff.update(q)
+            qdl, qddl = qd_a.tolist(), qdd_a.tolist()
+        else:
+            qdl, qddl = np.asarray(qd, dtype=float).tolist(), np.asarray(qdd, dtype=float).tolist()
+        ph = p_head.tolist() if isinstance(p_head, np.ndarray) else list(p_head)
+        pr = p_rod.tolist() if isinstance(p_rod, np.ndarray) else list(p_rod)
+        if not (all(map(math.isfinite, ph)) and all(map(math.isfinite, pr))
+                and all(map(math.isfinite, qdl)) and all(map(math.isfinite, qddl))):
+            return self._answer_invalid(in_window)
+        stops = self.end_stop(ql)
+        self._end_stop_events(stops)
+        if stops and not in_window:
+            self.end_stop_calls += 1
+            self.status = "end_stop"
+            return self._zero
+        arms = [float(np.interp(ql[j], qg, ag)) for j, _, _, qg, ag, _, _, _ in self._acts]
+        order = self._order
+        F_act = [ph[order[i]] * Ah - pr[order[i]] * Ar
+                 for i, (_, Ah, Ar, _, _, _, _, _) in enumerate(self._acts)]
+        with_off = self.tare_s <= 0.0
+        if self.compiled:
+            tau_model = self.model_torque(ql, qdl, qddl, arms, with_off)
+        else:
+            tau_model = self.ident.torque(self.machine, np.array([ql]), np.array([qdl]),
+                                          np.array([qddl]), self.act,
+                                          with_offsets=with_off)[0].tolist()
+        if in_window:
+            self.tare_calls += 1
+            self.status = "tare"
+            if not stops:
+                for i, (j, *_rest) in enumerate(self._acts):
+                    self._tare_sum[i] += F_act[i] - tau_model[j] / arms[i]
+                self.tare_samples += 1
+            return self._zero
+        return self._solve(q, ql, arms, F_act, tau_model)
+
+    def _solve(self, q: NDArray[np.float64], ql: list[float], arms: list[float],
+               F_act: list[float], tau_model: list[float]) -> list[float]:
+        n = self._n
+        off = self.force_offset.tolist()
+        tau_ext = list(tau_model)
+        W = [1.0] * n
+        sds = [abs(arms[i]) * self._band[i] for i in range(len(arms))]
+        floor = 1e-9 * max(sds) + 1e-300
+        for i, (j, *_rest) in enumerate(self._acts):
+            tau_ext[j] -= (F_act[i] - off[i]) * arms[i]
+            if self.weights == "friction":
+                W[j] = 1.0 / max(sds[i], floor) ** 2
+        if self.compiled:
+            self._pose.update(np.asarray(ql, dtype=float))
+            w = np.sqrt(np.array(W))
+            A = self._pose.J.T * w[:, None]
+            F = np.linalg.lstsq(A, np.array(tau_ext) * w, rcond=1e-10)[0]
+        else:
+            from hydrohaptic.estimation.endpoint import endpoint_force
+
+            F = endpoint_force(self.machine, np.asarray(ql, dtype=float), np.array(tau_ext),
+                               method="point",
+                               weights=np.array(W) if self.weights == "friction" else None)
+        out = F.tolist()
+        if not all(map(math.isfinite, out)):
+            self.invalid_calls += 1
+            self.status = "invalid"
+            return self._zero
+        self.estimates += 1
+        self.status = "estimate"
+        return [float(out[0]), float(out[1]), float(out[2])]
+
+    def _answer_invalid(self, in_window: bool) -> list[float]:
+        self.invalid_calls += 1
+        if in_window:
+            self.tare_calls += 1
+        self.status = "invalid"
+        return self._zero
+
+    def _finish_tare(self) -> None:
+        self.tare_done = True
+        if self.tare_samples > 0:
+            self.force_offset = np.array([s / self.tare_samples for s in self._tare_sum])
+            self._emit("force_tare", f"{self.tare_samples} samples; offsets "
+                       f"{[round(float(x), 1) for x in self.force_offset]} N")
+        else:
+            self._emit("tare_failed", "no usable sample in the tare window (valves moved, "
+                       "end stop or bad data): identified offsets kept")
+
+    def _end_stop_events(self, stops: list[str]) -> None:
+        now = bool(stops)
+        if now == self.at_end_stop:
+            return
+        self.at_end_stop = now
+        if now:
+            self.end_stop_events += 1
+            self._emit("end_stop", f"{', '.join(stops)} within cushion + "
+                       f"{self._end_margin * 1e3:.0f} mm of an end: endpoint force zero")
+        else:
+            self._emit("end_stop_cleared", "cylinders clear of their ends")
+
+    def _emit(self, kind: str, detail: str) -> None:
+        if self.on_event is not None:
+            self.on_event(kind, detail)
+
+    def __call__(self, q: NDArray[np.float64], reading: MachineReading) -> NDArray[np.float64]:
+        """Force of the machine on the environment, base frame, N (``-F_end_B``)."""
+        u = reading.u
+        neutral = bool(np.all(u == 0.0)) if u is not None and len(u) else True
+        f = self.update(q, reading.p_head, reading.p_rod, neutral=neutral)
+        return np.array([-f[0], -f[1], -f[2]])
+
+    def summary(self) -> dict[str, Any]:
+        """Counts and the tare for the station's JSON summary."""
+        return {"model": self.ident.model, "calls": self.calls, "estimates": self.estimates,
+                "tare_done": self.tare_done, "tare_calls": self.tare_calls,
+                "tare_samples": self.tare_samples,
+                "force_offset_N": [float(x) for x in self.force_offset],
+                "end_stop_calls": self.end_stop_calls,
+                "end_stop_events": self.end_stop_events,
+                "invalid_calls": self.invalid_calls, "lag_qd_s": self.lag_qd,
+                "lag_qdd_s": self.lag_qdd}
+
+
+def _rigid_torque(model: str, beta: list[float], q: list[float], qd: list[float],
+                  qdd: list[float], l: list[float], g: float) -> list[float]:
+    """Rigid-body model torques of the planar joints (k,), N m, at one sample, in Python
+    floats: ``Y(q, qd, qdd) beta`` of :func:`~hydrohaptic.estimation.identification.model_blocks`
+    (gravity: seed 001 eq. 14; seed000: eq. 4.22; dynamic: the base-parameter regressor of
+    :func:`~hydrohaptic.estimation.identification.planar_dynamic_regressor`, summed per
+    link before the moments about each joint are taken)."""
+    k = len(q)
+    if model == "seed000":
+        s23, c23 = math.sin(q[0] + q[1]), math.cos(q[0] + q[1])
+        a, b, c, d = beta
+        t1 = a * s23 + b * c23
+        return [t1 + c * math.sin(q[0]) + d * math.cos(q[0]), t1]
+    th = 0.0
+    cs: list[float] = []
+    sn: list[float] = []
+    if model == "gravity":
+        terms = []
+        for i in range(k):
+            th += q[i]
+            terms.append(beta[2 * i] * (g * math.cos(th)) + beta[2 * i + 1] * (-g * math.sin(th)))
+        tau = [0.0] * k
+        acc = 0.0
+        for i in range(k - 1, -1, -1):
+            acc += terms[i]
+            tau[i] = acc
+        return tau
+    w = a_ = 0.0
+    w2: list[float] = []
+    al: list[float] = []
+    for i in range(k):
+        th += q[i]
+        w += qd[i]
+        a_ += qdd[i]
+        cs.append(math.cos(th))
+        sn.append(math.sin(th))
+        w2.append(w * w)
+        al.append(a_)
+    Ox = [0.0] * k
+    Oz = [0.0] * k
+    ax = [0.0] * k
+    az = [g] * k
+    for i in range(1, k):
+        L = l[i - 1]
+        Ox[i] = Ox[i - 1] + L * cs[i - 1]
+        Oz[i] = Oz[i - 1] + L * sn[i - 1]
+        ax[i] = ax[i - 1] + L * (-al[i - 1] * sn[i - 1] - w2[i - 1] * cs[i - 1])
+        az[i] = az[i - 1] + L * (al[i - 1] * cs[i - 1] - w2[i - 1] * sn[i - 1])
+    tau = [0.0] * k
+    for i in range(k):
+        zz, mx, mz = beta[3 * i], beta[3 * i + 1], beta[3 * i + 2]
+        c, s, a2, v2 = cs[i], sn[i], al[i], w2[i]
+        # first moments along u1 = e_x (c, s) and u2 = e_z (-s, c) of link i
+        Fx = mx * (-a2 * s - v2 * c) + mz * (-a2 * c + v2 * s)
+        Fz = mx * (a2 * c - v2 * s) + mz * (-a2 * s - v2 * c)
+        M = mx * (c * az[i] - s * ax[i]) + mz * (-s * az[i] - c * ax[i])
+        base = Ox[i] * Fz - Oz[i] * Fx + M + zz * a2
+        for j in range(i + 1):
+            tau[j] += base - (Ox[j] * Fz - Oz[j] * Fx)
+    return tau
