@@ -22,9 +22,11 @@ it by a tare of the run it is applied to.
 Least squares: rows of all modelled joints are stacked; a first ordinary fit gives the
 residual variance of each joint, a second one weights each joint's rows by its inverse
 (weighted least squares). Reported: parameters, standard errors (``std``: the
-cluster-robust sandwich over blocks of ``block_s`` seconds, so that time-correlated
-residuals count, plus the propagated transducer calibration uncertainty when given),
-the condition number of the column-scaled weighted regressor and the residual RMS per joint.
+bias-reduced cluster-robust sandwich, CR2, over the given clusters, e.g. one per hold
+(:func:`hold_clusters`), or over time blocks of the automatic length of
+:func:`andrews_block_length`, so that time-correlated residuals count, plus the propagated
+transducer calibration uncertainty when given), the condition number of the column-scaled
+weighted regressor and the residual RMS per joint.
 
 Example
 -------
