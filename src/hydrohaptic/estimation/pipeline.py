@@ -199,6 +199,11 @@ def identify_samples(s: Samples, model: str, *, offsets: bool | None = None,
     True for the dynamic models (transducer offsets are then fitted and not confused with
     the first moments). Samples within ``limit_margin`` (fraction of the range) of a joint
     limit are dropped. ``calibration``: add the transducer accuracy class to ``std``.
+
+    Robust standard errors: the static models' clusters are the holds
+    (:func:`~hydrohaptic.estimation.identification.hold_clusters`); the dynamic ones use time
+    blocks of the automatic length of their scores, and with ``hold_cluster`` each hold
+    (static by ``qd_static``, ``qdd_static``) is one cluster of its own.
     """
     if model not in MODELS:
         raise ValueError(f"model must be one of {', '.join(MODELS)}; got {model!r}")
