@@ -906,6 +906,9 @@ def identify_torques(machine: Machine, model: str, q: FloatArray, qd: FloatArray
     clus: np.ndarray | Callable[[FloatArray], np.ndarray] | None = None
     if cluster is not None:
         clus = np.asarray(cluster)
+        if clus.shape != (N,):
+            raise ValueError(f"cluster must hold one id per sample ({N}), got shape "
+                             f"{clus.shape}")
     elif t is not None:
         tt = np.asarray(t, dtype=float)
         hid = None if holds is None else np.asarray(holds, dtype=np.int64)
