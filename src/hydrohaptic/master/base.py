@@ -290,6 +290,7 @@ class MasterDevice(ABC):
         mass, damping, stiffness = self.mass, self.damping, self.stiffness
         lo, hi, fmaxes = self._lo, self._hi, self._fmax
         extra = self.extra_force if self._has_extra else None
+        dt2 = dt * dt
         for i in range(n):
             m = mass[i] + m_added
             b = damping[i]
@@ -299,7 +300,7 @@ class MasterDevice(ABC):
             fh = f_hand[i] + (0.0 if extra is None else extra(state, i))
             ffb = f_fb[i]
             # implicit (backward Euler) on the rendered spring-damper
-            v_new = (m * vi + dt * (fh - ffb - k * xi)) / (m + dt * b + dt * dt * k)
+            v_new = (m * vi + dt * (fh - ffb - k * xi)) / (m + dt * b + dt2 * k)
             x_new = xi + dt * v_new
             f_act = -b * v_new - k * x_new - ffb
             fmax = fmaxes[i]

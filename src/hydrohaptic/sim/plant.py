@@ -53,6 +53,7 @@ from hydrohaptic.sim.sensors import Sensors
 
 #: Slot of the valve command in ``Plant._kernel_args`` (the kernel's ``u_in``).
 _CMD = 7
+_mj_step = mujoco.mj_step
 
 
 @dataclass
@@ -223,6 +224,7 @@ class Plant:
         self._dof_damping = self.model.dof_damping
         self._bad = np.full(self.hyd.n, np.nan)
         self._f8 = np.dtype(np.float64)
+        self._n_valves = self.hyd.n
         hyd = self.hyd
         # the kernel's arguments bound once (all fixed for the life of the plant: the
         # hydraulic state is updated in place); slot _CMD takes each step's command
@@ -362,8 +364,9 @@ class Plant:
         Returns the measurement (updated in place; ``.copy()`` it to keep it).
         """
         u_in = valve_cmd
-        if not (type(u_in) is np.ndarray and u_in.dtype is self._f8
-                and u_in.shape == self._u.shape):
+        # shape (n,) as ndim and len: no shape tuples built every step
+        if not (type(u_in) is np.ndarray and u_in.dtype is self._f8 and u_in.ndim == 1
+                and len(u_in) == self._n_valves):
             u_in = self._coerce(valve_cmd)
         if self._is_soil:
             self._apply_soil()
@@ -378,7 +381,7 @@ class Plant:
             if flags & 2:
                 self._report_hydraulic_events()
         data = self.data
-        mujoco.mj_step(self.model, data)
+        _mj_step(self.model, data)
         meas = self.measurement
         meas.t = data.time
         self.sensors.read(self._qpos, self._qpos_adr, args[2], meas)
