@@ -587,6 +587,11 @@ class ForceTargetOperator(_Operator):
             else:
                 g = 0.0
             g = xmax if g > xmax else -xmax if g < -xmax else g
+            if g == prev:
+                # goal reached (an idle axis, a hold): the lag and the motor noise, which
+                # scales with |g - prev|, leave the command where it is
+                xd_cmd[i] = 0.0
+                continue
             new = prev + k * (g - prev)
             if sd > 0.0:
                 new += sd * k * abs(g - prev) * z[i + 1]
