@@ -430,6 +430,52 @@ def test_excite_input_holds_are_static_and_one_cluster_each(excavator):
     assert all(np.ptp(Ts[c == g]) < 0.5 for g in others)
 
 
+def test_cycle_clusters_start_at_holds():
+    from hydrohaptic.estimation.identification import cycle_clusters
+
+    t = np.arange(0.0, 10.0, 0.5)
+    ids = cycle_clusters(t, np.array([7.0, 2.0]))
+    assert ids.tolist() == [0] * 4 + [1] * 10 + [2] * 6
+
+
+def test_cycle_cluster_std_matches_monte_carlo_for_per_move_errors():
+    """Stop-and-go data: each move between holds has an error pattern of its own (a random
+    friction level times the move's direction, smooth within the move) on top of white
+    noise. Move-hold cycles as clusters (CR2) give standard errors within 1.5x of the Monte
+    Carlo spread; per-sample errors are several times too small."""
+    from hydrohaptic.estimation.identification import (
+        JointBlock,
+        cycle_clusters,
+        wls_blocks,
+    )
+
+    rng = np.random.default_rng(13)
+    G, n_g = 16, 200  # 16 cycles of 200 samples (a 1 s hold, then a 1 s move, at 200 Hz)
+    N = G * n_g
+    t = np.arange(N) / 200.0
+    starts = np.arange(1, G) * n_g / 200.0  # the first cycle starts before any hold
+    cl = cycle_clusters(t, starts)
+    phase = (np.arange(N) % n_g) / n_g
+    moving = phase >= 0.5
+    est, std, naive = [], [], []
+    for _ in range(300):
+        direction = rng.choice([-1.0, 1.0], size=G)[cl]
+        v = np.where(moving, np.sin(2 * np.pi * (phase - 0.5)) * direction, 0.0)
+        A = np.column_stack([np.ones(N), v, rng.normal(size=G)[cl] + 0.1 * t])
+        level = rng.normal(1.0, 0.5, size=G)[cl]
+        e = 30.0 * level * np.sign(v) + 5.0 * rng.normal(size=N)
+        tau = (A @ np.array([10.0, -3.0, 2.0]) + e)[:, None]
+        blk = [JointBlock(0, np.arange(3), A)]
+        r = wls_blocks(blk, 3, tau, cluster=cl)
+        est.append(r.theta)
+        std.append(np.sqrt(np.diag(r.cov)))
+        naive.append(np.sqrt(np.diag(wls_blocks(blk, 3, tau).cov)))
+    spread = np.std(est, axis=0, ddof=1)
+    ratio = np.mean(std, axis=0) / spread
+    assert np.all((ratio > 1 / 1.5) & (ratio < 1.5)), ratio
+    assert np.all(np.mean(naive, axis=0) / spread < 0.5), np.mean(naive, axis=0) / spread
+
+
 def _ar1(rng, N, rho, size=()):
     x = np.zeros((N, *size))
     eps = rng.normal(size=(N, *size)) * np.sqrt(1.0 - rho**2)

@@ -544,6 +544,20 @@ def hold_clusters(t: FloatArray, q: FloatArray, gap_s: float = 0.25,
     return np.cumsum(new).astype(np.int64)
 
 
+def cycle_clusters(t: FloatArray, hold_t0: FloatArray) -> np.ndarray:
+    """Cluster ids (N,) of move-hold cycles: a cycle starts at each hold's first sample
+    (``hold_t0``, s) and runs to the next hold's; samples before the first hold are cycle 0.
+
+    In a stop-and-go excitation every hold resets the seal friction's state (a new draw
+    from the static band) and the move that follows is a new sub-experiment: the residual
+    errors of a whole cycle are correlated with each other (the friction pattern of that
+    move) and, to first order, independent of the other cycles'. The cycle is therefore
+    the independent unit of the dynamic fits' robust covariance.
+    """
+    starts = np.sort(np.asarray(hold_t0, dtype=float))
+    return np.searchsorted(starts, np.asarray(t, dtype=float), side="right").astype(np.int64)
+
+
 def _cr2_cov(Nl: FloatArray, S: FloatArray, grams: list[FloatArray]) -> FloatArray:
     """Bias-reduced cluster-robust covariance (CR2, Bell & McCaffrey 2002) in the fit's
     scaled coordinates.

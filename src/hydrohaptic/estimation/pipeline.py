@@ -37,6 +37,7 @@ from hydrohaptic.estimation.identification import (
     MODELS,
     STATIC_MODELS,
     Identification,
+    cycle_clusters,
     hold_clusters,
     identify_torques,
     static_mask,
@@ -44,6 +45,9 @@ from hydrohaptic.estimation.identification import (
 from hydrohaptic.machine import Machine
 
 REQUIRED_TOPICS = ("/machine/joint_state", "/machine/pressures")
+#: Fewest holds for the dynamic fits to cluster their robust covariance by move-hold cycle
+#: (:func:`~hydrohaptic.estimation.identification.cycle_clusters`); fewer: time blocks.
+MIN_CYCLES = 4
 
 
 @dataclass
@@ -201,9 +205,13 @@ def identify_samples(s: Samples, model: str, *, offsets: bool | None = None,
     limit are dropped. ``calibration``: add the transducer accuracy class to ``std``.
 
     Robust standard errors: the static models' clusters are the holds
-    (:func:`~hydrohaptic.estimation.identification.hold_clusters`); the dynamic ones use time
-    blocks of the automatic length of their scores, and with ``hold_cluster`` each hold
-    (static by ``qd_static``, ``qdd_static``) is one cluster of its own.
+    (:func:`~hydrohaptic.estimation.identification.hold_clusters`). The dynamic ones, with
+    ``hold_cluster`` and at least ``MIN_CYCLES`` holds (static by ``qd_static``,
+    ``qdd_static``) in the run, cluster by move-hold cycle
+    (:func:`~hydrohaptic.estimation.identification.cycle_clusters`; a stop-and-go
+    excitation such as ``--input excite``); otherwise they use time blocks of the automatic
+    length of their scores, each hold one cluster of its own. ``extra["se_unit"]`` says
+    which ("hold", "cycle", "block" or "sample") and ``extra["se_units"]`` how many.
     """
     if model not in MODELS:
         raise ValueError(f"model must be one of {', '.join(MODELS)}; got {model!r}")
@@ -234,16 +242,30 @@ def identify_samples(s: Samples, model: str, *, offsets: bool | None = None,
     # is one draw from the static band); the dynamic fits use blocks of the automatic
     # (Andrews) length of their scores
     clusters = holds = None
+    se_unit = "sample"
     if model in STATIC_MODELS:
         clusters = hold_clusters(s.t[sel], s.q[sel])
+        se_unit = "hold"
     elif hold_cluster:
         st = static_mask(s.qd[sel], s.qdd[sel], qd_static, qdd_static)
-        holds = np.full(int(sel.sum()), -1, dtype=np.int64)
-        holds[st] = hold_clusters(s.t[sel][st], s.q[sel][st])
+        hold_id = hold_clusters(s.t[sel][st], s.q[sel][st])
+        t_st = s.t[sel][st]
+        hold_t0 = np.array([t_st[hold_id == k].min() for k in np.unique(hold_id)])
+        if hold_t0.size >= MIN_CYCLES:
+            # stop-and-go data: a move-hold cycle is the independent unit
+            clusters = cycle_clusters(s.t[sel], hold_t0)
+            se_unit = "cycle"
+        else:
+            holds = np.full(int(sel.sum()), -1, dtype=np.int64)
+            holds[st] = hold_id
+            se_unit = "block"
     ident = identify_torques(s.machine, model, s.q[sel], s.qd[sel], s.qdd[sel], tau[sel],
                              s.actuators, offsets, t=s.t[sel], calibration=cal,
                              calibration_var=var, rows=rows, cluster=clusters, holds=holds)
-    ident.extra.update({"static_samples": int(sel.sum()) if model in STATIC_MODELS else None,
+    ident.extra.update({"se_unit": se_unit,
+                        "se_units": int(np.unique(clusters).size) if clusters is not None
+                        else ident.extra.get("se_clusters"),
+                        "static_samples": int(sel.sum()) if model in STATIC_MODELS else None,
                         "qd_static": qd_static, "qdd_static": qdd_static,
                         "v_moving": v_moving})
     return ident
