@@ -193,3 +193,31 @@ def test_table_interp_is_numpy_interp() -> None:
     for f in (table_interp, interp):
         got = np.array([f(float(x), xp, fp) for x in xs])
         np.testing.assert_allclose(got, np.interp(xs, xp, fp), rtol=0, atol=1e-15)
+
+
+def test_damped_pseudo_inverse_of_a_rank_deficient_jacobian_is_the_pseudo_inverse():
+    """Joints held at their limits can leave fewer free joints than commanded directions:
+    undamped, J J^T is then singular; the inverse is the minimum-norm least-squares one."""
+    from hydrohaptic.kinematics import damped_pseudo_inverse
+
+    J = np.array([[1.0, 2.0], [0.5, 1.0], [0.0, 0.0]])  # rank 1, three rows
+    assert np.allclose(damped_pseudo_inverse(J, 0.0), np.linalg.pinv(J), atol=1e-12)
+    full = np.array([[1.0, 0.0, 2.0], [0.0, 1.0, 1.0]])
+    lam = 0.1
+    assert np.allclose(damped_pseudo_inverse(full, lam),
+                       full.T @ np.linalg.inv(full @ full.T + lam**2 * np.eye(2)))
+
+
+def test_closed_loop_survives_joints_held_at_limits_on_the_log_loader():
+    """Regression: rate + direct force far past its stability limit on log-loader-215
+    (two planar joints and the swing) drives joints into their limits; the machine side's
+    inverse Jacobian then had fewer free joints than directions and raised LinAlgError
+    at tick 8610. Now the loop runs on and its commands stay finite."""
+    from hydrohaptic.closedloop import ClosedLoop
+
+    m = hh.load_machine("log-loader-215")
+    loop = ClosedLoop(m, scheme="rate-force", operator="press", env="wall", K_for=3e-4,
+                      x_db=0.0, delay=0.2, window=2.0, env_params={"K_e": 5e6})
+    loop.run(9.0)
+    assert loop.tick == 9000
+    assert np.all(np.isfinite(loop.trace.array("f_true")))

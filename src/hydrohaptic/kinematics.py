@@ -149,9 +149,18 @@ class RateMapping:
 
 
 def damped_pseudo_inverse(J: FloatArray, damping: float) -> FloatArray:
-    """J^T (J J^T + lambda^2 I)^-1, the damped least-squares inverse of J."""
+    """J^T (J J^T + lambda^2 I)^-1, the damped least-squares inverse of J.
+
+    Where that system is exactly singular (no damping and J of lower rank than its rows:
+    e.g. joints held at their limits leave fewer free joints than commanded directions),
+    the Moore-Penrose pseudo-inverse (the minimum-norm least-squares rates) instead of an
+    exception.
+    """
     m = J.shape[0]
-    return J.T @ np.linalg.solve(J @ J.T + damping**2 * np.eye(m), np.eye(m))
+    try:
+        return J.T @ np.linalg.solve(J @ J.T + damping**2 * np.eye(m), np.eye(m))
+    except np.linalg.LinAlgError:
+        return np.asarray(np.linalg.pinv(J), dtype=float)
 
 
 def tip_velocity_to_joint_rates(
