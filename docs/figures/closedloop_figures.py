@@ -202,6 +202,17 @@ def main() -> None:
                                  for r in rfg),
         "limit_max": max(r["limit"] or 0.0 for r in rfg),
         "limit_min": min(r["limit"] or 0.0 for r in rfg)}
+    # seed 000's own machines: its simulator's feller/buncher and the CAT 215 log loader
+    other: dict[str, Any] = {}
+    for name in ("feller-buncher", "log-loader-215"):
+        rows_m = rate_force_grid(hh.load_machine(name), [2.0e5, 1.0e6, 5.0e6],
+                                 [0.0, 0.2] if args.quick else [0.0, 0.1, 0.2, 0.4],
+                                 grid_gains, dur)
+        other[name] = {"rows": rows_m,
+                       "perceivable_and_stable": sum(r["perceivable_and_stable"]
+                                                     for r in rows_m),
+                       "cells": len(rows_m)}
+    facts["rate_force_grid_seed000_machines"] = other
     k_rs = [0.005, 0.01, 0.02, 0.05, 0.1, 0.2]
     rs = rate_stiffness(m, k_rs, delays, dur)
     facts["rate_stiffness"] = rs
@@ -321,7 +332,8 @@ def main() -> None:
     (OUT / "closedloop_facts.json").write_text(json.dumps(facts, indent=1, default=float))
     print(json.dumps({k: v for k, v in facts.items() if k not in ("rate_force", "rate_stiffness",
                                                                   "convergence_grid",
-                                                                  "rate_force_grid")}
+                                                                  "rate_force_grid",
+                                                                  "rate_force_grid_seed000_machines")}
                      | {"rate_force": {d: {k: v for k, v in r.items() if k != "rows"}
                                        for d, r in rf.items()},
                         "convergence": {k: v for k, v in facts["convergence_grid"].items()
