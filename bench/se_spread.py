@@ -9,7 +9,8 @@ the runs, per parameter.
 
 Prints JSON: per model, per parameter, mean estimate, spread, mean reported ``std`` and
 their ratio ``std / spread`` (1 = calibrated), plus the ratio's range over the parameters.
-Usage: ``python bench/se_spread.py [--runs 20] [--duration 30] [--fixed-trajectory]``.
+Usage: ``python bench/se_spread.py [--runs 20] [--duration 30] [--fixed-trajectory]
+[--noise-draws 10]`` (``--noise-draws``: also the ratio of ``noise_std``, the sensors' share).
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ import numpy as np
 import hydrohaptic as hh
 from hydrohaptic.estimation.endpoint import Actuators
 from hydrohaptic.estimation.filters import zero_phase_derivatives
-from hydrohaptic.estimation.pipeline import Samples, identify_samples
+from hydrohaptic.estimation.pipeline import Samples, identify_samples, noise_std
 from hydrohaptic.sim import Plant
 from hydrohaptic.sim.inputs import make_input
 
@@ -56,10 +57,13 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=20)
     ap.add_argument("--duration", type=float, default=30.0)
     ap.add_argument("--fixed-trajectory", action="store_true")
+    ap.add_argument("--noise-draws", type=int, default=0,
+                    help="also compare std_noise (noise_std, this many draws) with the spread")
     args = ap.parse_args()
     m = hh.load_machine("excavator-20t")
     est: dict[str, list[np.ndarray]] = {k: [] for k in MODELS}
     std: dict[str, list[np.ndarray]] = {k: [] for k in MODELS}
+    std_noise: dict[str, list[np.ndarray]] = {k: [] for k in MODELS}
     names: dict[str, tuple[str, ...]] = {}
     info: dict[str, list[tuple[object, ...]]] = {k: [] for k in MODELS}
     for r in range(args.runs):
@@ -75,6 +79,11 @@ def main() -> None:
                 continue
             est[model].append(ident.params)
             std[model].append(ident.std)
+            if args.noise_draws:
+                std_noise[model].append(noise_std(
+                    s, model, draws=args.noise_draws, seed=seed,
+                    v_moving=0.005 if "friction" in model else 0.0, qd_static=0.03,
+                    qdd_static=0.1))
             names[model] = ident.names
             info[model].append((ident.extra.get("se_clusters"), ident.extra.get("se_block_s"),
                                 ident.extra.get("static_samples")))
@@ -99,6 +108,15 @@ def main() -> None:
             "n_params": int(np.sum(ok)),
             "runs_identified": len(est[model]),
         }
+        if std_noise[model]:
+            rn = np.where(ok, np.mean(std_noise[model], axis=0) / np.where(ok, spread, 1.0),
+                          np.nan)
+            out[model]["std_noise"] = {  # type: ignore[index]
+                "ratio_min": float(np.nanmin(rn)), "ratio_max": float(np.nanmax(rn)),
+                "ratio_median": float(np.nanmedian(rn)),
+                "within_0.67_1.5": int(np.sum((rn >= 1 / 1.5) & (rn <= 1.5))),
+                "outside": {n: float(rn[i]) for i, n in enumerate(names[model])
+                            if ok[i] and not 1 / 1.5 <= rn[i] <= 1.5}}
         clusters = [c for c, _, _ in info[model] if c is not None]
         blocks = [b for _, b, _ in info[model] if b is not None]
         static = [n for _, _, n in info[model] if n is not None]

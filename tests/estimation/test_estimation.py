@@ -241,7 +241,14 @@ def test_cli_identify_and_estimate(logs, tmp_path):
     assert r.exit_code == 0, r.output
     doc = json.loads(r.stdout)
     assert {"params", "std", "cond"} <= set(doc) and doc["cond"] > 1.0
-    assert params.is_file()
+    # the sensors' share of the uncertainty, by name; smaller than the robust std on this
+    # run, whose residual holds the model error too
+    sn = doc["std_noise"]
+    assert set(sn) == set(doc["params"])
+    moving = [n for n in sn if not n.startswith("swing.")]
+    assert all(np.isfinite(sn[n]) and sn[n] > 0.0 for n in moving)
+    assert np.median([sn[n] / doc["std"][n] for n in moving]) < 1.0
+    assert params.is_file() and "[std_noise]" in params.read_text()
     est = tmp_path / "EST.mcap"
     r = runner.invoke(app, ["estimate", str(logs["press"]), "--params", str(params),
                             "--out", str(est), "--json"])
@@ -474,6 +481,13 @@ def test_cycle_cluster_std_matches_monte_carlo_for_per_move_errors():
     ratio = np.mean(std, axis=0) / spread
     assert np.all((ratio > 1 / 1.5) & (ratio < 1.5)), ratio
     assert np.all(np.mean(naive, axis=0) / spread < 0.5), np.mean(naive, axis=0) / spread
+
+
+def test_noise_std_needs_two_draws(logs):
+    from hydrohaptic.estimation.pipeline import noise_std
+
+    with pytest.raises(ValueError, match="draws"):
+        noise_std(load_samples(logs["free"]), "gravity", draws=1)
 
 
 def _ar1(rng, N, rho, size=()):

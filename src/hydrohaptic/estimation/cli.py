@@ -13,6 +13,7 @@ PARAMS.toml (written by ``identify``, read by ``estimate``; plain TOML, read wit
     [params]                       # SI: kg m (rho_G, MX_R, MZ_R), kg m^2 (ZZ_R), N m (a-d),
     "boom.ZZ_R" = 1.2e5            # N (F_c, F_0), N s/m (b)
     [std]                          # standard errors, same units
+    [std_noise]                    # the sensors' share of them (identify --noise-draws)
     [residual_rms_Nm]              # fit residual per joint, N m
 """
 
@@ -61,7 +62,10 @@ def params_toml(ident: Identification) -> str:
             "actuators": list(ident.actuator_names), "cond": float(ident.cond),
             "n_samples": int(ident.n_samples)}
     lines += [f"{k} = {_toml_value(v)}" for k, v in head.items()]
-    for section, values in (("params", ident.params), ("std", ident.std)):
+    sections: list[tuple[str, Any]] = [("params", ident.params), ("std", ident.std)]
+    if isinstance(ident.extra.get("std_noise"), dict):
+        sections.append(("std_noise", [ident.extra["std_noise"][n] for n in ident.names]))
+    for section, values in sections:
         lines.append(f"[{section}]")
         lines += [f"{json.dumps(n)} = {_toml_value(float(x))}"
                   for n, x in zip(ident.names, values, strict=True)]
@@ -118,20 +122,33 @@ def identify(
     = "dynamic+friction",
     out: Annotated[Path, typer.Option(help="Write the parameters to this TOML file.")]
     = Path("PARAMS.toml"),
+    noise_draws: Annotated[int, typer.Option(
+        help="Monte Carlo copies for std_noise, the sensors' share of the uncertainty "
+             "(0: leave it out)")] = 20,
     as_json: JsonOpt = False,
 ) -> None:
-    """Identify the arm's model from a log (static samples for the gravity models)."""
-    from hydrohaptic.estimation.pipeline import identify_samples, load_samples
+    """Identify the arm's model from a log (static samples for the gravity models).
+
+    ``std`` is the robust standard error (model error included, as if random); with
+    ``--noise-draws`` > 0 ``std_noise`` is the part the declared sensor errors alone give
+    (what re-running the same trajectory would scatter by; ``noise_std``)."""
+    from hydrohaptic.estimation.pipeline import identify_samples, load_samples, noise_std
 
     if model not in MODELS:
         _fail(f"--model must be one of {', '.join(MODELS)}; got {model!r}")
+    if noise_draws != 0 and noise_draws < 2:
+        _fail(f"--noise-draws must be 0 or >= 2; got {noise_draws}")
     if not out.parent.is_dir():
         _fail(f"--out {out}: folder {out.parent} does not exist")
     try:
         samples = load_samples(log)
-        ident = identify_samples(samples, model,
-                                 v_moving=0.005 if model == "dynamic+friction" else 0.0,
-                                 qd_static=0.03, qdd_static=0.1)
+        v_moving = 0.005 if model == "dynamic+friction" else 0.0
+        ident = identify_samples(samples, model, v_moving=v_moving, qd_static=0.03,
+                                 qdd_static=0.1)
+        if noise_draws:
+            sn = noise_std(samples, model, draws=noise_draws, v_moving=v_moving,
+                           qd_static=0.03, qdd_static=0.1)
+            ident.extra["std_noise"] = dict(zip(ident.names, map(float, sn), strict=True))
     except (LogError, ValueError) as exc:
         _fail(str(exc))
         raise  # unreachable

@@ -17,7 +17,7 @@ calibration offsets of this run) is removed for the rest of it; then
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -269,6 +269,68 @@ def identify_samples(s: Samples, model: str, *, offsets: bool | None = None,
                         "qd_static": qd_static, "qdd_static": qdd_static,
                         "v_moving": v_moving})
     return ident
+
+
+def noise_std(s: Samples, model: str, *, draws: int = 20, seed: int = 0, f_c: float = 5.0,
+              **identify_kwargs: Any) -> FloatArray:
+    """Standard errors of ``model``'s parameters from the sensors' declared errors alone
+    (measurement uncertainty, "type B"), by Monte Carlo propagation through the whole
+    identification.
+
+    Each of ``draws`` copies of the run gets fresh errors as the machine's ``[sensors]``
+    block declares them: per transducer an offset and a gain error uniform within the
+    accuracy class (as :func:`calibration_sensitivity` assumes), white noise
+    (``pressure_noise`` FS) plus the ADC's quantisation (LSB / sqrt 12, dithered by that
+    noise) on every pressure sample, and the encoders' white noise (``encoder_noise``) on
+    every angle; rates and accelerations are re-derived with the zero-phase filter
+    (cut-off ``f_c``, Hz, as the log's), and the copy is identified with
+    :func:`identify_samples` (``identify_kwargs``). The standard deviation of the estimates
+    over the copies is what re-running the same trajectory with other noise seeds would
+    give, to first order in the errors; unlike the robust ``std`` it leaves out the model
+    error (friction, unmodelled dynamics), which is the same in every such re-run. The
+    encoders' quantisation is left out too: it is a fixed function of the angle, the
+    same in every re-run of a trajectory (propagated as white noise of resolution /
+    sqrt 12 it made the boom's terms 3-4x the spread over re-runs).
+
+    Parameters
+    ----------
+    s : Samples
+    model : str
+    draws : int
+        Monte Carlo copies (>= 2).
+    seed : int
+        Seed of the drawn errors.
+    f_c : float
+        Cut-off of the zero-phase derivative filter, Hz.
+
+    Returns
+    -------
+    (p,) array
+        Standard deviation per parameter, in the parameters' units.
+    """
+    if draws < 2:
+        raise ValueError(f"draws must be >= 2, got {draws!r}")
+    spec = s.machine.spec.sensors
+    rng = np.random.default_rng(seed)
+    fs = float(spec.pressure_range)
+    acc = float(spec.pressure_accuracy)
+    sig_p = math.hypot(float(spec.pressure_noise) * fs,
+                       fs / 2 ** int(spec.pressure_bits) / math.sqrt(12.0))
+    sig_q = float(spec.encoder_noise)
+    dt = float(np.median(np.diff(s.t)))
+    N, n_a = s.p_head.shape
+    kw = {"calibration": False, **identify_kwargs}
+    est = []
+    for _ in range(draws):
+        off = rng.uniform(-0.5, 0.5, (2, n_a)) * acc * fs
+        gain = rng.uniform(-0.5, 0.5, (2, n_a)) * acc
+        ph = s.p_head * (1.0 + gain[0]) + off[0] + sig_p * rng.standard_normal((N, n_a))
+        pr = s.p_rod * (1.0 + gain[1]) + off[1] + sig_p * rng.standard_normal((N, n_a))
+        q = s.q + sig_q * rng.standard_normal(s.q.shape) if sig_q > 0.0 else s.q
+        qd, qdd = zero_phase_derivatives(q, dt, f_c=f_c)
+        copy = replace(s, q=q, p_head=ph, p_rod=pr, qd=qd, qdd=qdd)
+        est.append(identify_samples(copy, model, **kw).params)
+    return np.asarray(np.std(np.array(est), axis=0, ddof=1), dtype=float)
 
 
 # --------------------------------------------------------------------------- estimation
