@@ -360,24 +360,83 @@ class Estimate:
     at_end_stop: np.ndarray | None = None
 
 
+#: Points of the cylinder-length tables of the end-stop test.
+END_STOP_TABLE_POINTS = 401
+
+
+@dataclass(frozen=True)
+class EndStopTable:
+    """A cylinder's stroke position over its joint's range, for the end-stop test.
+
+    Attributes
+    ----------
+    name : str
+    joint : int
+        Index of the driven joint.
+    q : (401,) array
+        Joint angles, rad, lower to upper limit.
+    x : (401,) array
+        Stroke position (length less the retracted length) at ``q``, m, from the exact
+        geometry (four-bar included).
+    stroke, cushion : float
+        Stroke and end-cushion length, m.
+    """
+
+    name: str
+    joint: int
+    q: FloatArray
+    x: FloatArray
+    stroke: float
+    cushion: float
+
+    def near_end(self, q_j: FloatArray | float, margin: float) -> np.ndarray:
+        """Whether the cylinder is within ``cushion + margin`` (m) of either end at joint
+        angle(s) ``q_j`` (rad)."""
+        x = np.interp(q_j, self.q, self.x)
+        band = self.cushion + margin
+        return np.asarray((x < band) | (x > self.stroke - band))
+
+
+def end_stop_tables(machine: Machine) -> list[EndStopTable]:
+    """:class:`EndStopTable` of every cylinder of ``machine``."""
+    cushion = float(machine.spec.hydraulics.cushion_length)
+    out = []
+    for name, geo in machine.cylinders.items():
+        j = int(geo.joint_index)
+        qs = np.linspace(machine.lower[j], machine.upper[j], END_STOP_TABLE_POINTS)
+        lengths = np.array([geo.length(float(qk)) for qk in qs])
+        out.append(EndStopTable(name, j, qs, lengths - geo.length_min,
+                                float(geo.spec.stroke), cushion))
+    return out
+
+
 def end_stop_mask(s: Samples, margin: float = 0.005) -> np.ndarray:
     """Samples (N,) where a cylinder is in its end-of-stroke cushion or at its end stop:
     within ``cushion_length + margin`` (m) of either end. There the cushion's damping and
     the stop's reaction act on the arm, forces the model does not have.
 
     Cylinder lengths come from a 401-point table of the exact geometry (four-bar included)
-    over each driven joint's range."""
-    m = s.machine
-    cushion = m.spec.hydraulics.cushion_length
+    over each driven joint's range (:func:`end_stop_tables`)."""
     near = np.zeros(len(s.t), dtype=bool)
-    for geo in m.cylinders.values():
-        j = geo.joint_index
-        qs = np.linspace(m.lower[j], m.upper[j], 401)
-        lengths = np.array([geo.length(float(qk)) for qk in qs])
-        x = np.interp(s.q[:, j], qs, lengths) - geo.length_min
-        band = cushion + margin
-        near |= (x < band) | (x > geo.spec.stroke - band)
+    for tab in end_stop_tables(s.machine):
+        near |= tab.near_end(s.q[:, tab.joint], margin)
     return near
+
+
+def friction_band(machine: Machine, actuators: Actuators,
+                  ident: Identification | None = None) -> FloatArray:
+    """Each actuator's static friction band ``F_s`` (N) for :func:`friction_weights`: the
+    identified Coulomb force where the model has a positive one, else the machine
+    description's, else 1 (equal for all when neither is known)."""
+    band = np.ones(actuators.n)
+    spec = {c.name: c for c in machine.spec.cylinders}
+    for i, name in enumerate(actuators.names):
+        key = f"{name}.F_c"
+        if ident is not None and key in ident.names and ident.params[ident.names.index(key)] > 0:
+            band[i] = float(ident.params[ident.names.index(key)])
+        elif name in spec and spec[name].friction_coulomb > 0:
+            band[i] = float(spec[name].friction_coulomb)
+    return band
 
 
 def friction_weights(s: Samples, ident: Identification | None = None) -> FloatArray:
@@ -385,20 +444,12 @@ def friction_weights(s: Samples, ident: Identification | None = None) -> FloatAr
 
     At rest a cylinder's seal friction is anywhere within its static band ``+-F_s`` (the
     model cannot know where), so joint j's external-torque error is about ``F_s`` times
-    its moment arm: joints driven through short arms are trusted more. ``F_s``: the
-    identified Coulomb force where the model has one, else the machine description's
-    (equal for all cylinders when neither is known). Joints without an actuator get 1.
+    its moment arm: joints driven through short arms are trusted more. ``F_s``:
+    :func:`friction_band`. Joints without an actuator get 1.
     """
     act = s.actuators
     arm = np.abs(act.moment_arms(s.q))
-    band = np.ones(act.n)
-    spec = {c.name: c for c in s.machine.spec.cylinders}
-    for i, name in enumerate(act.names):
-        key = f"{name}.F_c"
-        if ident is not None and key in ident.names and ident.params[ident.names.index(key)] > 0:
-            band[i] = float(ident.params[ident.names.index(key)])
-        elif name in spec and spec[name].friction_coulomb > 0:
-            band[i] = float(spec[name].friction_coulomb)
+    band = friction_band(s.machine, act, ident)
     W = np.ones(s.q.shape)
     sd = np.maximum(arm * band, 1e-9 * float(np.max(arm * band)) + 1e-300)
     W[:, act.joint_index] = 1.0 / sd**2

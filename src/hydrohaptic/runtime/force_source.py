@@ -43,11 +43,6 @@ if TYPE_CHECKING:
     from hydrohaptic.estimation.identification import Identification
     from hydrohaptic.machine import Machine
 
-#: Points of the cylinder-length tables of the end-stop test (as
-#: :func:`hydrohaptic.estimation.pipeline.end_stop_mask`).
-END_STOP_TABLE_POINTS = 401
-
-
 class ForceSource(Protocol):
     """Endpoint force for the feedback: ``code`` is a ``FORCE_*`` flag sent with it."""
 
@@ -192,26 +187,6 @@ def check_identification(machine: Machine, ident: Identification,
             raise ValueError(f"params.{n}: must be finite, got {v!r}")
 
 
-def end_stop_tables(machine: Machine) -> list[tuple[str, int, NDArray[np.float64],
-                                                    NDArray[np.float64], float, float]]:
-    """Cylinder-length tables of the end-stop test, made exactly as
-    :func:`hydrohaptic.estimation.pipeline.end_stop_mask` makes them.
-
-    Returns
-    -------
-    list of (name, joint index, q grid (rad), length - length_min on it (m), stroke (m),
-    cushion length (m))
-    """
-    cushion = float(machine.spec.hydraulics.cushion_length)
-    out = []
-    for name, geo in machine.cylinders.items():
-        j = int(geo.joint_index)
-        qs = np.linspace(machine.lower[j], machine.upper[j], END_STOP_TABLE_POINTS)
-        lengths = np.array([geo.length(float(qk)) for qk in qs])
-        out.append((name, j, qs, lengths - geo.length_min, float(geo.spec.stroke), cushion))
-    return out
-
-
 class IdentifiedForce:
     """Endpoint force from the pressures with an identified model, sample by sample.
 
@@ -297,6 +272,7 @@ class IdentifiedForce:
         from hydrohaptic.estimation.endpoint import Actuators
         from hydrohaptic.estimation.filters import CausalDifferentiator, causal_lag
         from hydrohaptic.estimation.identification import V_EPS
+        from hydrohaptic.estimation.pipeline import end_stop_tables, friction_band
 
         names = tuple(valve_names)
         check_identification(machine, ident, names)
@@ -330,8 +306,6 @@ class IdentifiedForce:
                        strict=True))
         self._acts: list[tuple[int, float, float, NDArray[np.float64],
                                NDArray[np.float64], float, float, float]] = []
-        spec = {c.name: c for c in machine.spec.cylinders}
-        band = []
         friction = ident.model == "dynamic+friction"
         for i, a in enumerate(act.names):
             self._acts.append((int(act.joint_index[i]), float(act.area_head[i]),
@@ -340,14 +314,7 @@ class IdentifiedForce:
                                par[f"{a}.F_c"] if friction else 0.0,
                                par[f"{a}.b"] if friction else 0.0,
                                par.get(f"{a}.F_0", 0.0) if ident.offsets else 0.0))
-            # friction_weights: identified F_c if > 0, else the description's, else 1
-            if par.get(f"{a}.F_c", 0.0) > 0.0:
-                band.append(par[f"{a}.F_c"])
-            elif a in spec and spec[a].friction_coulomb > 0:
-                band.append(float(spec[a].friction_coulomb))
-            else:
-                band.append(1.0)
-        self._band = band
+        self._band = friction_band(machine, act, ident).tolist()
         self._beta = np.asarray(ident.params, dtype=float)[: ident.rigid_count()].tolist()
         self._planar = [int(j) for j in machine.planar_index]
         self._l = [float(x) for x in machine.planar_arm.l]
@@ -381,13 +348,7 @@ class IdentifiedForce:
     def end_stop(self, q: Sequence[float]) -> list[str]:
         """Names of the cylinders within their cushion plus ``end_margin`` of an end at
         ``q`` (rad): the test of :func:`~hydrohaptic.estimation.pipeline.end_stop_mask`."""
-        out = []
-        for name, j, qs, x_tab, stroke, cushion in self._stops:
-            x = float(np.interp(q[j], qs, x_tab))
-            band = cushion + self._end_margin
-            if x < band or x > stroke - band:
-                out.append(name)
-        return out
+        return [t.name for t in self._stops if t.near_end(q[t.joint], self._end_margin)]
 
     def model_torque(self, q: Sequence[float], qd: Sequence[float], qdd: Sequence[float],
                      arms: Sequence[float], with_offsets: bool) -> list[float]:
