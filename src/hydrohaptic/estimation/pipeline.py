@@ -250,7 +250,8 @@ def identify_samples(s: Samples, model: str, *, offsets: bool | None = None,
         st = static_mask(s.qd[sel], s.qdd[sel], qd_static, qdd_static)
         hold_id = hold_clusters(s.t[sel][st], s.q[sel][st])
         t_st = s.t[sel][st]
-        hold_t0 = np.array([t_st[hold_id == k].min() for k in np.unique(hold_id)])
+        # hold ids count up in time order: a hold starts where the id changes
+        hold_t0 = t_st[np.r_[True, np.diff(hold_id) != 0]] if t_st.size else t_st
         if hold_t0.size >= MIN_CYCLES:
             # stop-and-go data: a move-hold cycle is the independent unit
             clusters = cycle_clusters(s.t[sel], hold_t0)
