@@ -218,3 +218,143 @@ def test_bad_cue_is_rejected_and_never_reaches_the_hand(v: float, channel: str) 
         assert all(math.isfinite(x) for x in it.x_des + it.xd_des)
     assert op.rejected == 400
     assert it.x_des == [0.0]
+
+
+# ---------------------------------------------------------------- move-and-wait
+
+MACHINE_DELAY = 0.2  # s, transport delay of the rig's machine (with TAU_MACHINE: ~0.4 s lag)
+
+
+def run_delayed_trial(op: ForceTargetOperator, target: float, *, respond: bool = True
+                      ) -> tuple[float, list[tuple[float, float, float]]]:
+    """Rate-stiffness rig whose machine is a transport delay plus a first-order lag.
+
+    Returns the true force at the stop and (t, handle position, rate command) per step;
+    ``respond=False`` makes a machine that never moves.
+    """
+    from collections import deque
+
+    sch = make_scheme("rate-stiffness", axes=AxisMap(((2, 1.0),)), K_r=K_R, K_vel=K_VEL,
+                      K_max=5000.0, Kdot_max=1e5)
+    dev = MaglevMaster(dof=3, stiffness=300.0, damping=6.0)
+    hand = op.hand
+    s = dev.initial_state()
+    dt = dev.dt
+    pipe = deque([0.0] * round(MACHINE_DELAY / dt))
+    x_e = v_e = f_e = 0.0
+    op.begin_trial(target)
+    trace = []
+    intent = None
+    for k in range(int(op.timeout / dt) + 2):
+        out = sch.step([s.x[2]], [s.xd[2]], [0.0, 0.0, f_e])
+        dev.set_stiffness_axis(2, out.stiffness[0])  # type: ignore[index]
+        intent = op.step(Observation(x_m=[s.x[2]], xd_m=[s.xd[2]],
+                                     stiffness_felt=[dev.stiffness[2]]))
+        trace.append((k * dt, s.x[2], out.command[2]))
+        if intent.done:
+            break
+        f_h = hand.force_axis(intent.x_des[0], intent.xd_des[0], s.x[2], s.xd[2])
+        dev.step(s, [0.0, 0.0, f_h], [0.0, 0.0, 0.0], m_added=hand.m_h)
+        pipe.append(out.command[2] if respond else 0.0)
+        v_e += dt / TAU_MACHINE * (pipe.popleft() - v_e)
+        x_e += dt * v_e
+        f_e = K_E * x_e
+    assert intent is not None and intent.done
+    return f_e, trace
+
+
+def make_mw(name: str, seed: int, **kw: object) -> ForceTargetOperator:
+    op = make_op(name, "stiffness", seed, **kw)
+    op.strategy = "move-and-wait"
+    return op
+
+
+def test_move_and_wait_stops_by_judgement_within_the_band() -> None:
+    """Against a machine lagging ~0.4 s, the move-and-wait subject presses stop because it
+    judged the force right, not at the time-out; the continuous law on the same rig does
+    not stop by judgement."""
+    judged = 0
+    for seed, target in enumerate((8e3, 12e3, -6e3, 5e3)):
+        op = make_mw("expert", seed=seed, belief_bias=0.0)
+        f, _ = run_delayed_trial(op, target)
+        assert op.stop_reason == "judged" and op.t < op.timeout
+        # the judged force was inside the band; the truth within the band plus the noise
+        assert abs(op.f_believed_at_stop - abs(target)) <= op.stop_band * abs(target)
+        assert abs(f - target) < 0.35 * abs(target)
+        assert 1 <= len(op.moves) < 10
+        judged += 1
+    cont = make_op("expert", "stiffness", seed=0, belief_bias=0.0)
+    run_delayed_trial(cont, 8e3)
+    assert cont.strategy == "continuous"
+    assert cont.stop_reason == "timeout"
+
+
+def test_move_and_wait_handle_at_centre_while_judging() -> None:
+    """Between a move's end plus the settle time and the next move, the handle sits in the
+    rate deadband: the machine is commanded to stand still while the subject judges."""
+    op = make_mw("trained", seed=2, belief_bias=0.0)
+    _, trace = run_delayed_trial(op, 10e3)
+    assert len(op.moves) >= 2
+    settle = op.subject.settle_time
+    starts = [m[0] for m in op.moves] + [op.t]
+    checked = 0
+    for (t0, T, _, _), t_next in zip(op.moves, starts[1:], strict=True):
+        for t, x, v in trace:
+            if t0 + T + settle <= t < t_next - 0.01:
+                assert v == 0.0 and abs(x) < 5e-4
+                checked += 1
+    assert checked > 300
+    # during a move the handle is out of the deadband towards more force
+    t0, T, sign, _ = op.moves[0]
+    assert sign == 1.0
+    assert any(v > 0.0 for t, _, v in trace if t0 < t < t0 + T + 0.2)
+
+
+def test_move_and_wait_learns_the_move_rate_and_times_out_when_nothing_moves() -> None:
+    op = make_mw("nominal", seed=4)
+    rho0 = op.move_rate_belief
+    run_delayed_trial(op, 10e3)
+    assert op.move_rate_belief != rho0
+    stuck = make_mw("nominal", seed=4)
+    stuck.timeout = 4.0
+    run_delayed_trial(stuck, 10e3, respond=False)
+    assert stuck.stop_reason == "timeout" and stuck.t == pytest.approx(4.0, abs=2e-3)
+    # no noticeable effect: every next move is longer (up to move_max)
+    durations = [m[1] for m in stuck.moves]
+    assert durations == sorted(durations) and durations[-1] > durations[0]
+
+
+def test_strategy_is_validated_and_continuous_is_the_default() -> None:
+    with pytest.raises(ValueError, match=r"Subject\.strategy.*'juggle'"):
+        subject("nominal", strategy="juggle")
+    with pytest.raises(ValueError, match=r"strategy.*'juggle'"):
+        ForceTargetOperator(subject("nominal"), "stiffness", 10.0, strategy="juggle")
+    op = make_op("nominal", "stiffness", seed=0)
+    with pytest.raises(ValueError, match=r"strategy.*'Move-and-wait'"):
+        op.strategy = "Move-and-wait"
+    with pytest.raises(ValueError, match="rate scheme"):
+        ForceTargetOperator(subject("nominal"), "force", 1.0, integrate=True,
+                            strategy="move-and-wait")
+    with pytest.raises(ValueError, match="settle_time"):
+        subject("nominal", settle_time=0.0)
+    assert all(s.strategy == "continuous" for s in SUBJECTS.values())
+    assert op.strategy == "continuous"
+    # the subject's field selects it; the constructor argument overrides it
+    assert make_op("nominal", "stiffness", 0, strategy="move-and-wait").strategy == (
+        "move-and-wait")
+    assert ForceTargetOperator(subject("nominal", strategy="move-and-wait"), "stiffness",
+                               10.0, strategy="continuous").strategy == "continuous"
+    # an explicit "continuous" is the default, step for step
+    a = make_op("trained", "stiffness", seed=7)
+    b = ForceTargetOperator(subject("trained"), "stiffness", 1 / K_R, cue_zero=300.0,
+                            x_max=0.05, f_ref=2e4, timeout=12.0, seed=7,
+                            strategy="continuous")
+    assert trials(a, "rate-stiffness", [8e3]) == trials(b, "rate-stiffness", [8e3])
+
+
+def test_trials_reject_an_unknown_strategy() -> None:
+    from hydrohaptic.experiments.trials import run_trials
+
+    with pytest.raises(ValueError, match="strategy.*'wobble'"):
+        run_trials("log-loader-215", "rate-stiffness", ["expert"], [5e3], 1,
+                   strategy="wobble")

@@ -77,6 +77,17 @@ _Z75 = 0.6744897501960817
 NOISE_BLOCK = 1024
 
 
+#: Force-target strategies (:attr:`Subject.strategy`).
+STRATEGIES = ("continuous", "move-and-wait")
+
+
+def _check_strategy(value: object, name: str) -> None:
+    """Raise ValueError naming ``name`` unless ``value`` is one of :data:`STRATEGIES`."""
+    if value not in STRATEGIES:
+        raise ValueError(f"{name} must be one of {', '.join(map(repr, STRATEGIES))}, got "
+                         f"{value!r}")
+
+
 def weber_sigma(weber: float) -> float:
     """Relative standard deviation of one percept for a Weber fraction (75 % JND)."""
     return weber / (math.sqrt(2.0) * _Z75)
@@ -188,6 +199,19 @@ class Subject:
     hand : PassiveHand
     percept_tau : float
         Correlation time of the perception noise, s.
+    strategy : {"continuous", "move-and-wait"}
+        How a :class:`ForceTargetOperator` drives the handle: ``"continuous"`` (the
+        proportional-integral law above, the default) or ``"move-and-wait"`` (discrete
+        moves sized by the believed remaining error, each followed by a wait with the handle
+        at rest and a judgement; Ferrell 1965).
+    settle_time : float
+        Move-and-wait: time waited after a move, handle at rest, before judging, s (the
+        machine's lag plus the subject's own reaction delay and handle return).
+    move_rate : float
+        Move-and-wait: initial belief of the force rate a full-excursion move gives, as a
+        fraction of the operator's ``f_ref`` per second; corrected after every move.
+    move_max : float
+        Move-and-wait: longest single move, s.
     """
 
     name: str
@@ -205,6 +229,17 @@ class Subject:
     motor_noise: float = 0.02
     hand: PassiveHand = field(default_factory=PassiveHand)
     percept_tau: float = 0.5
+    strategy: str = "continuous"
+    settle_time: float = 0.8
+    move_rate: float = 1.0
+    move_max: float = 1.5
+
+    def __post_init__(self) -> None:
+        _check_strategy(self.strategy, "Subject.strategy")
+        for name in ("settle_time", "move_rate", "move_max"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0.0):
+                raise ValueError(f"Subject.{name} must be finite and > 0, got {v!r}")
 
 
 #: Named subjects. Perception figures scale the cited Weber fractions (individual spread of
@@ -424,7 +459,45 @@ class ForceTargetOperator(_Operator):
     seed : int
     dt : float
         Step, s.
+    strategy : {"continuous", "move-and-wait"} or None
+        Overrides ``subject.strategy`` (None: the subject's). Settable later through
+        :attr:`strategy`.
+
+    Notes
+    -----
+    Move-and-wait (``strategy="move-and-wait"``, rate schemes only) is the strategy people
+    adopt when the system's response lags their action (Ferrell, "Remote manipulation with
+    transmission delay", IEEE Trans. Human Factors in Electronics HFE-6(1):24-32, 1965: an
+    open-loop move, then a wait for its outcome before the next; a form of intermittent
+    control, Gawthrop, Loram, Lakie & Gollee, Biol. Cybern. 104:31-51, 2011). One cycle:
+
+    1. *wait*: the intended handle position is the centre (in a rate scheme, the deadband:
+       the machine stops) for ``subject.settle_time``; then, for ``subject.dwell``, the
+       perceived cue is averaged and converted to a judged force F̂ = g (c̄ − cue_0);
+    2. *judge*: stop (``stop_reason = "judged"``) when |F* − F̂| <= stop_band |F*|;
+    3. *move*: otherwise the handle goes to full excursion (x_max) towards more or less
+       force for T = |F* − F̂| / ρ̂, at most ``subject.move_max``, where ρ̂
+       (:attr:`move_rate_belief`, N/s) is the force rate the subject believes a full move
+       gives (a correction needing less than :attr:`MOVE_MIN` at full excursion is a
+       :attr:`MOVE_MIN` move at the fraction T / MOVE_MIN of it); then back to 1.
+
+    During a wait the subject holds the handle at the centre against whatever pushes it
+    (the feedback force of a force scheme): the intended position integrates the handle's
+    offset felt by proprioception (time constant :attr:`HOLD_TAU`), within ±x_max.
+
+    After each move the subject compares the two judgements: a change of more than one JND
+    in the intended direction corrects ρ̂ to the geometric mean of ρ̂ and the observed
+    change per second; no noticeable change (the tool not yet in contact, a move too short
+    for the valve to open) doubles the next move instead. The time-out still applies
+    (``stop_reason = "timeout"``). The trial's first judgement comes after ``dwell`` at
+    rest (no settling needed before the first move).
     """
+
+    #: Shortest move, s (a discrete human movement; assumption). A correction smaller than
+    #: a full-excursion move of this length uses a proportionally smaller excursion.
+    MOVE_MIN = 0.1
+    #: Time constant of holding the handle at the centre during a wait, s (assumption).
+    HOLD_TAU = 0.2
 
     def __init__(
         self,
@@ -441,6 +514,7 @@ class ForceTargetOperator(_Operator):
         timeout: float = 20.0,
         seed: int = 0,
         dt: float = 1.0e-3,
+        strategy: str | None = None,
     ) -> None:
         if channel not in ("stiffness", "force", "display"):
             raise ValueError(f"channel must be 'stiffness', 'force' or 'display', got "
@@ -467,7 +541,47 @@ class ForceTargetOperator(_Operator):
                      "display": "display_force"}[channel]
         self.target: float | None = None
         self.history: list[tuple[float, float, float]] = []
+        #: Move-and-wait: believed force rate of a full-excursion move, N/s (learned from
+        #: every move; carry it from trial to trial as :attr:`gain_belief`).
+        self.move_rate_belief = subject.move_rate * self.f_ref
+        #: Why the trial ended: "judged", "timeout" or None (still running).
+        self.stop_reason: str | None = None
+        #: Move-and-wait: the trial's moves as (start time s, duration s, sign +1 more / -1
+        #: less force, judged force before the move N).
+        self.moves: list[tuple[float, float, float, float]] = []
+        self._mw = False
+        self.strategy = subject.strategy if strategy is None else strategy
         self._reset_trial()
+
+    @property
+    def strategy(self) -> str:
+        """``"continuous"`` or ``"move-and-wait"`` (see the class notes). Setting it
+        validates the name and, for move-and-wait, restarts the trial's move-and-wait
+        cycle (the first judgement after ``dwell`` at rest)."""
+        return "move-and-wait" if self._mw else "continuous"
+
+    @strategy.setter
+    def strategy(self, value: str) -> None:
+        _check_strategy(value, "strategy")
+        if value == "move-and-wait" and self.integrate:
+            raise ValueError("strategy 'move-and-wait' needs a rate scheme (integrate=False): "
+                             "centring the handle of a position scheme undoes the move")
+        self._mw = value == "move-and-wait"
+        self._reset_mw()
+
+    def _reset_mw(self) -> None:
+        # start in the judging part of a wait: the machine is at rest at the start
+        self._phase_wait = True
+        self._timer = self.subject.settle_time
+        self._move_T = 0.0
+        self._move_sign = 0.0
+        self._move_amp = 1.0
+        self._hold = 0.0
+        self._cue_sum = 0.0
+        self._cue_n = 0
+        self._f_before = math.nan
+        self._escalate = 1.0
+        self.moves.clear()
 
     def _reset_trial(self) -> None:
         self.t = 0.0
@@ -477,9 +591,11 @@ class ForceTargetOperator(_Operator):
         self.f_believed = 0.0
         self.cue_at_stop = math.nan
         self.f_believed_at_stop = math.nan
+        self.stop_reason = None
         self._queue.clear()
         self._x_cmd[:] = [0.0] * self.n
         self._xd_cmd[:] = [0.0] * self.n
+        self._reset_mw()
 
     def begin_trial(self, target_force: float) -> None:
         """Start a trial with target F* (N, f_e convention; sign gives the direction)."""
@@ -508,6 +624,8 @@ class ForceTargetOperator(_Operator):
     def update(self, obs: Observation) -> Intent:
         """:meth:`step`, returning the operator's own :class:`Intent` updated in place
         (its lists are the operator's command; valid until the next call)."""
+        if self._mw:
+            return self._update_mw(obs)
         target = self.target
         if target is None:
             raise RuntimeError("call begin_trial(target_force) first")
@@ -553,6 +671,7 @@ class ForceTargetOperator(_Operator):
                 self.done = done = True
                 self.cue_at_stop = c
                 self.f_believed_at_stop = f_hat
+                self.stop_reason = "judged" if inside >= subj.dwell else "timeout"
             g = subj.gain
             integrate = self.integrate
             x_int = self._x_int
@@ -569,6 +688,7 @@ class ForceTargetOperator(_Operator):
             goal_axis = d * (u if u > -xmax else -xmax)
         elif t >= self.timeout and not done:
             self.done = done = True
+            self.stop_reason = "timeout"
         if done:
             if self.integrate:
                 hold = True
@@ -601,6 +721,143 @@ class ForceTargetOperator(_Operator):
         it.target_force = target
         it.done = done
         return it
+
+    def _update_mw(self, obs: Observation) -> Intent:
+        """:meth:`update` for the move-and-wait strategy (see the class notes): the same
+        perception (delay, Weber noise, rejected cues) and action (neuromuscular lag, motor
+        noise) as the continuous law, no allocation a step."""
+        target = self.target
+        if target is None:
+            raise RuntimeError("call begin_trial(target_force) first")
+        dt = self.dt
+        t = self.t + dt
+        self.t = t
+        z = self._normals()
+        nz = self._noise
+        nz.value = noise = nz.a * nz.value + nz.b * z[0]
+        axis = self.axis
+        src = getattr(obs, self._src)
+        q = self._queue
+        cue = src[axis] if src is not None and axis < len(src) else None
+        if cue is None or not (cue - cue == 0.0):
+            self.rejected += 1
+            q.append(None)
+        else:
+            q.append(cue * (1.0 + self.sigma * noise))
+        seen = q.popleft() if len(q) > self._delay_steps else None
+        d = 1.0 if target > 0.0 else -1.0
+        stiff = self.channel == "stiffness"
+        g_b = self.gain_belief
+        if seen is not None:
+            self.f_believed = g_b * (seen - self.cue_zero) * (1.0 if stiff else d)
+        subj = self.subject
+        goal_axis = 0.0
+        if not self.done:
+            timer = self._timer + dt
+            if self._phase_wait:
+                settle = subj.settle_time
+                if timer > settle and seen is not None:
+                    self._cue_sum += seen
+                    self._cue_n += 1
+                if timer >= settle + subj.dwell and self._cue_n > 0:
+                    timer = self._judge(t, d, stiff)
+                if self._phase_wait:
+                    # hold the handle at the centre against what pushes it (the feedback
+                    # force of a force scheme): proprioception, an integral of the handle's
+                    # offset once the intent is back
+                    hold = self._hold
+                    if abs(self._x_cmd[axis]) < 0.05 * self.x_max:
+                        x_m = obs.x_m
+                        xa = x_m[axis] if axis < len(x_m) else 0.0
+                        if xa - xa == 0.0:
+                            hold -= dt * xa / self.HOLD_TAU
+                            xm = self.x_max
+                            hold = xm if hold > xm else -xm if hold < -xm else hold
+                            self._hold = hold
+                    goal_axis = hold
+                else:
+                    goal_axis = d * self._move_sign * self._move_amp * self.x_max
+            else:
+                if timer >= self._move_T:
+                    self._phase_wait = True
+                    timer = 0.0
+                    self._cue_sum = 0.0
+                    self._cue_n = 0
+                    goal_axis = self._hold
+                else:
+                    goal_axis = d * self._move_sign * self._move_amp * self.x_max
+            self._timer = timer
+            if not self.done and t >= self.timeout:
+                self.done = True
+                self.stop_reason = "timeout"
+                self.cue_at_stop = (self.f_believed / (g_b * (1.0 if stiff else d))
+                                    + self.cue_zero)
+                self.f_believed_at_stop = self.f_believed
+                goal_axis = 0.0
+        if self.done:
+            goal_axis = 0.0
+        # neuromuscular lag and motor noise (as in the continuous update)
+        k = self._k_nm
+        sd = subj.motor_noise
+        xmax = self.x_max
+        x_cmd, xd_cmd = self._x_cmd, self._xd_cmd
+        for i in range(self.n):
+            prev = x_cmd[i]
+            gi = goal_axis if i == axis else 0.0
+            gi = xmax if gi > xmax else -xmax if gi < -xmax else gi
+            if gi == prev:
+                xd_cmd[i] = 0.0
+                continue
+            new = prev + k * (gi - prev)
+            if sd > 0.0:
+                new += sd * k * abs(gi - prev) * z[i + 1]
+            xd_cmd[i] = (new - prev) / dt
+            x_cmd[i] = new
+        it = self._intent
+        it.target_force = target
+        it.done = self.done
+        return it
+
+    def _judge(self, t: float, d: float, stiff: bool) -> float:
+        """End of a wait: judge the averaged cue, stop or plan the next move; returns the
+        phase timer (0 when a move starts)."""
+        target = self.target
+        assert target is not None
+        c = self._cue_sum / self._cue_n
+        g_b = self.gain_belief
+        f_hat = g_b * (c - self.cue_zero) * (1.0 if stiff else d)
+        f_target = abs(target)
+        err = f_target - f_hat
+        f_before = self._f_before
+        if f_before == f_before:  # a move came before: what did it do?
+            change = self._move_sign * (f_hat - f_before)
+            jnd = self.sigma * abs(g_b * c)
+            if change > jnd:
+                observed = change / (self._move_amp * self._move_T)
+                self.move_rate_belief = math.sqrt(self.move_rate_belief * observed)
+                self._escalate = 1.0
+            else:
+                self._escalate *= 2.0
+        if abs(err) <= self.stop_band * f_target:
+            self.done = True
+            self.stop_reason = "judged"
+            self.cue_at_stop = c
+            self.f_believed_at_stop = f_hat
+            return self._timer
+        T = self._escalate * abs(err) / self.move_rate_belief
+        lo, hi = self.MOVE_MIN, self.subject.move_max
+        amp = 1.0
+        if T < lo:  # a small correction: a shorter excursion for the shortest move
+            amp, T = T / lo, lo
+        elif T > hi:
+            T = hi
+        self._move_T = T
+        self._move_amp = amp
+        self._move_sign = 1.0 if err > 0.0 else -1.0
+        self._f_before = f_hat
+        self._phase_wait = False
+        self.moves.append((t, T, self._move_sign, f_hat))
+        return 0.0
 
     def end_trial(self, actual_force: float) -> float:
         """Told the achieved force (N), learn; returns the error actual − target (N).
