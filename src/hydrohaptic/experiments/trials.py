@@ -64,6 +64,9 @@ class Trial:
     stopped: bool
     oscillation_growth: float
     events: int
+    strategy: str = "continuous"
+    judged: bool = False
+    moves: int = 0
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready dict."""
@@ -100,18 +103,23 @@ def run_subject(
     trial_time: float = 10.0,
     log_dir: str | None = None,
     options: dict[str, Any] | None = None,
+    strategy: str | None = None,
 ) -> list[dict[str, Any]]:
     """All trials of one subject, in a seeded random order per repetition; the operator's
-    learned cue-to-force belief carries from trial to trial.
+    learned cue-to-force belief (and, for move-and-wait, the believed force rate of a move)
+    carries from trial to trial. ``strategy`` overrides the subject's force-target strategy
+    (:data:`hydrohaptic.operator.STRATEGIES`; None: the subject's own).
 
     Returns a list of :class:`Trial` dicts (so that it can run on a Dask worker).
     """
     import hydrohaptic as hh
     from hydrohaptic.closedloop import ClosedLoop
+    from hydrohaptic.operator import ForceTargetOperator
 
     machine = hh.load_machine(machine_name)
     rng = random.Random(f"{seed}:{subject}:{scheme}")
     belief: float | None = None
+    move_belief: float | None = None
     out: list[dict[str, Any]] = []
     order = 0
     for rep in range(reps):
@@ -128,9 +136,14 @@ def run_subject(
             if target < 0.0 and not loop.plant.grasp():
                 raise RuntimeError("the grapple could not reach the log for a tension trial")
             op = loop.op
-            op.timeout = trial_time - 0.5  # type: ignore[union-attr]
+            assert isinstance(op, ForceTargetOperator)
+            if strategy is not None:
+                op.strategy = strategy
+            op.timeout = trial_time - 0.5
             if belief is not None:
-                op.gain_belief = belief  # type: ignore[union-attr]
+                op.gain_belief = belief
+            if move_belief is not None:
+                op.move_rate_belief = move_belief
             log_path = None
             if log_dir is not None:
                 log_path = str(Path(log_dir) / f"{machine_name}_{scheme}_{subject}_{order:03d}"
@@ -140,9 +153,12 @@ def run_subject(
             task = summ["task"]
             achieved_fe = task.get("achieved_force_N", math.nan)
             est_fe = task.get("estimated_force_N", math.nan)
+            n_moves = len(op.moves)
+            judged = op.stop_reason == "judged"
             if math.isfinite(achieved_fe):
-                op.end_trial(achieved_fe)  # type: ignore[union-attr]
-                belief = op.gain_belief  # type: ignore[union-attr]
+                op.end_trial(achieved_fe)
+                belief = op.gain_belief
+                move_belief = op.move_rate_belief
             achieved = -float(achieved_fe)
             out.append(Trial(
                 machine=machine_name, scheme=scheme, subject=subject, rep=rep, order=order,
@@ -153,6 +169,7 @@ def run_subject(
                 oscillation_growth=float(summ.get("force_oscillation", {}).get("growth",
                                                                                math.nan)),
                 events=int(sum(summ.get("events", {}).values())),
+                strategy=op.strategy, judged=judged, moves=n_moves,
             ).as_dict())
             order += 1
     return out
@@ -172,6 +189,7 @@ def run_trials(
     workers: int = 1,
     options: dict[str, Any] | None = None,
     progress: Callable[[int, int], None] | None = None,
+    strategy: str | None = None,
 ) -> list[dict[str, Any]]:
     """Every subject's trials; subjects run in parallel on a local Dask cluster when
     ``workers`` > 1 (each subject's trials stay sequential: the subject learns).
@@ -179,10 +197,11 @@ def run_trials(
     Raises
     ------
     ValueError
-        Unknown machine, scheme or subject; targets outside seed 000's range; reps < 1.
+        Unknown machine, scheme, subject or strategy; targets outside seed 000's range;
+        reps < 1.
     """
     import hydrohaptic as hh
-    from hydrohaptic.operator import SUBJECTS
+    from hydrohaptic.operator import STRATEGIES, SUBJECTS
     from hydrohaptic.teleop import SCHEME_NAMES
 
     hh.load_machine(machine_name)
@@ -197,10 +216,13 @@ def run_trials(
                              f"(compression), got {t!r}")
     if reps < 1:
         raise ValueError(f"reps must be >= 1, got {reps}")
+    if strategy is not None and strategy not in STRATEGIES:
+        raise ValueError(f"strategy must be one of {', '.join(map(repr, STRATEGIES))} or "
+                         f"None, got {strategy!r}")
     ld = None if log_dir is None else str(log_dir)
     args = [(machine_name, scheme, s, list(targets), reps) for s in subjects]
     kw = {"delay": delay, "seed": seed, "trial_time": trial_time, "log_dir": ld,
-          "options": options}
+          "options": options, "strategy": strategy}
     rows: list[dict[str, Any]] = []
     if workers <= 1 or len(subjects) == 1:
         for k, a in enumerate(args):
