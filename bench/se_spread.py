@@ -10,7 +10,9 @@ the runs, per parameter.
 Prints JSON: per model, per parameter, mean estimate, spread, mean reported ``std`` and
 their ratio ``std / spread`` (1 = calibrated), plus the ratio's range over the parameters.
 Usage: ``python bench/se_spread.py [--runs 20] [--duration 30] [--fixed-trajectory]
-[--noise-draws 10]`` (``--noise-draws``: also the ratio of ``noise_std``, the sensors' share).
+[--noise-draws 10] [--seed-base 100] [--save RUNS.npz]`` (``--noise-draws``: also the ratio
+of ``noise_std``, the sensors' share; ``--seed-base``: the first run's noise seed; ``--save``:
+every run's estimates and reported errors, for a second look without re-simulating).
 """
 
 from __future__ import annotations
@@ -59,6 +61,9 @@ def main() -> None:
     ap.add_argument("--fixed-trajectory", action="store_true")
     ap.add_argument("--noise-draws", type=int, default=0,
                     help="also compare std_noise (noise_std, this many draws) with the spread")
+    ap.add_argument("--seed-base", type=int, default=100,
+                    help="noise seed of the first run (run r has seed-base + r)")
+    ap.add_argument("--save", default=None, help="write every run's estimates to this .npz")
     args = ap.parse_args()
     m = hh.load_machine("excavator-20t")
     est: dict[str, list[np.ndarray]] = {k: [] for k in MODELS}
@@ -67,7 +72,7 @@ def main() -> None:
     names: dict[str, tuple[str, ...]] = {}
     info: dict[str, list[tuple[object, ...]]] = {k: [] for k in MODELS}
     for r in range(args.runs):
-        seed = 100 + r
+        seed = args.seed_base + r
         s = simulate(m, seed=seed, duration=args.duration,
                      traj_seed=1 if args.fixed_trajectory else seed)
         for model in MODELS:
@@ -89,7 +94,19 @@ def main() -> None:
                                 ident.extra.get("static_samples")))
     out: dict[str, object] = {"machine": m.name, "runs": args.runs,
                               "duration_s": args.duration,
-                              "fixed_trajectory": args.fixed_trajectory}
+                              "fixed_trajectory": args.fixed_trajectory,
+                              "seed_base": args.seed_base}
+    if args.save:
+        arrays: dict[str, np.ndarray] = {}
+        for model in MODELS:
+            if est[model]:
+                key = model.replace("+", "_")
+                arrays[f"{key}_params"] = np.array(est[model])
+                arrays[f"{key}_std"] = np.array(std[model])
+                arrays[f"{key}_names"] = np.array(names[model])
+                if std_noise[model]:
+                    arrays[f"{key}_std_noise"] = np.array(std_noise[model])
+        np.savez(args.save, **arrays)  # type: ignore[arg-type]
     for model in MODELS:
         if not est[model]:
             continue

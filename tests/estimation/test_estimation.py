@@ -490,6 +490,39 @@ def test_noise_std_needs_two_draws(logs):
         noise_std(load_samples(logs["free"]), "gravity", draws=1)
 
 
+def test_requantise_moving_redraws_counts_only_where_the_joint_moves():
+    from hydrohaptic.estimation.pipeline import requantise_moving
+
+    res = 3.835e-4
+    t = np.arange(0.0, 6.0, 0.005)
+    # hold, ramp at 0.01 rad/s (about five counts a second), hold, ramp down, hold
+    path = np.interp(t, [0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0],
+                     [0.1, 0.1, 0.11, 0.11, 0.105, 0.105, 0.105]) + 1.234e-4
+    q_true = np.column_stack([path, np.full_like(t, 0.2)])
+    q_rec = np.floor(q_true / res + 0.5) * res
+    moving = np.zeros_like(q_rec, dtype=bool)
+    moving[:, 0] = ((t > 1.0) & (t < 2.0)) | ((t > 3.0) & (t < 4.0))
+    rng = np.random.default_rng(7)
+    errs, firsts = [], []
+    for _ in range(400):
+        q = requantise_moving(q_rec, q_true, moving, res, rng)
+        assert np.array_equal(q[~moving], q_rec[~moving])  # still: the record, bit for bit
+        e = q[moving[:, 0], 0] - q_true[moving[:, 0], 0]
+        assert np.all(np.abs(e) <= 0.5 * res + 1e-15)
+        errs.append(e)
+        firsts.append((e[0], e[-1]))
+    E = np.array(errs)
+    # over re-runs, the error at a moving sample is uniform within a count
+    assert abs(E.std() / (res / np.sqrt(12.0)) - 1.0) < 0.05
+    assert abs(E.mean()) < 0.02 * res
+    # the two ramps get independent phases
+    a, b = np.array(firsts).T
+    assert abs(np.corrcoef(a, b)[0, 1]) < 0.15
+    assert np.array_equal(q_rec, np.floor(q_true / res + 0.5) * res)  # input not changed
+    with pytest.raises(ValueError, match="res"):
+        requantise_moving(q_rec, q_true, moving, 0.0, rng)
+
+
 def _ar1(rng, N, rho, size=()):
     x = np.zeros((N, *size))
     eps = rng.normal(size=(N, *size)) * np.sqrt(1.0 - rho**2)

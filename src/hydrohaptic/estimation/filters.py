@@ -76,16 +76,23 @@ def causal_derivatives(q: FloatArray, dt: float, f_c: float = 10.0
     return q_f, qd, qdd
 
 
-def zero_phase_derivatives(q: FloatArray, dt: float, f_c: float = 5.0
-                           ) -> tuple[FloatArray, FloatArray]:
-    """Zero-phase rate (rad/s) and acceleration (rad/s^2) of sampled angles (N, n), rad:
-    ``filtfilt`` Butterworth (order 2 each way, cutoff ``f_c`` Hz) then central differences.
-    """
+def zero_phase_lowpass(q: FloatArray, dt: float, f_c: float = 5.0) -> FloatArray:
+    """Zero-phase low-passed angles (N, n), rad: ``filtfilt`` Butterworth (order 2 each
+    way, cutoff ``f_c`` Hz) of angles sampled every ``dt`` s."""
     b, a = _butter(f_c, dt)
     Q = np.asarray(q, dtype=float)
     if Q.shape[0] < 12:
         raise ValueError(f"need at least 12 samples for the zero-phase filter, got {Q.shape[0]}")
-    q_f = scipy.signal.filtfilt(b, a, Q, axis=0, padtype="odd", padlen=min(3 * 50, Q.shape[0] - 1))
+    return np.asarray(scipy.signal.filtfilt(b, a, Q, axis=0, padtype="odd",
+                                            padlen=min(3 * 50, Q.shape[0] - 1)))
+
+
+def zero_phase_derivatives(q: FloatArray, dt: float, f_c: float = 5.0
+                           ) -> tuple[FloatArray, FloatArray]:
+    """Zero-phase rate (rad/s) and acceleration (rad/s^2) of sampled angles (N, n), rad:
+    :func:`zero_phase_lowpass` then central differences.
+    """
+    q_f = zero_phase_lowpass(q, dt, f_c)
     qd = np.gradient(q_f, dt, axis=0)
     qdd = np.gradient(qd, dt, axis=0)
     return qd, qdd

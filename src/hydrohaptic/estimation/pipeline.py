@@ -32,7 +32,7 @@ from hydrohaptic.estimation.endpoint import (
     endpoint_force,
     external_torque,
 )
-from hydrohaptic.estimation.filters import zero_phase_derivatives
+from hydrohaptic.estimation.filters import zero_phase_derivatives, zero_phase_lowpass
 from hydrohaptic.estimation.identification import (
     MODELS,
     STATIC_MODELS,
@@ -272,6 +272,48 @@ def identify_samples(s: Samples, model: str, *, offsets: bool | None = None,
     return ident
 
 
+def requantise_moving(q: FloatArray, q_smooth: FloatArray, moving: np.ndarray, res: float,
+                      rng: np.random.Generator) -> FloatArray:
+    """Angles as a re-run of the path would record them: quantised afresh where moving.
+
+    On each stretch of consecutive ``moving`` samples of a joint a grid phase ``phi`` is
+    drawn uniform in (-res/2, res/2) and the angle becomes ``res round((q_smooth + phi) /
+    res) - phi``: the smooth path read by an encoder whose counts sit ``phi`` further on,
+    i.e. a path shifted by a fraction of a count. Samples that are not ``moving`` keep
+    ``q``.
+
+    Parameters
+    ----------
+    q : (N, n) array
+        Recorded angles, rad.
+    q_smooth : (N, n) array
+        The path without the quantisation (e.g. :func:`~hydrohaptic.estimation.filters.
+        zero_phase_lowpass` of ``q``), rad.
+    moving : (N, n) bool array
+        Where each joint moves (the counts' phase is not fixed from one run to the next).
+    res : float
+        Encoder resolution (one count), rad.
+    rng : numpy.random.Generator
+
+    Returns
+    -------
+    (N, n) array
+        A new array; ``q`` is not changed.
+    """
+    out = np.array(q, dtype=float)
+    if not res > 0.0:
+        raise ValueError(f"encoder resolution res must be > 0 rad, got {res!r}")
+    for j in range(out.shape[1]):
+        mv = np.asarray(moving[:, j], dtype=bool)
+        if not mv.any():
+            continue
+        starts = mv & ~np.concatenate(([False], mv[:-1]))
+        stretch = np.cumsum(starts)[mv] - 1
+        phi = rng.uniform(-0.5, 0.5, int(starts.sum()))[stretch] * res
+        out[mv, j] = np.floor((q_smooth[mv, j] + phi) / res + 0.5) * res - phi
+    return out
+
+
 def noise_std(s: Samples, model: str, *, draws: int = 20, seed: int = 0, f_c: float = 5.0,
               **identify_kwargs: Any) -> FloatArray:
     """Standard errors of ``model``'s parameters from the sensors' declared errors alone
@@ -282,16 +324,25 @@ def noise_std(s: Samples, model: str, *, draws: int = 20, seed: int = 0, f_c: fl
     block declares them: per transducer an offset and a gain error uniform within the
     accuracy class (as :func:`calibration_sensitivity` assumes), white noise
     (``pressure_noise`` FS) plus the ADC's quantisation (LSB / sqrt 12, dithered by that
-    noise) on every pressure sample, and the encoders' white noise (``encoder_noise``) on
-    every angle; rates and accelerations are re-derived with the zero-phase filter
-    (cut-off ``f_c``, Hz, as the log's), and the copy is identified with
-    :func:`identify_samples` (``identify_kwargs``). The standard deviation of the estimates
-    over the copies is what re-running the same trajectory with other noise seeds would
-    give, to first order in the errors; unlike the robust ``std`` it leaves out the model
-    error (friction, unmodelled dynamics), which is the same in every such re-run. The
-    encoders' quantisation is left out too: it is a fixed function of the angle, the
-    same in every re-run of a trajectory (propagated as white noise of resolution /
-    sqrt 12 it made the boom's terms 3-4x the spread over re-runs).
+    noise) on every pressure sample, the encoders' white noise (``encoder_noise``) on
+    every angle, and the encoders' quantisation re-drawn where the joint moves
+    (:func:`requantise_moving`); rates and accelerations are re-derived with the
+    zero-phase filter (cut-off ``f_c``, Hz, as the log's), and the copy is identified
+    with :func:`identify_samples` (``identify_kwargs``). The standard deviation of the
+    estimates over the copies is what re-running the same trajectory with other noise
+    seeds would give, to first order in the errors; unlike the robust ``std`` it leaves
+    out the model error (friction, unmodelled dynamics), which is the same in every such
+    re-run.
+
+    Quantisation is a fixed function of the angle, but a re-run does not pass the same
+    angles: the sensors' errors move the tracked path by a fraction of a count (20
+    re-runs of one ``excite`` path on ``excavator-20t``: 0.17 mrad RMS between runs
+    against the 0.38 mrad count). Where a joint moves, the copy is therefore quantised
+    afresh with a random grid phase per moving stretch; where it is still (holds, which
+    mostly settle on the same count), the recorded angle is kept. Propagated as white
+    noise of resolution / sqrt 12 on every sample instead, quantisation made the boom's
+    terms 3-4x the spread over re-runs; left out, the inertia terms of ``dynamic`` came
+    out at 0.57-0.65x (docs/estimation.md).
 
     Parameters
     ----------
@@ -318,8 +369,11 @@ def noise_std(s: Samples, model: str, *, draws: int = 20, seed: int = 0, f_c: fl
     sig_p = math.hypot(float(spec.pressure_noise) * fs,
                        fs / 2 ** int(spec.pressure_bits) / math.sqrt(12.0))
     sig_q = float(spec.encoder_noise)
+    res = float(spec.encoder_resolution)
     dt = float(np.median(np.diff(s.t)))
     N, n_a = s.p_head.shape
+    q_smooth = zero_phase_lowpass(s.q, dt, f_c)
+    moving = np.abs(s.qd) > res * f_c
     kw = {"calibration": False, **identify_kwargs}
     est = []
     for _ in range(draws):
@@ -328,6 +382,7 @@ def noise_std(s: Samples, model: str, *, draws: int = 20, seed: int = 0, f_c: fl
         ph = s.p_head * (1.0 + gain[0]) + off[0] + sig_p * rng.standard_normal((N, n_a))
         pr = s.p_rod * (1.0 + gain[1]) + off[1] + sig_p * rng.standard_normal((N, n_a))
         q = s.q + sig_q * rng.standard_normal(s.q.shape) if sig_q > 0.0 else s.q
+        q = requantise_moving(q, q_smooth, moving, res, rng)
         qd, qdd = zero_phase_derivatives(q, dt, f_c=f_c)
         copy = replace(s, q=q, p_head=ph, p_rod=pr, qd=qd, qdd=qdd)
         est.append(identify_samples(copy, model, **kw).params)
