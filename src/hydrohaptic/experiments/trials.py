@@ -4,7 +4,9 @@ Protocol, after Parker et al.: the operator is given a target force between 10 k
 tension and 15 kN in compression; motion is restricted to the vertical axis; the operator
 applies the force using only what the feedback conveys (joystick stiffness for
 ``rate-stiffness``, the handle force for ``rate-force``, a display for ``rate-none``...),
-stops, and is told the achieved force after each trial, which corrects their belief of the
+by move-and-wait (:data:`TRIALS_STRATEGY`), presses stop when they judge the force right
+(or at the time-out, 0.5 s before the trial's end), and is told the achieved force after
+each trial, which corrects their belief of the
 cue-to-force relation (learning). Each target is repeated ``reps`` times by each subject.
 
 Compression targets press the bucket down on the compliant plate of the ``wall``
@@ -36,6 +38,12 @@ from hydrohaptic.experiments.statistics import error_stats
 PAPER_TARGETS = (-10e3, -5e3, 5e3, 10e3, 15e3)
 #: Seed 000's reported 95 % confidence interval of the force error, N.
 PAPER_CI95 = (-410.0, 125.0)
+#: Force-target strategy of the protocol's simulated subjects: move-and-wait (discrete
+#: moves, each followed by a wait with the handle at rest and a judgement; see
+#: :class:`hydrohaptic.operator.ForceTargetOperator`), chosen over the continuous law from
+#: the measurements in docs/experiments.md (more trials stopped by judgement, as seed 000's
+#: operators did; fewer growing oscillations).
+TRIALS_STRATEGY = "move-and-wait"
 #: Schemes of the comparison: (label, CLI scheme name, scheme options). The passivity
 #: variant wraps direct force feedback in the time-domain passivity controller.
 COMPARISON_SCHEMES: tuple[tuple[str, str, dict[str, Any]], ...] = (
@@ -103,12 +111,13 @@ def run_subject(
     trial_time: float = 10.0,
     log_dir: str | None = None,
     options: dict[str, Any] | None = None,
-    strategy: str | None = None,
+    strategy: str | None = TRIALS_STRATEGY,
 ) -> list[dict[str, Any]]:
     """All trials of one subject, in a seeded random order per repetition; the operator's
     learned cue-to-force belief (and, for move-and-wait, the believed force rate of a move)
-    carries from trial to trial. ``strategy`` overrides the subject's force-target strategy
-    (:data:`hydrohaptic.operator.STRATEGIES`; None: the subject's own).
+    carries from trial to trial. ``strategy`` sets the force-target strategy
+    (:data:`hydrohaptic.operator.STRATEGIES`; None: the subject's own, ``"continuous"``
+    for every named subject).
 
     Returns a list of :class:`Trial` dicts (so that it can run on a Dask worker).
     """
@@ -189,10 +198,11 @@ def run_trials(
     workers: int = 1,
     options: dict[str, Any] | None = None,
     progress: Callable[[int, int], None] | None = None,
-    strategy: str | None = None,
+    strategy: str | None = TRIALS_STRATEGY,
 ) -> list[dict[str, Any]]:
     """Every subject's trials; subjects run in parallel on a local Dask cluster when
     ``workers`` > 1 (each subject's trials stay sequential: the subject learns).
+    ``strategy`` as in :func:`run_subject`.
 
     Raises
     ------
@@ -245,12 +255,15 @@ def run_trials(
 
 
 def summarise(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
-    """Pooled and per-subject error statistics (truth and estimate), stops, instability."""
+    """Pooled, per-subject and per-direction (compression, tension) error statistics
+    (truth and estimate), stops (``stopped``: all stops; ``judged``: those by the
+    subject's judgement, not the time-out), instability."""
     def block(sub: Sequence[dict[str, Any]]) -> dict[str, Any]:
         errs = [r["error_N"] for r in sub]
         est_err = [r["estimated_N"] - r["achieved_N"] for r in sub]
         d: dict[str, Any] = {"trials": len(sub),
                              "stopped": sum(bool(r["stopped"]) for r in sub),
+                             "judged": sum(bool(r.get("judged")) for r in sub),
                              "unstable": sum(r["oscillation_growth"] > 1.5 for r in sub
                                              if math.isfinite(r["oscillation_growth"]))}
         try:
@@ -267,6 +280,9 @@ def summarise(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
     out = block(rows)
     out["per_subject"] = {s: block([r for r in rows if r["subject"] == s])
                           for s in sorted({r["subject"] for r in rows})}
+    out["per_direction"] = {k: block(sub) for k, sub in (
+        ("compression", [r for r in rows if r["target_N"] > 0.0]),
+        ("tension", [r for r in rows if r["target_N"] < 0.0])) if sub}
     return out
 
 
