@@ -48,14 +48,17 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, object]:
                   log_path=d / "excite.mcap")
     run_open_loop(m, env="block", input_name="press", duration=5.0, seed=2,
                   log_path=d / "press.mcap")
+    run_open_loop(m, env="none", input_name="excite", duration=8.0, seed=3,
+                  log_path=d / "free.mcap")
     ex = load_samples(d / "excite.mcap")
     press = load_samples(d / "press.mcap")
+    free = load_samples(d / "free.mcap")
     idents = {model: identify_samples(ex, model,
                                       v_moving=0.005 if model == "dynamic+friction" else 0.0,
                                       qd_static=0.03, qdd_static=0.1) for model in MODELS}
     params = d / "params.toml"
     params.write_text(params_toml(idents["dynamic+friction"]))
-    return {"press": press, "idents": idents, "params": params, "dir": d}
+    return {"press": press, "free": free, "idents": idents, "params": params, "dir": d}
 
 
 def _names(s: Samples) -> tuple[str, ...]:
@@ -153,6 +156,30 @@ def test_causal_live_estimate_in_steady_contact(runs):
     assert live["rms_error_steady_contact_N"] < 0.02 * peak
     assert vs["rms_error_steady_contact_N"] < 0.02 * peak
     assert np.all(np.isfinite(f))
+
+
+@pytest.mark.parametrize("model", ["dynamic", "dynamic+friction"])
+def test_matched_filter_keeps_free_motion_quiet(runs, model):
+    """In free motion (truth zero) the live answer with the pressures low-passed like the
+    angles stays near the offline estimate's level; unmatched (pressures of now, rates of
+    50 ms ago) it reads phantom forces several times larger."""
+    s = runs["free"]
+    ident = runs["idents"][model]
+    sel = np.arange(0, len(s.t), 2)  # 100 Hz
+    est = estimate_samples(s, ident, tare_s=TARE)
+    off = est.F_end_B[sel]
+    ok = np.all(np.isfinite(off), axis=1)
+    rms = {"offline": float(np.sqrt(np.mean(np.sum(off[ok] ** 2, axis=1))))}
+    for matched in (True, False):
+        src = IdentifiedForce(s.machine, _names(s), ident, TARE, dt=2 * s.dt, matched=matched)
+        f = np.array([src(s.q[k], _reading(s, k)) for k in sel])[src.tare_calls:]
+        live = f[np.any(f != 0.0, axis=1)]
+        rms[str(matched)] = float(np.sqrt(np.mean(np.sum(live**2, axis=1))))
+        assert src.lag == (pytest.approx(0.045, abs=0.005) if matched else 0.0)
+    print(f"{model} free-motion RMS |F|: offline {rms['offline']:.0f} N, matched "
+          f"{rms['True']:.0f} N, unmatched {rms['False']:.0f} N")
+    assert rms["True"] < 0.5 * rms["False"]
+    assert rms["True"] < 3.0 * rms["offline"]
 
 
 def test_tare_removes_a_transducer_offset(runs):

@@ -138,4 +138,59 @@ class CausalDifferentiator:
         self._qd_prev = qd
         return qd, qdd
 
+    @property
+    def q_f(self) -> FloatArray:
+        """The low-passed angles of the last :meth:`update`, rad (late by
+        ``causal_lag(f_c, dt, 0)`` for slow signals, as :func:`causal_derivatives`'s)."""
+        return self._q_prev
+
+
+class CausalLowpass:
+    """The causal low-pass of :class:`CausalDifferentiator` (Butterworth order 2 at
+    ``f_c``, direct form II transposed, started at the first sample's steady state) for
+    other signals, sample by sample in Python floats (a handful of channels at 100 Hz).
+
+    Filtering the pressures with it, as the angles are, keeps every term of a force
+    balance equally late (``causal_lag(f_c, dt, 0)``).
+
+    Parameters
+    ----------
+    n : int
+        Number of channels.
+    dt : float
+        Step, s.
+    f_c : float
+        Cutoff, Hz.
+    """
+
+    def __init__(self, n: int, dt: float, f_c: float) -> None:
+        b, a = _butter(f_c, dt)
+        self._b = [float(x) for x in b]
+        self._a = [float(x) for x in a]
+        zi = scipy.signal.lfilter_zi(b, a)
+        self._zi = [float(x) for x in zi]
+        self.n = int(n)
+        self.lag = causal_lag(f_c, dt, derivative=0)
+        self._z0 = [0.0] * self.n
+        self._z1 = [0.0] * self.n
+        self._started = False
+
+    def update(self, x: list[float]) -> list[float]:
+        """Feed one sample of every channel; returns the filtered sample (a new list)."""
+        if not self._started:
+            self._z0 = [self._zi[0] * v for v in x]
+            self._z1 = [self._zi[1] * v for v in x]
+            self._started = True
+        b0, b1, b2 = self._b
+        _, a1, a2 = self._a
+        z0, z1 = self._z0, self._z1
+        out = [0.0] * self.n
+        for i in range(self.n):
+            v = x[i]
+            y = b0 * v + z0[i]
+            z0[i] = b1 * v - a1 * y + z1[i]
+            z1[i] = b2 * v - a2 * y
+            out[i] = y
+        return out
+
 

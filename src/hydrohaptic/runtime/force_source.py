@@ -199,6 +199,13 @@ class IdentifiedForce:
        (49.6 / 54.6 ms at the default 5 Hz and 100 Hz calls);
     2. actuator forces ``p_head A_head - p_rod A_rod`` (valve order mapped to actuators),
        moment arms from the tables of :class:`~hydrohaptic.estimation.endpoint.Actuators`;
+       with ``matched`` (default) the actuator forces go through the differentiator's
+       low-pass (:class:`~hydrohaptic.estimation.filters.CausalLowpass`) and the model,
+       arms and Jacobian use its low-passed angle, so every term of the balance is equally
+       late (:attr:`lag`, 45 ms at 5 Hz and 100 Hz calls). Unmatched, the pressures of
+       now meet the rates of 50 ms ago: on a 20 s ``excite`` run in free motion the
+       answer's RMS was 8.2-8.7 kN (dynamic, dynamic+friction) against 2.0-2.8 kN
+       matched and 1.3-2.1 kN offline (docs/runtime.md);
     3. model torque ``Y(q, qd, qdd) theta`` with the identified parameters (what
        :meth:`Identification.torque` gives, ``with_offsets=False`` when taring; computed
        in Python floats with the parameters unpacked once — equal to it to 1e-9, tested);
@@ -249,6 +256,10 @@ class IdentifiedForce:
         Added to the cushion length for the end-stop test, m.
     on_event : callable(kind, detail), optional
         Event hook (the station sets it when left None).
+    matched : bool
+        Low-pass the actuator forces and the angle like the rates (step 2). Only when the
+        source differentiates the angles itself; rates handed to :meth:`update` come with
+        the signals as given.
     compiled : bool
         Model torque and weights in Python floats (default) or by
         :meth:`Identification.torque`, :func:`friction_weights`-style arrays and
@@ -267,10 +278,10 @@ class IdentifiedForce:
                  tare_s: float = 0.2, *, dt: float = 0.01, f_c: float = 5.0,
                  weights: str | None = "friction", end_margin: float = 0.005,
                  on_event: Callable[[str, str], None] | None = None,
-                 compiled: bool = True) -> None:
+                 compiled: bool = True, matched: bool = True) -> None:
         from hydrohaptic.closedloop import FastPose
         from hydrohaptic.estimation.endpoint import Actuators
-        from hydrohaptic.estimation.filters import CausalDifferentiator, causal_lag
+        from hydrohaptic.estimation.filters import CausalDifferentiator, CausalLowpass, causal_lag
         from hydrohaptic.estimation.identification import V_EPS
         from hydrohaptic.estimation.pipeline import end_stop_tables, friction_band
 
@@ -288,6 +299,10 @@ class IdentifiedForce:
         #: Delay of the rate / acceleration estimates for slow signals, s.
         self.lag_qd = float(self.diff.lag)
         self.lag_qdd = causal_lag(f_c, dt, derivative=2)
+        self.matched = bool(matched)
+        #: Delay of the answer for slow signals, s: the low-pass's with ``matched``, else 0
+        #: (the pressures are used as they come).
+        self.lag = causal_lag(f_c, dt, derivative=0) if self.matched else 0.0
         self.machine = machine
         self.ident = ident
         self.act = act = Actuators.from_machine(machine)
@@ -301,6 +316,7 @@ class IdentifiedForce:
         n = machine.n
         self._n = n
         self._order = [names.index(a) for a in act.names]  # actuator i <- valve _order[i]
+        self._force_filter = CausalLowpass(act.n, dt, f_c)
         # actuators: (joint, A_head, A_rod, q grid, arm grid, F_c, b, F_0)
         par = dict(zip(ident.names, np.asarray(ident.params, dtype=float).tolist(),
                        strict=True))
@@ -409,7 +425,8 @@ class IdentifiedForce:
         ql = q.tolist() if isinstance(q, np.ndarray) else [float(x) for x in q]
         if not all(map(math.isfinite, ql)):
             return self._answer_invalid(in_window)
-        if qd is None or qdd is None:
+        own_rates = qd is None or qdd is None
+        if own_rates:
             qd_a, qdd_a = self.diff.update(q)
             qdl, qddl = qd_a.tolist(), qdd_a.tolist()
         else:
@@ -425,10 +442,15 @@ class IdentifiedForce:
             self.end_stop_calls += 1
             self.status = "end_stop"
             return self._zero
-        arms = [float(np.interp(ql[j], qg, ag)) for j, _, _, qg, ag, _, _, _ in self._acts]
         order = self._order
         F_act = [ph[order[i]] * Ah - pr[order[i]] * Ar
                  for i, (_, Ah, Ar, _, _, _, _, _) in enumerate(self._acts)]
+        if own_rates and self.matched:
+            # every term of the balance as late as the rates: the low-passed angle and
+            # actuator forces (the end-stop test above stays on the raw angle)
+            ql = self.diff.q_f.tolist()
+            F_act = self._force_filter.update(F_act)
+        arms = [float(np.interp(ql[j], qg, ag)) for j, _, _, qg, ag, _, _, _ in self._acts]
         with_off = self.tare_s <= 0.0
         if self.compiled:
             tau_model = self.model_torque(ql, qdl, qddl, arms, with_off)
@@ -527,7 +549,7 @@ class IdentifiedForce:
                 "end_stop_calls": self.end_stop_calls,
                 "end_stop_events": self.end_stop_events,
                 "invalid_calls": self.invalid_calls, "lag_qd_s": self.lag_qd,
-                "lag_qdd_s": self.lag_qdd}
+                "lag_qdd_s": self.lag_qdd, "matched": self.matched, "lag_s": self.lag}
 
 
 def _rigid_torque(model: str, beta: list[float], q: list[float], qd: list[float],
