@@ -225,7 +225,8 @@ def test_bad_cue_is_rejected_and_never_reaches_the_hand(v: float, channel: str) 
 MACHINE_DELAY = 0.2  # s, transport delay of the rig's machine (with TAU_MACHINE: ~0.4 s lag)
 
 
-def run_delayed_trial(op: ForceTargetOperator, target: float, *, respond: bool = True
+def run_delayed_trial(op: ForceTargetOperator, target: float, *, respond: bool = True,
+                      forces: list[float] | None = None
                       ) -> tuple[float, list[tuple[float, float, float]]]:
     """Rate-stiffness rig whose machine is a transport delay plus a first-order lag.
 
@@ -259,6 +260,8 @@ def run_delayed_trial(op: ForceTargetOperator, target: float, *, respond: bool =
         v_e += dt / TAU_MACHINE * (pipe.popleft() - v_e)
         x_e += dt * v_e
         f_e = K_E * x_e
+        if forces is not None:
+            forces.append(f_e)
     assert intent is not None and intent.done
     return f_e, trace
 
@@ -273,16 +276,17 @@ def test_move_and_wait_stops_by_judgement_within_the_band() -> None:
     """Against a machine lagging ~0.4 s, the move-and-wait subject presses stop because it
     judged the force right, not at the time-out; the continuous law on the same rig does
     not stop by judgement."""
-    judged = 0
+    rel = []
     for seed, target in enumerate((8e3, 12e3, -6e3, 5e3)):
         op = make_mw("expert", seed=seed, belief_bias=0.0)
         f, _ = run_delayed_trial(op, target)
         assert op.stop_reason == "judged" and op.t < op.timeout
-        # the judged force was inside the band; the truth within the band plus the noise
+        # the judged force was inside the band; the truth within the band plus the
+        # stiffness percept's noise (Weber fraction 0.17 for the expert)
         assert abs(op.f_believed_at_stop - abs(target)) <= op.stop_band * abs(target)
-        assert abs(f - target) < 0.35 * abs(target)
+        rel.append(abs(f - target) / abs(target))
         assert 1 <= len(op.moves) < 10
-        judged += 1
+    assert max(rel) < 0.5 and sum(rel) / len(rel) < 0.2, rel
     cont = make_op("expert", "stiffness", seed=0, belief_bias=0.0)
     run_delayed_trial(cont, 8e3)
     assert cont.strategy == "continuous"
@@ -358,3 +362,23 @@ def test_trials_reject_an_unknown_strategy() -> None:
     with pytest.raises(ValueError, match="strategy.*'wobble'"):
         run_trials("log-loader-215", "rate-stiffness", ["expert"], [5e3], 1,
                    strategy="wobble")
+
+
+def test_move_and_wait_never_backs_past_the_start() -> None:
+    """A subject that overshoots and over-judges moves back; the moves back undo at most
+    what the moves forward did, so the force never crosses into the
+    opposite direction (which the stiffness cue, |f_e|, would read as more force)."""
+    crossed = []
+    backed = 0
+    for seed, target in enumerate((8e3, -6e3, 10e3)):
+        # the first move far too long (a force rate believed 5x too slow), and every
+        # judgement of the force 60 % too high: the moves back are too long as well
+        op = make_mw("trained", seed=seed, belief_bias=0.6)
+        op.move_rate_belief = 1000.0
+        forces: list[float] = []
+        run_delayed_trial(op, target, forces=forces)
+        backed += sum(1 for m in op.moves if m[2] < 0)
+        crossed.append(min(f * (1.0 if target > 0 else -1.0) for f in forces[len(forces) // 10:]))
+        assert op.net_move > -0.05
+    assert backed >= 1  # the overshoot was corrected by moving back
+    assert min(crossed) > -0.05 * 6e3, crossed

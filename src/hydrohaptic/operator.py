@@ -491,6 +491,15 @@ class ForceTargetOperator(_Operator):
     for the valve to open) doubles the next move instead. The time-out still applies
     (``stop_reason = "timeout"``). The trial's first judgement comes after ``dwell`` at
     rest (no settling needed before the first move).
+
+    The subject remembers how far it has gone: a move back (towards less force) lasts at
+    most the net excursion of the moves before it (:attr:`net_move`, the integral of the
+    handle's position during moves over x_max, by proprioception: in rate control the
+    tool's travel follows it), so an overshoot is corrected towards the start, never past
+    it into the opposite force (a stiffness cue with ``magnitude`` feedback stiffens the
+    handle for a push and a pull alike: lowering a lifted log past its rest would feel
+    like still too much pull). Already back at the start with the cue still saying too
+    much: ``stop_reason = "at_start"``.
     """
 
     #: Shortest move, s (a discrete human movement; assumption). A correction smaller than
@@ -581,6 +590,9 @@ class ForceTargetOperator(_Operator):
         self._cue_n = 0
         self._f_before = math.nan
         self._escalate = 1.0
+        #: Net excursion of the trial's moves towards more force, s (full-excursion
+        #: equivalent; see the class notes).
+        self.net_move = 0.0
         self.moves.clear()
 
     def _reset_trial(self) -> None:
@@ -778,6 +790,10 @@ class ForceTargetOperator(_Operator):
                 else:
                     goal_axis = d * self._move_sign * self._move_amp * self.x_max
             else:
+                x_m = obs.x_m
+                xa = x_m[axis] if axis < len(x_m) else 0.0
+                if xa - xa == 0.0:
+                    self.net_move += dt * d * xa / self.x_max
                 if timer >= self._move_T:
                     self._phase_wait = True
                     timer = 0.0
@@ -846,14 +862,22 @@ class ForceTargetOperator(_Operator):
             return self._timer
         T = self._escalate * abs(err) / self.move_rate_belief
         lo, hi = self.MOVE_MIN, self.subject.move_max
+        T = hi if T > hi else T
+        sign = 1.0 if err > 0.0 else -1.0
+        if sign < 0.0 and T > self.net_move:  # back towards the start, not past it
+            T = self.net_move
+            if T <= 1e-3 * lo:
+                self.done = True
+                self.stop_reason = "at_start"
+                self.cue_at_stop = c
+                self.f_believed_at_stop = f_hat
+                return self._timer
         amp = 1.0
         if T < lo:  # a small correction: a shorter excursion for the shortest move
             amp, T = T / lo, lo
-        elif T > hi:
-            T = hi
         self._move_T = T
         self._move_amp = amp
-        self._move_sign = 1.0 if err > 0.0 else -1.0
+        self._move_sign = sign
         self._f_before = f_hat
         self._phase_wait = False
         self.moves.append((t, T, self._move_sign, f_hat))

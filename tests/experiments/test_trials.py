@@ -17,7 +17,7 @@ runner = CliRunner()
 
 def test_compression_and_tension_trials_and_learning() -> None:
     rows = run_subject("log-loader-215", "rate-stiffness", "expert", [-5e3, 10e3], 1,
-                       trial_time=6.0, options={"K_r": 0.1})
+                       trial_time=8.0, options={"K_r": 0.1})
     assert len(rows) == 2
     by_target = {r["target_N"]: r for r in rows}
     # compression positive: pressing gives a positive force, pulling the log a negative one
@@ -26,11 +26,12 @@ def test_compression_and_tension_trials_and_learning() -> None:
     for r in rows:
         assert math.isfinite(r["estimated_N"]) and r["stopped"]
         assert r["error_N"] == pytest.approx(r["achieved_N"] - r["target_N"])
-    # the estimate from pressures at the stop: within 15 % pressing on the plate; pulling
-    # the grasped log it reads low (seen: 41 %, documented in docs/experiments.md)
+    # the estimate from pressures at the stop: within 15 % pressing on the plate and
+    # pulling the anchored log (a free log hanging from the grapple read 41 % low)
     press, pull = by_target[10e3], by_target[-5e3]
-    assert abs(press["estimated_N"] - press["achieved_N"]) < 0.15 * abs(press["achieved_N"])
-    assert 0.3 * abs(pull["achieved_N"]) < -pull["estimated_N"] < 1.2 * abs(pull["achieved_N"])
+    assert press["judged"]
+    for r in (press, pull):
+        assert abs(r["estimated_N"] - r["achieved_N"]) < 0.15 * abs(r["achieved_N"])
     s = summarise(rows)
     assert s["n"] == 2 and s["ci95"][0] < s["mean"] < s["ci95"][1]
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -254,3 +255,35 @@ def test_truth_right_after_reset_is_finite(excavator: hh.Machine) -> None:
     q = tr.q
     g = excavator.gravity_torque(q)[3] / excavator.cylinders["bucket"].moment_arm(q[3])
     assert tr.pressure_force[i] == pytest.approx(g, rel=1e-6)
+
+
+def test_log_lies_on_the_ground_and_the_anchored_log_pulls_like_a_spring() -> None:
+    """A free log rests on the ground (it used to sink through it: the log and the ground
+    never collided); an anchored log, grasped and lifted, pulls back with K_e dz + B_e dz'."""
+    from hydrohaptic.experiments.trials import _environment
+
+    m = hh.load_machine("log-loader-215")
+    env, q0 = _environment("log-loader-215", -5000.0)
+    free = Plant(m, env=dataclasses.replace(env, log_anchored=False))
+    free.reset(seed=0, q=q0)
+    for _ in range(1000):
+        free.step(np.zeros(free.n_valves))
+    assert abs(float(free.data.body("log").xpos[2]) - env.log_radius) < 0.005
+
+    plant = Plant(m, env=env)
+    plant.reset(seed=0, q=q0)
+    z0 = float(plant.data.body("log").xpos[2])
+    assert plant.grasp()
+    assert abs(plant.truth().F_end_B[2]) < 500.0  # the tool is at the grasp point
+    u = np.zeros(plant.n_valves)
+    u[plant.valve_names.index("boom")] = 0.3
+    forces = []
+    for k in range(3000):
+        plant.step(u if k < 500 else np.zeros(plant.n_valves))
+        if k >= 1500 and k % 100 == 99:  # held: the log's inertia has settled
+            dz = float(plant.data.body("log").xpos[2]) - z0
+            vz = float(plant.data.qvel[plant.model.joint("log").dofadr[0]])
+            forces.append((plant.truth().F_end_B[2], -(env.K_e * dz + env.B_e * vz)))
+    F = np.array(forces)
+    assert np.max(np.abs(F[:, 1])) > 5000.0  # it was pulled
+    np.testing.assert_allclose(F[:, 0], F[:, 1], atol=0.05 * np.max(np.abs(F[:, 1])))

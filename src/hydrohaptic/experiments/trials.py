@@ -81,22 +81,46 @@ class Trial:
         return asdict(self)
 
 
+def _tool_at_height(machine: Any, q0: Any, height: float, tol: float = 1e-5) -> Any:
+    """``q0`` moved by least-squares steps of the planar joints so that the tool point is
+    at ``height`` (m) with its horizontal reach unchanged; joint limits respected."""
+    import numpy as np
+
+    q = np.array(q0, dtype=float)
+    target = np.array([float(machine.forward_kinematics(q)[0]), height])
+    idx = list(machine.planar_index or range(1, machine.n))
+    for _ in range(20):
+        p = machine.forward_kinematics(q)
+        err = target - np.array([p[0], p[2]])
+        if float(np.max(np.abs(err))) < tol:
+            break
+        J = np.asarray(machine.jacobian(q))[[0, 2]][:, idx]
+        q[idx] += np.linalg.lstsq(J, err, rcond=None)[0]
+        q = np.clip(q, machine.lower, machine.upper)
+    return q
+
+
 def _environment(machine_name: str, target_N: float) -> tuple[Any, Any]:
     """(EnvironmentSpec, q0) for a target: compliant plate below the tool (compression) or
     a grasped log on the ground (tension)."""
     import hydrohaptic as hh
-    from hydrohaptic.sim.environments import GRASP_CLEARANCE, EnvironmentSpec
+    from hydrohaptic.sim.environments import ANCHOR_GAP, GRASP_CLEARANCE, EnvironmentSpec
     from hydrohaptic.sim.plant import working_pose
 
     machine = hh.load_machine(machine_name)
     if target_N >= 0.0:
         return EnvironmentSpec(name="wall"), None
     radius = 0.3
-    grasp_height = 2 * radius + GRASP_CLEARANCE
+    grasp_height = 2 * radius + GRASP_CLEARANCE + ANCHOR_GAP
     q0 = working_pose(machine, height=grasp_height)
+    # working_pose's grid leaves the tool a few cm off its height; the log lies on the
+    # ground, so the tool must be exactly at its grasp point (else closing the grapple
+    # lifts the arm against its oil columns and starts the trial at tens of kN)
+    q0 = _tool_at_height(machine, q0, grasp_height)
     x = float(machine.forward_kinematics(q0)[0])
     log_mass = 1.5 * (abs(min(PAPER_TARGETS)) / 9.80665)
-    return EnvironmentSpec(name="log", x=x, log_mass=log_mass, log_radius=radius), q0
+    return EnvironmentSpec(name="log", x=x, log_mass=log_mass, log_radius=radius,
+                           log_anchored=True), q0
 
 
 def run_subject(

@@ -8,6 +8,11 @@
 - ``log``: a log (free body) lying on the ground, or hanging with its grasp point at
   height ``top`` when given; ``Plant.grasp()`` ties its grasp point (0.25 m above the
   bark, the jaws) to the tool with a ball-joint equality, so it hangs like a log in a grapple.
+  With ``log_anchored`` the log is instead tethered: on a vertical slide with stiffness
+  K_e and damping B_e (free but damped horizontally, no rotation), its weight
+  compensated, resting :data:`ANCHOR_GAP` above the ground, so that pulling it up meets
+  seed 000's f_e = m_l x'' + B_e x' + K_e x in tension (the ``wall`` plate's law, for
+  force control in both directions).
 - ``soil``: a soil bin in front of the machine; below its surface the bucket teeth meet the
   resistive force of a simplified fundamental earthmoving equation (Reece 1964;
   McKyes, *Soil Cutting and Tillage*, 1985)::
@@ -27,6 +32,8 @@ from dataclasses import dataclass, field
 ENVIRONMENTS = ("none", "block", "wall", "log", "soil")
 #: Gap between the grasp point and the top of the log, m (keeps the teeth off the bark).
 GRASP_CLEARANCE = 0.25
+#: Height of an anchored log's bark above the ground at rest, m.
+ANCHOR_GAP = 0.02
 
 
 @dataclass(frozen=True)
@@ -49,6 +56,9 @@ class EnvironmentSpec:
         Log payload, kg and m.
     log_damping : float
         Damping of the log's free motion (air, bark on the jaws), N s/m and N m s/rad.
+    log_anchored : bool
+        Tether the log (vertical slide, ``K_e``, ``B_e``, weight compensated) instead of a
+        free body.
     soil_density, soil_cohesion, N_gamma, N_c, v_smooth : float
         Soil parameters (see module docstring).
     """
@@ -63,6 +73,7 @@ class EnvironmentSpec:
     log_damping: float = 2000.0
     log_radius: float = 0.3
     log_length: float = 3.0
+    log_anchored: bool = False
     soil_density: float = 1800.0
     soil_cohesion: float = 5.0e3
     N_gamma: float = 2.5
@@ -90,7 +101,10 @@ class EnvironmentSpec:
         return 0.6 if self.top is None else self.top
 
     def worldbody_xml(self) -> str:
-        """Bodies and geoms for ``<worldbody>``. Environment geoms have conaffinity 1."""
+        """Bodies and geoms for ``<worldbody>``. Environment geoms have conaffinity 1 (the
+        machine's geoms, contype 1 and conaffinity 0, touch them); the log also has
+        contype 1, so that it lies on the ground (contype 0 everywhere let it sink through
+        the ground and hang from the grapple at its full weight)."""
         ground = (
             '<geom name="ground" type="plane" size="30 30 0.1" contype="0" conaffinity="1" '
             'rgba="0.55 0.5 0.4 1" friction="0.8"/>'
@@ -116,16 +130,27 @@ class EnvironmentSpec:
         if self.name == "log":
             r, half = self.log_radius, self.log_length / 2.0
             z = r if self.top is None else self.top - r - GRASP_CLEARANCE
+            if self.log_anchored:
+                z = r + ANCHOR_GAP if self.top is None else z
+                # vertical: the tether's spring; horizontal: free, damped (dragged)
+                joint = (f'<joint name="log" type="slide" axis="0 0 1" stiffness="{self.K_e!r}" '
+                         f'damping="{self.B_e!r}" range="-0.5 0.5"/>'
+                         f'<joint name="log_x" type="slide" axis="1 0 0" '
+                         f'damping="{self.log_damping!r}"/>'
+                         f'<joint name="log_y" type="slide" axis="0 1 0" '
+                         f'damping="{self.log_damping!r}"/>')
+            else:
+                joint = f'<joint name="log" type="free" damping="{self.log_damping!r}"/>'
+            grav = ' gravcomp="1"' if self.log_anchored else ""
             return ground + (
-                f'<body name="log" pos="{self.x_m!r} 0 {z!r}"><joint name="log" type="free" '
-                f'damping="{self.log_damping!r}"/>'
+                f'<body name="log" pos="{self.x_m!r} 0 {z!r}"{grav}>{joint}'
                 f'<site name="log_centre" pos="0 0 {r + GRASP_CLEARANCE!r}" size="0.05"/>'
                 f'<inertial pos="0 0 0" mass="{self.log_mass!r}" '
                 f'diaginertia="{self.log_mass * r * r / 2!r} '
                 f'{self.log_mass * (3 * r * r + 4 * half * half) / 12!r} '
                 f'{self.log_mass * (3 * r * r + 4 * half * half) / 12!r}"/>'
                 f'<geom name="log" type="capsule" fromto="0 {-half!r} 0 0 {half!r} 0" '
-                f'size="{r!r}" contype="0" conaffinity="1" friction="0.9" rgba="0.5 0.3 0.15 1"'
+                f'size="{r!r}" contype="1" conaffinity="1" friction="0.9" rgba="0.5 0.3 0.15 1"'
                 ' mass="0"/></body>'
             )
         # soil: ground outside the bin, the bin's floor 1.5 m down
