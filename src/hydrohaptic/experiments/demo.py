@@ -242,7 +242,8 @@ def section_trials(report: Report, summary: dict[str, Any], logs: Path, *, quick
         f"{machine} in rate control, feeling only the joystick's stiffness (rate-stiffness, "
         "K_r = 0.1 N/m per N); each is told the achieved force after every trial and "
         f"corrects their belief. {len(rows)} trials, {reps} per target and subject; "
-        "compression presses the bucket on a compliant plate, tension pulls a grasped log.")
+        "compression presses the bucket on a compliant plate, tension pulls a grasped log "
+        "tethered to the ground (the same spring law).")
     sec.figure(fig7(rows, f"{machine}, rate-stiffness: achieved vs target"),
                "Achieved force (truth at the subject's stop) and the force estimated from "
                "pressures for every trial, sorted by target like seed 000's Fig. 7.")
