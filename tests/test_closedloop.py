@@ -352,3 +352,47 @@ def test_passivity_option_stabilises_delayed_direct_force(exc: hh.Machine) -> No
     port = guarded.scheme.port
     assert port is not None and np.all(port.energy >= -1e-9)
     assert float(np.sum(port.dissipated)) > 0.0  # it had to act
+
+
+def test_identified_model_feeds_back_the_force(exc: hh.Machine, tmp_path: object) -> None:
+    """``params``: the closed loop's estimate comes from the identified model (the machine
+    station's IdentifiedForce); in steady contact on the plate it tracks the truth as the
+    quasi-static estimate does (here within 5 %); the CLI takes --params only with
+    --scheme and refuses a missing file before running."""
+    from pathlib import Path
+
+    from typer.testing import CliRunner
+
+    from hydrohaptic.cli import app
+    from hydrohaptic.estimation.cli import params_toml
+    from hydrohaptic.estimation.pipeline import identify_samples, load_samples
+    from hydrohaptic.sim.run import run_open_loop
+
+    d = Path(str(tmp_path))
+    run_open_loop(exc, env="none", input_name="excite", duration=10.0, seed=1,
+                  log_path=d / "excite.mcap")
+    ident = identify_samples(load_samples(d / "excite.mcap"), "gravity", qd_static=0.03,
+                             qdd_static=0.1)
+    loop = ClosedLoop(exc, scheme="rate-stiffness", operator="press", env="wall", seed=5,
+                      params=ident)
+    loop.run(7.0)
+    s = loop.summary()
+    assert s["estimator"].startswith("identified gravity")
+    t = np.array(loop.trace.t)
+    f_est = np.array(loop.trace.f_est)[t > 5.0, 2]
+    f_true = np.array(loop.trace.f_true)[t > 5.0, 2]
+    assert np.mean(f_true) < -5e3  # pressing on the plate
+    assert abs(np.mean(f_est) / np.mean(f_true) - 1.0) < 0.05
+    params = d / "params.toml"
+    params.write_text(params_toml(ident))
+    runner = CliRunner()
+    r = runner.invoke(app, ["simulate", "excavator-20t", "--params", str(params)])
+    assert r.exit_code == 2 and "--params needs --scheme" in r.output
+    r = runner.invoke(app, ["simulate", "excavator-20t", "--scheme", "rate-stiffness",
+                            "--params", str(d / "missing.toml")])
+    assert r.exit_code == 2 and "no such parameter file" in r.output
+    r = runner.invoke(app, ["simulate", "excavator-20t", "--scheme", "rate-stiffness",
+                            "--operator", "press", "--env", "wall", "--duration", "1",
+                            "--params", str(params), "--json"])
+    assert r.exit_code == 0, r.output
+    assert "identified gravity" in r.output

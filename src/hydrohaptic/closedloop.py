@@ -107,6 +107,9 @@ LOOP_OPTIONS: dict[str, Any] = {
     "master_damping": 5.0,         # N s/m rendered by the maglev (all schemes)
     "master_stiffness": None,      # N/m; default the scheme's K_nom
     "estimator_cutoff": 20.0,      # Hz, low-pass of the force estimate
+    "params": None,                # PARAMS.toml (hydrohaptic identify) or Identification:
+                                   # the identified model's estimate (IdentifiedEstimator)
+                                   # instead of the quasi-static one
     "tare": True,                  # zero the force estimate at the start (free air)
     "env_params": None,            # dict of EnvironmentSpec fields (K_e, B_e, m_l, ...)
     "q0": None,                    # initial joint angles, rad (default working pose)
@@ -664,6 +667,56 @@ class QuasiStaticEstimator:
         return f
 
 
+class IdentifiedEstimator:
+    """The closed loop's endpoint-force estimate from an identified model: the machine
+    station's :class:`~hydrohaptic.runtime.force_source.IdentifiedForce` (causal rates,
+    actuator forces low-passed like the angles, friction-weighted point solve, zeros at an
+    end stop) behind :class:`QuasiStaticEstimator`'s interface (``update``, ``tare``,
+    ``act``), answering f_e in the cabin frame.
+
+    Parameters
+    ----------
+    machine : Machine
+    valve_names : sequence of str
+        The plant's valve order.
+    dt : float
+        Sample period, s (the controller's).
+    ident : Identification
+        Checked against the machine and valves (ValueError naming what does not fit).
+    kin : FastKinematics
+        For the cabin rotation.
+    """
+
+    #: Calls of the same sample that make the tare at :meth:`tare` (the arm at rest).
+    TARE_CALLS = 21
+
+    def __init__(self, machine: Machine, valve_names: Sequence[str], dt: float,
+                 ident: Any, kin: FastKinematics) -> None:
+        from hydrohaptic.runtime.force_source import IdentifiedForce
+
+        self.act = actuators(machine)
+        self.kin = kin
+        tare_s = (self.TARE_CALLS - 1) * dt
+        self.source = IdentifiedForce(machine, valve_names, ident, tare_s, dt=dt)
+        self.f = [0.0, 0.0, 0.0]
+
+    def tare(self, q: FloatArray, p_head: FloatArray, p_rod: FloatArray) -> None:
+        """Tare on the current sample (the arm in free air, at rest): the source's tare
+        window filled with it, which also settles the rate filter at rest."""
+        src = self.source
+        while not src.tare_done and src.calls < self.TARE_CALLS + 1:
+            src.update(q, p_head, p_rod)
+
+    def update(self, q: FloatArray, p_head: FloatArray, p_rod: FloatArray) -> list[float]:
+        """New sample; returns f_e (cabin frame, N): ``-F_end_B`` turned to the cabin."""
+        F = self.source.update(q, p_head, p_rod)
+        R = self.kin.cabin_rotation(q)
+        f = self.f
+        for k in range(3):
+            f[k] = -(R[0, k] * F[0] + R[1, k] * F[1] + R[2, k] * F[2])
+        return f
+
+
 # ---------------------------------------------------------------------------------------
 # operators
 # ---------------------------------------------------------------------------------------
@@ -809,9 +862,18 @@ class ClosedLoop:
         self.controller = CoordinatedController(
             machine, valves, rows=rows, v_tip_max=o["v_tip_max"],
             kinematics=self.kin if o["fast_kinematics"] else None)
-        self.estimator = QuasiStaticEstimator(machine, self.plant.valve_names,
-                                              dt * self.n_ctrl, o["estimator_cutoff"],
-                                              self.kin, compiled=bool(o["compiled"]))
+        self.estimator: QuasiStaticEstimator | IdentifiedEstimator
+        if o["params"] is not None:
+            from hydrohaptic.estimation.cli import read_params
+
+            ident = (read_params(Path(o["params"])) if isinstance(o["params"], str | Path)
+                     else o["params"])
+            self.estimator = IdentifiedEstimator(machine, self.plant.valve_names,
+                                                 dt * self.n_ctrl, ident, self.kin)
+        else:
+            self.estimator = QuasiStaticEstimator(machine, self.plant.valve_names,
+                                                  dt * self.n_ctrl, o["estimator_cutoff"],
+                                                  self.kin, compiled=bool(o["compiled"]))
         self.compiled = bool(o["compiled"])
         self.fast_controller = FastCoordinated(self.controller, self.plant.valve_names,
                                                self.estimator.act)
@@ -837,6 +899,22 @@ class ClosedLoop:
         self.controller_ns: list[int] = []
 
     # ---------------------------------------------------------------- construction
+
+    @property
+    def estimator_name(self) -> str:
+        """What feeds the endpoint force back (logs and summaries)."""
+        if isinstance(self.estimator, IdentifiedEstimator):
+            return (f"identified {self.estimator.source.ident.model} model "
+                    "(IdentifiedEstimator)")
+        return "interim quasi-static from pressures (QuasiStaticEstimator)"
+
+    def _options_json(self) -> dict[str, Any]:
+        o = dict(self.options)
+        if o.get("params") is not None and not isinstance(o["params"], str | Path):
+            o["params"] = f"Identification({self.estimator_name})"
+        elif o.get("params") is not None:
+            o["params"] = str(o["params"])
+        return o
 
     def _make_operator(self) -> None:
         o, p = self.options, self.scheme_params
@@ -913,7 +991,7 @@ class ClosedLoop:
                 delay=self.delay, seed=self.seed, duration=duration, log_rate=log_rate,
                 scheme_params={k: (v if not hasattr(v, "__dataclass_fields__") else vars(v))
                                for k, v in self.scheme_params.items()},
-                options=self.options, estimator="interim quasi-static (closedloop)"))
+                options=self._options_json(), estimator=self.estimator_name))
         rate_est = RateEstimator(self.machine.n, self.dt * self.n_ctrl)
 
         plant, scheme, master, state, op, hand = (self.plant, self.scheme, self.master,
@@ -1166,7 +1244,7 @@ class ClosedLoop:
             "link": {"uplink": vars(self.uplink.stats).copy(),
                      "downlink": vars(self.downlink.stats).copy(),
                      "jitter_s": self.options["jitter"], "loss": self.options["loss"]},
-            "estimator": "interim quasi-static from pressures (QuasiStaticEstimator)",
+            "estimator": self.estimator_name,
             "task": task,
             "first_contact_s": contact[0] if contact else None,
             "max_endpoint_force_N": float(np.max(np.linalg.norm(f_true, axis=1)))

@@ -36,6 +36,9 @@ def simulate(
         help="Simulated operator task for --scheme runs.")] = "force-target",
     delay: Annotated[float, typer.Option(help="One-way link delay for --scheme runs, s.")] = 0.0,
     seed: Annotated[int, typer.Option(help="Seed of sensor noise and inputs.")] = 0,
+    params: Annotated[Path | None, typer.Option(
+        help="PARAMS.toml of 'hydrohaptic identify': --scheme runs feed back the identified "
+             "model's force estimate instead of the quasi-static one.")] = None,
     log: Annotated[Path | None, typer.Option(help="Write an MCAP log here.")] = None,
     log_rate: Annotated[float, typer.Option(help="Logged samples per second.")] = 200.0,
     as_json: Annotated[bool, typer.Option("--json", help="Print a JSON summary.")] = False,
@@ -55,6 +58,11 @@ def simulate(
         _fail(f"--duration must be > 0 s, got {duration}")
     if log is not None and not log.parent.exists():
         _fail(f"--log folder {log.parent} does not exist")
+    if params is not None:
+        if scheme is None:
+            _fail("--params needs --scheme (it sets the closed loop's force estimate)")
+        if not params.is_file():
+            _fail(f"--params {params}: no such parameter file")
     progress = Progress(TextColumn("[bold]simulating"), BarColumn(),
                         TextColumn("{task.percentage:>3.0f}%"), TimeRemainingColumn(),
                         console=err, disable=as_json or not err.is_terminal)
@@ -68,9 +76,11 @@ def simulate(
             if scheme is not None:
                 from hydrohaptic.closedloop import run_closed_loop
 
+                extra = {} if params is None else {"params": params}
                 summary = run_closed_loop(m, scheme=scheme, operator=operator, env=env,
                                           duration=duration, delay=delay, seed=seed,
-                                          log_path=log, log_rate=log_rate, progress=tick)
+                                          log_path=log, log_rate=log_rate, progress=tick,
+                                          **extra)
             else:
                 from hydrohaptic.sim.run import run_open_loop
 
