@@ -383,6 +383,23 @@ def test_identified_model_feeds_back_the_force(exc: hh.Machine, tmp_path: object
     f_true = np.array(loop.trace.f_true)[t > 5.0, 2]
     assert np.mean(f_true) < -5e3  # pressing on the plate
     assert abs(np.mean(f_est) / np.mean(f_true) - 1.0) < 0.05
+    # swung: f_e turned to the cabin at the sample's own swing angle
+    from hydrohaptic.closedloop import FastKinematics, IdentifiedEstimator
+    from hydrohaptic.runtime.force_source import IdentifiedForce
+
+    s_ex = load_samples(d / "excite.mcap")
+    names = tuple(s_ex.metadata["valve_names"])
+    est = IdentifiedEstimator(exc, names, 0.01, ident, FastKinematics(exc), tare=False)
+    twin = IdentifiedForce(exc, names, ident, 0.0, dt=0.01)
+    for k in range(0, 400, 2):
+        q = s_ex.q[k].copy()
+        q[0] = 0.6
+        f = est.update(q, s_ex.p_head[k], s_ex.p_rod[k])
+        F = np.array(twin.update(q, s_ex.p_head[k], s_ex.p_rod[k]))
+    c, sn = np.cos(0.6), np.sin(0.6)
+    R = np.array([[c, -sn, 0.0], [sn, c, 0.0], [0.0, 0.0, 1.0]])  # swing about z
+    np.testing.assert_allclose(f, -(R.T @ F), atol=1e-6 * (1.0 + np.max(np.abs(F))))
+    assert est.source.tare_s == 0.0 and abs(F[0]) + abs(F[1]) > 10.0
     params = d / "params.toml"
     params.write_text(params_toml(ident))
     runner = CliRunner()

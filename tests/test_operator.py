@@ -382,3 +382,19 @@ def test_move_and_wait_never_backs_past_the_start() -> None:
         assert op.net_move > -0.05
     assert backed >= 1  # the overshoot was corrected by moving back
     assert min(crossed) > -0.05 * 6e3, crossed
+
+
+def test_move_back_is_capped_by_the_net_excursion_then_at_start() -> None:
+    """The judgement after an overshoot plans a move back of at most ``net_move``
+    (full-excursion seconds); with nothing left to undo the subject stops ``at_start``."""
+    op = make_mw("trained", seed=0)
+    op.begin_trial(5e3)
+    cue_high = 300.0 + K_R * 20e3  # judged ~20 kN against a 5 kN target: far too much
+    for net in (0.05, 0.0):
+        op.net_move = net
+        op._cue_sum, op._cue_n = cue_high, 1
+        op._judge(1.0, 1.0, True)
+        if net > 0.0:
+            assert op._move_sign == -1.0 and not op.done
+            assert op._move_amp * op._move_T == pytest.approx(net)
+    assert op.done and op.stop_reason == "at_start"

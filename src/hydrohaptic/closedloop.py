@@ -53,7 +53,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from heapq import heappop, heappush
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -81,6 +81,10 @@ from hydrohaptic.teleop import (
 )
 from hydrohaptic.teleop.coordinated import FastCoordinated, interp, pose_jacobian
 from hydrohaptic.teleop.registry import DEFAULTS as SCHEME_DEFAULTS
+
+if TYPE_CHECKING:
+    from hydrohaptic.estimation.identification import Identification
+
 
 FloatArray = NDArray[np.float64]
 
@@ -672,7 +676,8 @@ class IdentifiedEstimator:
     station's :class:`~hydrohaptic.runtime.force_source.IdentifiedForce` (causal rates,
     actuator forces low-passed like the angles, friction-weighted point solve, zeros at an
     end stop) behind :class:`QuasiStaticEstimator`'s interface (``update``, ``tare``,
-    ``act``), answering f_e in the cabin frame.
+    ``act``), answering f_e in the cabin frame. The quasi-static options
+    ``estimator_cutoff`` and ``compiled`` do not apply to it.
 
     Parameters
     ----------
@@ -685,32 +690,58 @@ class IdentifiedEstimator:
         Checked against the machine and valves (ValueError naming what does not fit).
     kin : FastKinematics
         For the cabin rotation.
+    tare : bool
+        Tare at :meth:`tare` (else the identified offsets ``F_0`` are used).
+    on_event : callable(kind, detail), optional
+        The source's events (``force_tare``, ``tare_failed``, ``end_stop``, ...).
     """
 
     #: Calls of the same sample that make the tare at :meth:`tare` (the arm at rest).
     TARE_CALLS = 21
 
     def __init__(self, machine: Machine, valve_names: Sequence[str], dt: float,
-                 ident: Any, kin: FastKinematics) -> None:
+                 ident: Identification, kin: FastKinematics, tare: bool = True,
+                 on_event: Callable[[str, str], None] | None = None) -> None:
         from hydrohaptic.runtime.force_source import IdentifiedForce
 
         self.act = actuators(machine)
         self.kin = kin
-        tare_s = (self.TARE_CALLS - 1) * dt
-        self.source = IdentifiedForce(machine, valve_names, ident, tare_s, dt=dt)
+        tare_s = (self.TARE_CALLS - 1) * dt if tare else 0.0
+        self.source = IdentifiedForce(machine, valve_names, ident, tare_s, dt=dt,
+                                      on_event=on_event)
         self.f = [0.0, 0.0, 0.0]
 
     def tare(self, q: FloatArray, p_head: FloatArray, p_rod: FloatArray) -> None:
         """Tare on the current sample (the arm in free air, at rest): the source's tare
-        window filled with it, which also settles the rate filter at rest."""
+        window filled with it, which also settles the rate filter at rest. Only the
+        first call tares (the source's window is once a session).
+
+        Parameters
+        ----------
+        q : (n,) array
+            Joint angles, rad.
+        p_head, p_rod : (n_valves,) arrays
+            Chamber pressures in valve order, Pa.
+        """
         src = self.source
         while not src.tare_done and src.calls < self.TARE_CALLS + 1:
             src.update(q, p_head, p_rod)
 
     def update(self, q: FloatArray, p_head: FloatArray, p_rod: FloatArray) -> list[float]:
-        """New sample; returns f_e (cabin frame, N): ``-F_end_B`` turned to the cabin."""
+        """New sample; returns f_e = ``-F_end_B`` in the cabin frame, N (the estimator's
+        own list, valid until the next call: copy it to keep it).
+
+        Parameters
+        ----------
+        q : (n,) array
+            Joint angles, rad.
+        p_head, p_rod : (n_valves,) arrays
+            Chamber pressures in valve order, Pa.
+        """
         F = self.source.update(q, p_head, p_rod)
-        R = self.kin.cabin_rotation(q)
+        kin = self.kin
+        kin.tip(q)  # the cabin rotation is the one of the last forward kinematics
+        R = kin.cabin_rotation(q)
         f = self.f
         for k in range(3):
             f[k] = -(R[0, k] * F[0] + R[1, k] * F[1] + R[2, k] * F[2])
@@ -862,14 +893,17 @@ class ClosedLoop:
         self.controller = CoordinatedController(
             machine, valves, rows=rows, v_tip_max=o["v_tip_max"],
             kinematics=self.kin if o["fast_kinematics"] else None)
+        self.loop_events: list[tuple[float, str, str]] = []
         self.estimator: QuasiStaticEstimator | IdentifiedEstimator
         if o["params"] is not None:
             from hydrohaptic.estimation.cli import read_params
 
             ident = (read_params(Path(o["params"])) if isinstance(o["params"], str | Path)
                      else o["params"])
-            self.estimator = IdentifiedEstimator(machine, self.plant.valve_names,
-                                                 dt * self.n_ctrl, ident, self.kin)
+            self.estimator = IdentifiedEstimator(
+                machine, self.plant.valve_names, dt * self.n_ctrl, ident, self.kin,
+                tare=bool(o["tare"]),
+                on_event=lambda kind, detail: self.loop_events.append((0.0, kind, detail)))
         else:
             self.estimator = QuasiStaticEstimator(machine, self.plant.valve_names,
                                                   dt * self.n_ctrl, o["estimator_cutoff"],
@@ -889,7 +923,6 @@ class ClosedLoop:
             self.estimator.tare(self.meas.q, self.meas.p_head, self.meas.p_rod)
         self._make_operator()
         self.trace = Trace()
-        self.loop_events: list[tuple[float, str, str]] = []
         self.done_at: float | None = None
         self.f_true_at_stop: list[float] | None = None
         self.f_est_at_stop: list[float] | None = None
@@ -909,11 +942,13 @@ class ClosedLoop:
         return "interim quasi-static from pressures (QuasiStaticEstimator)"
 
     def _options_json(self) -> dict[str, Any]:
+        """The options for a log's metadata: ``params`` as the PARAMS.toml text (a path
+        or an Identification alike), so that the log reproduces the run."""
         o = dict(self.options)
-        if o.get("params") is not None and not isinstance(o["params"], str | Path):
-            o["params"] = f"Identification({self.estimator_name})"
-        elif o.get("params") is not None:
-            o["params"] = str(o["params"])
+        if o.get("params") is not None and isinstance(self.estimator, IdentifiedEstimator):
+            from hydrohaptic.estimation.cli import params_toml
+
+            o["params"] = params_toml(self.estimator.source.ident)
         return o
 
     def _make_operator(self) -> None:

@@ -75,6 +75,8 @@ DISPLAY_NOISE = 0.01
 _Z75 = 0.6744897501960817
 #: Steps of standard normals an operator draws at a time.
 NOISE_BLOCK = 1024
+#: Shortest move-and-wait move, s (:attr:`ForceTargetOperator.MOVE_MIN`).
+MOVE_MIN_S = 0.1
 
 
 #: Force-target strategies (:attr:`Subject.strategy`).
@@ -240,6 +242,9 @@ class Subject:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0.0):
                 raise ValueError(f"Subject.{name} must be finite and > 0, got {v!r}")
+        if self.move_max < MOVE_MIN_S:
+            raise ValueError(f"Subject.move_max must be >= the shortest move {MOVE_MIN_S} s, "
+                             f"got {self.move_max!r}")
 
 
 #: Named subjects. Perception figures scale the cited Weber fractions (individual spread of
@@ -504,7 +509,7 @@ class ForceTargetOperator(_Operator):
 
     #: Shortest move, s (a discrete human movement; assumption). A correction smaller than
     #: a full-excursion move of this length uses a proportionally smaller excursion.
-    MOVE_MIN = 0.1
+    MOVE_MIN = MOVE_MIN_S
     #: Time constant of holding the handle at the centre during a wait, s (assumption).
     HOLD_TAU = 0.2
 
@@ -553,7 +558,8 @@ class ForceTargetOperator(_Operator):
         #: Move-and-wait: believed force rate of a full-excursion move, N/s (learned from
         #: every move; carry it from trial to trial as :attr:`gain_belief`).
         self.move_rate_belief = subject.move_rate * self.f_ref
-        #: Why the trial ended: "judged", "timeout" or None (still running).
+        #: Why the trial ended: "judged", "timeout", "at_start" (move-and-wait: back at the
+        #: start with the cue still too high) or None (still running).
         self.stop_reason: str | None = None
         #: Move-and-wait: the trial's moves as (start time s, duration s, sign +1 more / -1
         #: less force, judged force before the move N).

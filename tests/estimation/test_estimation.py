@@ -521,6 +521,36 @@ def test_requantise_moving_redraws_counts_only_where_the_joint_moves():
     assert np.array_equal(q_rec, np.floor(q_true / res + 0.5) * res)  # input not changed
     with pytest.raises(ValueError, match="res"):
         requantise_moving(q_rec, q_true, moving, 0.0, rng)
+    with pytest.raises(ValueError, match="res"):
+        requantise_moving(q_rec, q_true, moving, float("inf"), rng)
+    with pytest.raises(ValueError, match="q_smooth"):
+        requantise_moving(q_rec, q_true[:-1], moving, res, rng)
+    with pytest.raises(ValueError, match="moving"):
+        requantise_moving(q_rec, q_true, moving[:, :1], res, rng)
+    with pytest.raises(ValueError, match="q: need"):
+        requantise_moving(q_rec[:, 0], q_true[:, 0], moving[:, 0], res, rng)
+
+
+def test_causal_lowpass_is_the_differentiators_filter():
+    from hydrohaptic.estimation.filters import CausalDifferentiator, CausalLowpass
+
+    rng = np.random.default_rng(3)
+    x = np.cumsum(rng.normal(size=(400, 2)), axis=0) + 5.0
+    lp, diff = CausalLowpass(2, 0.01, 5.0), CausalDifferentiator(2, 0.01, 5.0)
+    assert np.array_equal(diff.q_f, np.zeros(2))
+    for k in range(len(x)):
+        y = lp.update(x[k].tolist())
+        diff.update(x[k])
+        if k == 0:
+            assert y == pytest.approx(x[0].tolist(), abs=1e-12)  # starts at steady state
+        assert y == pytest.approx(diff.q_f.tolist(), abs=1e-9)
+    q_f = diff.q_f
+    q_f[:] = 0.0  # a copy: the filter's state is not changed
+    assert not np.array_equal(diff.q_f, q_f)
+    lp.reset()
+    assert lp.update([1.0, 2.0]) == pytest.approx([1.0, 2.0], abs=1e-12)
+    with pytest.raises(ValueError, match="channels"):
+        lp.update([1.0, 2.0, 3.0])
 
 
 def _ar1(rng, N, rho, size=()):

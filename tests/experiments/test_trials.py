@@ -56,3 +56,11 @@ def test_trials_cli(tmp_path: Path) -> None:
     assert list((tmp_path / "logs").glob("*.mcap"))
     res = runner.invoke(app, ["trials", "--targets", "1e5", "--out", str(tmp_path)])
     assert res.exit_code == 2 and "targets must be" in res.output
+
+
+def test_position_schemes_run_with_the_continuous_law() -> None:
+    """The protocol's move-and-wait needs a rate scheme; a position scheme's subject keeps
+    the continuous law instead of failing."""
+    rows = run_subject("log-loader-215", "position-force", "expert", [5e3], 1,
+                       trial_time=2.0)
+    assert len(rows) == 1 and rows[0]["strategy"] == "continuous"

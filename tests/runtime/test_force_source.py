@@ -182,6 +182,38 @@ def test_matched_filter_keeps_free_motion_quiet(runs, model):
     assert rms["True"] < 3.0 * rms["offline"]
 
 
+def test_matched_filter_stays_in_step_through_end_stops_and_bad_pressures(runs):
+    """An end stop does not stop the force filter (after it the answer is exactly the
+    gap-free run's); after non-finite pressures it restarts and is back within 2 % of the
+    gap-free answer's scale once the low-pass has settled."""
+    s = runs["free"]
+    ident = runs["idents"]["dynamic"]
+    sel = np.arange(0, len(s.t), 2)
+    ref_src = IdentifiedForce(s.machine, _names(s), ident, TARE, dt=2 * s.dt)
+    ref = np.array([ref_src(s.q[k], _reading(s, k)) for k in sel])
+    gap = range(300, 400)  # 1 s at 100 Hz, after the tare
+    for kind in ("end_stop", "nan"):
+        src = IdentifiedForce(s.machine, _names(s), ident, TARE, dt=2 * s.dt)
+        real_end_stop = src.end_stop
+        out = []
+        for i, k in enumerate(sel):
+            r = _reading(s, k)
+            if i in gap and kind == "nan":
+                r = MachineReading(r.t, r.q, np.full_like(r.p_head, np.nan), r.p_rod, r.u)
+            src.end_stop = ((lambda q: ["boom"]) if i in gap and kind == "end_stop"
+                            else real_end_stop)
+            out.append(src(s.q[k], r))
+        f = np.array(out)
+        assert np.all(f[list(gap)] == 0.0)
+        after = slice(gap.stop + 1, None)
+        scale = np.max(np.abs(ref))
+        if kind == "end_stop":
+            np.testing.assert_allclose(f[after], ref[after], rtol=0, atol=1e-9 * scale)
+        else:
+            settled = slice(gap.stop + 50, None)  # 0.5 s: the 5 Hz low-pass has settled
+            assert np.max(np.abs(f[settled] - ref[settled])) < 0.02 * scale
+
+
 def test_tare_removes_a_transducer_offset(runs):
     s = runs["press"]
     ident = runs["idents"]["dynamic"]

@@ -141,8 +141,9 @@ class CausalDifferentiator:
     @property
     def q_f(self) -> FloatArray:
         """The low-passed angles of the last :meth:`update`, rad (late by
-        ``causal_lag(f_c, dt, 0)`` for slow signals, as :func:`causal_derivatives`'s)."""
-        return self._q_prev
+        ``causal_lag(f_c, dt, 0)`` for slow signals, as :func:`causal_derivatives`'s); a
+        copy. Zeros before the first update."""
+        return self._q_prev.copy()
 
 
 class CausalLowpass:
@@ -175,8 +176,20 @@ class CausalLowpass:
         self._z1 = [0.0] * self.n
         self._started = False
 
+    def reset(self) -> None:
+        """Forget the state: the next :meth:`update` starts at its sample's steady state."""
+        self._started = False
+
     def update(self, x: list[float]) -> list[float]:
-        """Feed one sample of every channel; returns the filtered sample (a new list)."""
+        """Feed one sample of every channel; returns the filtered sample (a new list).
+
+        Raises
+        ------
+        ValueError
+            ``x`` does not have :attr:`n` channels.
+        """
+        if len(x) != self.n:
+            raise ValueError(f"x: need {self.n} channels, got {len(x)}")
         if not self._started:
             self._z0 = [self._zi[0] * v for v in x]
             self._z1 = [self._zi[1] * v for v in x]

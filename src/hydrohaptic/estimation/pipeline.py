@@ -301,8 +301,14 @@ def requantise_moving(q: FloatArray, q_smooth: FloatArray, moving: np.ndarray, r
         A new array; ``q`` is not changed.
     """
     out = np.array(q, dtype=float)
-    if not res > 0.0:
-        raise ValueError(f"encoder resolution res must be > 0 rad, got {res!r}")
+    if not (math.isfinite(res) and res > 0.0):
+        raise ValueError(f"res: encoder resolution must be finite and > 0 rad, got {res!r}")
+    if out.ndim != 2:
+        raise ValueError(f"q: need an (N, n) array, got shape {out.shape}")
+    for name, a in (("q_smooth", q_smooth), ("moving", moving)):
+        if np.shape(a) != out.shape:
+            raise ValueError(f"{name}: need shape {out.shape} (that of q), got "
+                             f"{np.shape(a)}")
     for j in range(out.shape[1]):
         mv = np.asarray(moving[:, j], dtype=bool)
         if not mv.any():
@@ -373,7 +379,7 @@ def noise_std(s: Samples, model: str, *, draws: int = 20, seed: int = 0, f_c: fl
     dt = float(np.median(np.diff(s.t)))
     N, n_a = s.p_head.shape
     q_smooth = zero_phase_lowpass(s.q, dt, f_c)
-    moving = np.abs(s.qd) > res * f_c
+    moving = np.abs(s.qd) > res * f_c  # one count per 1 / f_c (0.2 s at 5 Hz)
     kw = {"calibration": False, **identify_kwargs}
     est = []
     for _ in range(draws):
@@ -381,8 +387,9 @@ def noise_std(s: Samples, model: str, *, draws: int = 20, seed: int = 0, f_c: fl
         gain = rng.uniform(-0.5, 0.5, (2, n_a)) * acc
         ph = s.p_head * (1.0 + gain[0]) + off[0] + sig_p * rng.standard_normal((N, n_a))
         pr = s.p_rod * (1.0 + gain[1]) + off[1] + sig_p * rng.standard_normal((N, n_a))
-        q = s.q + sig_q * rng.standard_normal(s.q.shape) if sig_q > 0.0 else s.q
-        q = requantise_moving(q, q_smooth, moving, res, rng)
+        noise = sig_q * rng.standard_normal(s.q.shape) if sig_q > 0.0 else 0.0
+        # the encoder reads the noisy angle: noise before the quantiser, moving or not
+        q = requantise_moving(s.q + noise, q_smooth + noise, moving, res, rng)
         qd, qdd = zero_phase_derivatives(q, dt, f_c=f_c)
         copy = replace(s, q=q, p_head=ph, p_rod=pr, qd=qd, qdd=qdd)
         est.append(identify_samples(copy, model, **kw).params)

@@ -97,12 +97,17 @@ def _tool_at_height(machine: Any, q0: Any, height: float, tol: float = 1e-5) -> 
         J = np.asarray(machine.jacobian(q))[[0, 2]][:, idx]
         q[idx] += np.linalg.lstsq(J, err, rcond=None)[0]
         q = np.clip(q, machine.lower, machine.upper)
+    p = machine.forward_kinematics(q)
+    miss = float(np.max(np.abs(target - np.array([p[0], p[2]]))))
+    if miss > tol:
+        raise ValueError(f"{machine.name}: tool cannot reach height {height} m at reach "
+                         f"{target[0]:.3f} m (off by {miss:.4f} m)")
     return q
 
 
 def _environment(machine_name: str, target_N: float) -> tuple[Any, Any]:
     """(EnvironmentSpec, q0) for a target: compliant plate below the tool (compression) or
-    a grasped log on the ground (tension)."""
+    a grasped log tethered to the ground by the plate's spring law (tension)."""
     import hydrohaptic as hh
     from hydrohaptic.sim.environments import ANCHOR_GAP, GRASP_CLEARANCE, EnvironmentSpec
     from hydrohaptic.sim.plant import working_pose
@@ -141,7 +146,8 @@ def run_subject(
     learned cue-to-force belief (and, for move-and-wait, the believed force rate of a move)
     carries from trial to trial. ``strategy`` sets the force-target strategy
     (:data:`hydrohaptic.operator.STRATEGIES`; None: the subject's own, ``"continuous"``
-    for every named subject).
+    for every named subject); position schemes always use the continuous law (move-and-wait
+    needs a rate scheme, where a centred handle stops the machine).
 
     Returns a list of :class:`Trial` dicts (so that it can run on a Dask worker).
     """
@@ -169,8 +175,12 @@ def run_subject(
             if target < 0.0 and not loop.plant.grasp():
                 raise RuntimeError("the grapple could not reach the log for a tension trial")
             op = loop.op
-            assert isinstance(op, ForceTargetOperator)
-            if strategy is not None:
+            if not isinstance(op, ForceTargetOperator):
+                raise TypeError(f"a force-target trial needs a ForceTargetOperator, got "
+                                f"{type(op).__name__}")
+            if strategy is not None and not (op.integrate and strategy == "move-and-wait"):
+                # a position scheme's subject keeps the continuous (integral) law: centring
+                # the handle there would undo the move
                 op.strategy = strategy
             op.timeout = trial_time - 0.5
             if belief is not None:
@@ -281,7 +291,8 @@ def run_trials(
 def summarise(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
     """Pooled, per-subject and per-direction (compression, tension) error statistics
     (truth and estimate), stops (``stopped``: all stops; ``judged``: those by the
-    subject's judgement, not the time-out), instability."""
+    subject's judgement that the force is right, not the time-out or a move-and-wait
+    subject back at its start, ``at_start``), instability."""
     def block(sub: Sequence[dict[str, Any]]) -> dict[str, Any]:
         errs = [r["error_N"] for r in sub]
         est_err = [r["estimated_N"] - r["achieved_N"] for r in sub]

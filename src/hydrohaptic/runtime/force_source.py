@@ -200,9 +200,11 @@ class IdentifiedForce:
     2. actuator forces ``p_head A_head - p_rod A_rod`` (valve order mapped to actuators),
        moment arms from the tables of :class:`~hydrohaptic.estimation.endpoint.Actuators`;
        with ``matched`` (default) the actuator forces go through the differentiator's
-       low-pass (:class:`~hydrohaptic.estimation.filters.CausalLowpass`) and the model,
-       arms and Jacobian use its low-passed angle, so every term of the balance is equally
-       late (:attr:`lag`, 45 ms at 5 Hz and 100 Hz calls). Unmatched, the pressures of
+       low-pass (:class:`~hydrohaptic.estimation.filters.CausalLowpass`, fed on every
+       call that feeds the angle filter, end stops included; restarted after non-finite
+       pressures) and the model, arms and Jacobian use its low-passed angle, so the terms
+       of the balance are late alike (:attr:`lag`, 44.6 ms at 5 Hz and 100 Hz calls;
+       rates 49.6 ms, accelerations 54.6 ms). Unmatched, the pressures of
        now meet the rates of 50 ms ago: on a 20 s ``excite`` run in free motion the
        answer's RMS was 8.2-8.7 kN (dynamic, dynamic+friction) against 2.0-2.8 kN
        matched and 1.3-2.1 kN offline (docs/runtime.md);
@@ -300,8 +302,10 @@ class IdentifiedForce:
         self.lag_qd = float(self.diff.lag)
         self.lag_qdd = causal_lag(f_c, dt, derivative=2)
         self.matched = bool(matched)
-        #: Delay of the answer for slow signals, s: the low-pass's with ``matched``, else 0
-        #: (the pressures are used as they come).
+        #: Delay of the answer for slow signals, s, when the source differentiates the
+        #: angles itself: with ``matched`` the low-pass's (44.6 ms at 5 Hz and 100 Hz
+        #: calls; the rates are 49.6 ms late, the accelerations 54.6 ms: the backward
+        #: differences add half a sample each), else 0 (the pressures as they come).
         self.lag = causal_lag(f_c, dt, derivative=0) if self.matched else 0.0
         self.machine = machine
         self.ident = ident
@@ -425,7 +429,9 @@ class IdentifiedForce:
         ql = q.tolist() if isinstance(q, np.ndarray) else [float(x) for x in q]
         if not all(map(math.isfinite, ql)):
             return self._answer_invalid(in_window)
-        own_rates = qd is None or qdd is None
+        if (qd is None) != (qdd is None):
+            raise ValueError("qd and qdd: give both (rates of your own) or neither")
+        own_rates = qd is None
         if own_rates:
             qd_a, qdd_a = self.diff.update(q)
             qdl, qddl = qd_a.tolist(), qdd_a.tolist()
@@ -433,23 +439,27 @@ class IdentifiedForce:
             qdl, qddl = np.asarray(qd, dtype=float).tolist(), np.asarray(qdd, dtype=float).tolist()
         ph = p_head.tolist() if isinstance(p_head, np.ndarray) else list(p_head)
         pr = p_rod.tolist() if isinstance(p_rod, np.ndarray) else list(p_rod)
+        matched = own_rates and self.matched
         if not (all(map(math.isfinite, ph)) and all(map(math.isfinite, pr))
                 and all(map(math.isfinite, qdl)) and all(map(math.isfinite, qddl))):
+            if matched:  # the force filter restarts at the next valid sample
+                self._force_filter.reset()
             return self._answer_invalid(in_window)
-        stops = self.end_stop(ql)
+        order = self._order
+        F_act = [ph[order[i]] * Ah - pr[order[i]] * Ar
+                 for i, (_, Ah, Ar, _, _, _, _, _) in enumerate(self._acts)]
+        if matched:
+            # every term of the balance as late as the rates: the low-passed angle and
+            # actuator forces, fed whenever the angle filter is (an end stop included)
+            F_act = self._force_filter.update(F_act)
+        stops = self.end_stop(ql)  # on the raw angle
         self._end_stop_events(stops)
         if stops and not in_window:
             self.end_stop_calls += 1
             self.status = "end_stop"
             return self._zero
-        order = self._order
-        F_act = [ph[order[i]] * Ah - pr[order[i]] * Ar
-                 for i, (_, Ah, Ar, _, _, _, _, _) in enumerate(self._acts)]
-        if own_rates and self.matched:
-            # every term of the balance as late as the rates: the low-passed angle and
-            # actuator forces (the end-stop test above stays on the raw angle)
+        if matched:
             ql = self.diff.q_f.tolist()
-            F_act = self._force_filter.update(F_act)
         arms = [float(np.interp(ql[j], qg, ag)) for j, _, _, qg, ag, _, _, _ in self._acts]
         with_off = self.tare_s <= 0.0
         if self.compiled:

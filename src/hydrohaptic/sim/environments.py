@@ -9,9 +9,10 @@
   height ``top`` when given; ``Plant.grasp()`` ties its grasp point (0.25 m above the
   bark, the jaws) to the tool with a ball-joint equality, so it hangs like a log in a grapple.
   With ``log_anchored`` the log is instead tethered: on a vertical slide with stiffness
-  K_e and damping B_e (free but damped horizontally, no rotation), its weight
-  compensated, resting :data:`ANCHOR_GAP` above the ground, so that pulling it up meets
-  seed 000's f_e = m_l x'' + B_e x' + K_e x in tension (the ``wall`` plate's law, for
+  K_e and damping B_e (free but damped horizontally, no rotation; the slide's range is
+  +-0.5 m), its weight compensated, resting :data:`ANCHOR_GAP` above the ground (or at
+  ``top`` when given), so that pulling it up meets seed 000's law f_e = m x'' + B_e x' +
+  K_e x in tension with the log's mass m = ``log_mass`` (the ``wall`` plate's law, for
   force control in both directions).
 - ``soil``: a soil bin in front of the machine; below its surface the bucket teeth meet the
   resistive force of a simplified fundamental earthmoving equation (Reece 1964;
