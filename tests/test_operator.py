@@ -317,8 +317,14 @@ def test_move_and_wait_handle_at_centre_while_judging() -> None:
 def test_move_and_wait_learns_the_move_rate_and_times_out_when_nothing_moves() -> None:
     op = make_mw("nominal", seed=4)
     rho0 = op.move_rate_belief
-    run_delayed_trial(op, 10e3)
-    assert op.move_rate_belief != rho0
+    forces: list[float] = []
+    _, trace = run_delayed_trial(op, 10e3, forces=forces)
+    # the rig's true force rate over the first move (to the next judgement, so the
+    # machine's lag has played out), against the belief before and after
+    t0, T = op.moves[0][0], op.moves[0][1]
+    k1 = round(op.moves[1][0] / 1e-3) if len(op.moves) > 1 else len(forces) - 1
+    rho_rig = abs(forces[k1] - forces[round(t0 / 1e-3)]) / T
+    assert abs(math.log(op.move_rate_belief / rho_rig)) < abs(math.log(rho0 / rho_rig))
     stuck = make_mw("nominal", seed=4)
     stuck.timeout = 4.0
     run_delayed_trial(stuck, 10e3, respond=False)

@@ -492,7 +492,8 @@ class ForceTargetOperator(_Operator):
 
     After each move the subject compares the two judgements: a change of more than one JND
     in the intended direction corrects ρ̂ to the geometric mean of ρ̂ and the observed
-    change per second; no noticeable change (the tool not yet in contact, a move too short
+    change per second of full excursion (only after a move of at least :attr:`LEARN_MIN`
+    full-excursion seconds); no noticeable change (the tool not yet in contact, a move too short
     for the valve to open) doubles the next move instead. The time-out still applies
     (``stop_reason = "timeout"``). The trial's first judgement comes after ``dwell`` at
     rest (no settling needed before the first move).
@@ -510,6 +511,10 @@ class ForceTargetOperator(_Operator):
     #: Shortest move, s (a discrete human movement; assumption). A correction smaller than
     #: a full-excursion move of this length uses a proportionally smaller excursion.
     MOVE_MIN = MOVE_MIN_S
+    #: Least extent of a move (excursion fraction x duration, full-excursion s) that the
+    #: subject learns its force rate from (assumption: below it, one JND of percept noise
+    #: would read as a rate several times the true one).
+    LEARN_MIN = 0.3
     #: Time constant of holding the handle at the centre during a wait, s (assumption).
     HOLD_TAU = 0.2
 
@@ -855,8 +860,12 @@ class ForceTargetOperator(_Operator):
             change = self._move_sign * (f_hat - f_before)
             jnd = self.sigma * abs(g_b * c)
             if change > jnd:
-                observed = change / (self._move_amp * self._move_T)
-                self.move_rate_belief = math.sqrt(self.move_rate_belief * observed)
+                extent = self._move_amp * self._move_T
+                if extent >= self.LEARN_MIN:
+                    # a short correction says little about the rate: its change is
+                    # mostly the percept's noise over a tiny extent
+                    observed = change / extent
+                    self.move_rate_belief = math.sqrt(self.move_rate_belief * observed)
                 self._escalate = 1.0
             else:
                 self._escalate *= 2.0

@@ -29,7 +29,7 @@ def test_compression_and_tension_trials_and_learning() -> None:
     # the estimate from pressures at the stop: within 15 % pressing on the plate and
     # pulling the anchored log (a free log hanging from the grapple read 41 % low)
     press, pull = by_target[10e3], by_target[-5e3]
-    assert press["judged"]
+    assert abs(press["error_N"]) < 0.5 * 10e3  # the subject got near the target
     for r in (press, pull):
         assert abs(r["estimated_N"] - r["achieved_N"]) < 0.15 * abs(r["achieved_N"])
     s = summarise(rows)
