@@ -302,14 +302,14 @@ def test_move_and_wait_handle_at_centre_while_judging() -> None:
     settle = op.subject.settle_time
     starts = [m[0] for m in op.moves] + [op.t]
     checked = 0
-    for (t0, T, _, _), t_next in zip(op.moves, starts[1:], strict=True):
+    for (t0, T, _, _, _), t_next in zip(op.moves, starts[1:], strict=True):
         for t, x, v in trace:
             if t0 + T + settle <= t < t_next - 0.01:
                 assert v == 0.0 and abs(x) < 5e-4
                 checked += 1
     assert checked > 300
     # during a move the handle is out of the deadband towards more force
-    t0, T, sign, _ = op.moves[0]
+    t0, T, sign, _, _ = op.moves[0]
     assert sign == 1.0
     assert any(v > 0.0 for t, _, v in trace if t0 < t < t0 + T + 0.2)
 

@@ -567,8 +567,8 @@ class ForceTargetOperator(_Operator):
         #: start with the cue still too high) or None (still running).
         self.stop_reason: str | None = None
         #: Move-and-wait: the trial's moves as (start time s, duration s, sign +1 more / -1
-        #: less force, judged force before the move N).
-        self.moves: list[tuple[float, float, float, float]] = []
+        #: less force, judged force before the move N, excursion fraction of x_max).
+        self.moves: list[tuple[float, float, float, float, float]] = []
         self._mw = False
         self.strategy = subject.strategy if strategy is None else strategy
         self._reset_trial()
@@ -895,7 +895,7 @@ class ForceTargetOperator(_Operator):
         self._move_sign = sign
         self._f_before = f_hat
         self._phase_wait = False
-        self.moves.append((t, T, self._move_sign, f_hat))
+        self.moves.append((t, T, self._move_sign, f_hat, amp))
         return 0.0
 
     def end_trial(self, actual_force: float) -> float:
