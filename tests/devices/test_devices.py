@@ -40,7 +40,7 @@ def test_sim_machine_rejects_bad_valves():
 
 
 def test_keyboard_keys():
-    typed = iter(["w", "w", " ", "", "e", "x", "c", "q"])
+    typed = iter(["w", "w", " ", "", "e", "x", "c", "t", "q"])
     k = KeyboardHandle(keys=lambda: next(typed, ""), step=0.1)
     k.open()
     assert k.read(0.0).x[0] == pytest.approx(0.1)
@@ -52,7 +52,9 @@ def test_keyboard_keys():
     assert r.estop and not r.enable
     assert k.read(1.04).reset
     assert k.read(1.05).x == [0.0, 0.0, 0.0]
-    assert k.read(1.06).quit
+    r = k.read(1.06)
+    assert r.tare and not r.reset
+    assert k.read(1.07).quit
     k.close()
 
 
@@ -96,7 +98,9 @@ def test_gamepad_mapping_deadzone_buttons_rumble():
     assert r.x[0] == pytest.approx(1.0) and r.x[1] == 0.0 and r.x[2] == 0.0
     assert r.enable and not r.estop and g.rejected == 1
     j.buttons[1] = 1
-    assert g.read(0.01).estop
+    assert g.read(0.01).estop and not g.read(0.011).tare
+    j.buttons[3] = 1  # Y: force re-tare
+    assert g.read(0.012).tare
     g.render([0.0, 0.0, 0.0], [3000.0, 300.0, 300.0])
     assert j.rumbles[-1][0] == pytest.approx(1.0)
     g.close()

@@ -365,6 +365,58 @@ def test_station_with_params_feeds_back_the_estimator(runs):
     assert "force_tare" in [k for _, k, _ in st.events]
 
 
+def test_retare_absorbs_a_new_transducer_offset(runs):
+    """A transducer offset that appears mid-session (here +0.4 MPa on the boom's head side
+    from call 200) is removed by a re-tare (call 300): afterwards the answer equals that
+    of a source without the offset re-tared at the same moment; without the re-tare the
+    offset stays in the answer."""
+    s = runs["free"]
+    ident = runs["idents"]["dynamic"]
+    sel = np.arange(0, len(s.t), 2)[:600]
+    boom = list(_names(s)).index("boom")
+
+    def run(offset: bool, retare: bool) -> np.ndarray:
+        src = IdentifiedForce(s.machine, _names(s), ident, TARE, dt=2 * s.dt)
+        out = []
+        for i, k in enumerate(sel):
+            r = _reading(s, k)
+            if offset and i >= 200:
+                ph = r.p_head.copy()
+                ph[boom] += 4.0e5
+                r = MachineReading(r.t, r.q, ph, r.p_rod, r.u)
+            if retare and i == 300:
+                src.retare()
+            out.append(src(s.q[k], r))
+        if retare:
+            assert src.retares == 1 and src.tare_done and src.tare_samples == 20  # 0.1975 s
+        return np.array(out)
+
+    with_offset, clean, stale = run(True, True), run(False, True), run(True, False)
+    after = slice(330, None)
+    scale = np.max(np.abs(clean[after]))
+    np.testing.assert_allclose(with_offset[after], clean[after], rtol=0, atol=1e-6 * scale)
+    assert np.all(with_offset[300:320] == 0.0)  # the window answers zeros
+    assert np.sqrt(np.mean(np.sum((stale[after] - clean[after]) ** 2, axis=1))) > 1e3
+    src = IdentifiedForce(s.machine, _names(s), ident, TARE, dt=2 * s.dt)
+    with pytest.raises(ValueError, match="tare_s"):
+        src.retare(-1.0)
+
+
+def test_station_retares_on_the_commands_rising_edge(runs):
+    from hydrohaptic.runtime.protocol import Command
+
+    cfg = MachineStationConfig(listen=("127.0.0.1", 0), params=runs["params"])
+    st = MachineStation(cfg)
+    src = st.force_source
+    assert isinstance(src, IdentifiedForce)
+    for tare in (False, True, True, False, True):
+        st._tare_request(0.0, Command(tare=tare))
+    assert src.retares == 2
+    plain = MachineStation(MachineStationConfig(listen=("127.0.0.1", 0)))
+    plain._tare_request(0.0, Command(tare=True))
+    assert "retare_unsupported" in [k for _, k, _ in plain.events]
+
+
 def _cli(*args: str) -> list[str]:
     return [sys.executable, "-c", "from hydrohaptic.cli import main; main()", *args]
 

@@ -24,6 +24,7 @@ from hydrohaptic.runtime.protocol import (
 @pytest.mark.parametrize("msg", [
     Hello("op"), HelloAck("excavator-20t", 4, 100.0),
     Command(v=(0.1, -0.2, 0.3), handle=(0.5, 0.0, -1.0), enable=True, reset=True),
+    Command(v=(0.0, 0.0, 0.0), handle=(0.0, 0.0, 0.0), tare=True),
     Feedback(state=5, f_e=(1.0, 2.0, 3.0), force_source=0, p_tip=(6.0, 0.0, 1.5),
              q=(0.1, 0.2, 0.3, 0.4), u=(0.0, 0.5, -0.5, 1.0), echo_t=2.5),
     Heartbeat(1, 3)])

@@ -48,6 +48,9 @@ class HandleReading:
         E-stop button pressed.
     reset : bool
         Reset button pressed.
+    tare : bool
+        Re-tare of the endpoint-force estimate requested (arm in free air, valves
+        neutral).
     quit : bool
         The user asked to leave (keyboard 'q', window closed).
     """
@@ -57,6 +60,7 @@ class HandleReading:
     enable: bool = False
     estop: bool = False
     reset: bool = False
+    tare: bool = False
     quit: bool = False
 
 

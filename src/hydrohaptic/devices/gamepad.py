@@ -30,6 +30,8 @@ class GamepadMap:
         Per handle axis x/y/z: pygame axis index and sign.
     enable, estop, reset : int
         Button indices.
+    tare : int or None
+        Button index of the force re-tare request (None: no button).
     deadzone : float
         Stick deadzone, fraction of range.
     """
@@ -38,6 +40,7 @@ class GamepadMap:
     enable: int = 4
     estop: int = 1
     reset: int = 7
+    tare: int | None = 3
     deadzone: float = 0.08
 
 
@@ -132,9 +135,12 @@ class GamepadHandle(HandleDevice):
             dt = t - self._prev_t
             xd = [(a - b) / dt for a, b in zip(x, self._prev_x, strict=True)]
         self._prev_x, self._prev_t = x, t
+        tare = self.map.tare
         return HandleReading(x=x, xd=xd, enable=bool(j.get_button(self.map.enable)),
                              estop=bool(j.get_button(self.map.estop)),
-                             reset=bool(j.get_button(self.map.reset)))
+                             reset=bool(j.get_button(self.map.reset)),
+                             tare=tare is not None and tare < j.get_numbuttons()
+                             and bool(j.get_button(tare)))
 
     def render(self, f: Sequence[float], stiffness: Sequence[float] | None) -> None:
         """Rumble in proportion to the stiffness cue (or the force magnitude)."""

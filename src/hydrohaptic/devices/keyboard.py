@@ -112,6 +112,8 @@ class KeyboardHandle(HandleDevice):
                 self.enable = False
             elif ch == "x":
                 r.reset = True
+            elif ch == "t":
+                r.tare = True
             elif ch == "q":
                 r.quit = True
                 self.enable = False

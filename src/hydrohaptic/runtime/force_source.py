@@ -349,6 +349,8 @@ class IdentifiedForce:
                              else np.zeros(act.n))
         self._tare_sum = [0.0] * act.n
         self._n_tare = int(math.floor(self.tare_s / self.dt + 1e-9)) + 1 if tare_s > 0 else 0
+        self._tare_start = 0  # call count at which the tare window opened
+        self.retares = 0
         #: Whether the tare is done (True from the start when ``tare_s`` is 0).
         self.tare_done = tare_s <= 0.0
         self.calls = 0
@@ -421,7 +423,7 @@ class IdentifiedForce:
             Rates (rad/s) and accelerations (rad/s^2) to use instead of the causal
             differentiator's (which is then not fed): tests, replays.
         """
-        k = self.calls
+        k = self.calls - self._tare_start
         self.calls += 1
         in_window = not self.tare_done and neutral and k < self._n_tare
         if not self.tare_done and not in_window:
@@ -510,6 +512,29 @@ class IdentifiedForce:
         self.status = "estimate"
         return [float(out[0]), float(out[1]), float(out[2])]
 
+    def retare(self, tare_s: float | None = None) -> None:
+        """Open a new tare window at the next call (``tare_s`` s, default the source's, or
+        0.2 s when it was built without a tare), as at the start: the arm in free air, at
+        rest, the valves neutral (a call with the valves moving closes it, a window with
+        no usable sample keeps the present offsets and logs ``tare_failed``). The calls of
+        the window answer zeros. Raises ValueError for a ``tare_s`` not finite and > 0."""
+        s = self.tare_s if tare_s is None and self.tare_s > 0.0 else (
+            0.2 if tare_s is None else tare_s)
+        if not (math.isfinite(s) and s > 0.0):
+            raise ValueError(f"tare_s: must be finite and > 0 s, got {tare_s!r}")
+        if self.tare_s <= 0.0:
+            # built without a tare: the model added the identified F_0; from now on the
+            # offsets are removed as force_offset (the identified ones until the tare)
+            self.force_offset = np.array([r[7] for r in self._acts])
+        self.tare_s = float(s)
+        self._n_tare = int(math.floor(self.tare_s / self.dt + 1e-9)) + 1
+        self._tare_start = self.calls
+        self._tare_sum = [0.0] * len(self._acts)
+        self.tare_samples = 0
+        self.tare_done = False
+        self.retares += 1
+        self._emit("force_retare", f"tare window of {self.tare_s:.2f} s opened")
+
     def _answer_invalid(self, in_window: bool) -> list[float]:
         self.invalid_calls += 1
         if in_window:
@@ -525,7 +550,7 @@ class IdentifiedForce:
                        f"{[round(float(x), 1) for x in self.force_offset]} N")
         else:
             self._emit("tare_failed", "no usable sample in the tare window (valves moved, "
-                       "end stop or bad data): identified offsets kept")
+                       "end stop or bad data): offsets kept")
 
     def _end_stop_events(self, stops: list[str]) -> None:
         now = bool(stops)
@@ -554,6 +579,7 @@ class IdentifiedForce:
         """Counts and the tare for the station's JSON summary."""
         return {"model": self.ident.model, "calls": self.calls, "estimates": self.estimates,
                 "tare_done": self.tare_done, "tare_calls": self.tare_calls,
+                "retares": self.retares,
                 "tare_samples": self.tare_samples,
                 "force_offset_N": [float(x) for x in self.force_offset],
                 "end_stop_calls": self.end_stop_calls,

@@ -199,6 +199,7 @@ class MachineStation:
                             IdentifiedForce(self.machine, names, ident, config.tare_s,
                                             dt=config.control_period))
         self.force_source: ForceSource = force_source
+        self._tare_held = False  # the last command's tare request (rising edge acts)
         if getattr(force_source, "on_event", False) is None:  # end stops, tare -> events
             force_source.on_event = (  # type: ignore[attr-defined]
                 lambda kind, detail: self._event(self._now, kind, detail))
@@ -282,6 +283,7 @@ class MachineStation:
                                             1.0 / self.cfg.control_period))
                     if acc.frame.type == 3:
                         self.last_cmd_t = acc.frame.t
+                        self._tare_request(t, acc.frame.msg)
         allowed = self.safety.tick(t) and self.safety.command is not None
         if not allowed:
             if np.any(self.u != 0.0):
@@ -291,6 +293,19 @@ class MachineStation:
                 self.neutral_since = t
                 self._event(t, "valves_neutral", "motion not allowed")
         self.device.step()
+
+    def _tare_request(self, t: float, cmd: Any) -> None:
+        """On the rising edge of a command's ``tare``: re-tare the force source if it has
+        one (:meth:`IdentifiedForce.retare`), else log that it cannot."""
+        want = bool(getattr(cmd, "tare", False))
+        if want and not self._tare_held:
+            retare = getattr(self.force_source, "retare", None)
+            if retare is None:
+                self._event(t, "retare_unsupported",
+                            f"{type(self.force_source).__name__} has no tare")
+            else:
+                retare()
+        self._tare_held = want
 
     def _cabin(self, q: NDArray[np.float64]) -> NDArray[np.float64]:
         R_B, _ = self._joint_poses(self.machine.chain, q)

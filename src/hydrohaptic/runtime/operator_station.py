@@ -278,7 +278,8 @@ class OperatorStation:
               max(-1.0, min(1.0, r.x[2])))
         c = self.command
         self._send(Command(v=(c[0], c[1], c[2]), handle=hx, enable=r.enable, estop=r.estop,
-                           reset=r.reset, position=self.scheme.mode == "position"))
+                           reset=r.reset, position=self.scheme.mode == "position",
+                           tare=r.tare))
 
     def heartbeat_tick(self, t: float) -> None:
         """Heartbeat and log."""

@@ -52,6 +52,7 @@ F_ENABLE = 0x01
 F_ESTOP = 0x02
 F_RESET = 0x04
 F_POSITION = 0x08
+F_TARE = 0x10
 
 # machine state flags (feedback, heartbeat)
 S_ACTIVE = 0x01
@@ -122,6 +123,9 @@ class Command:
         Explicit e-stop reset requested.
     position : bool
         Position mode (else rate mode).
+    tare : bool
+        Re-tare of the endpoint-force estimate requested (the machine station acts on
+        the rising edge, with the valves neutral).
     """
 
     v: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -130,6 +134,7 @@ class Command:
     estop: bool = False
     reset: bool = False
     position: bool = False
+    tare: bool = False
 
     _fmt = struct.Struct("<B3d3d")
 
@@ -202,7 +207,8 @@ _FB_HEAD = struct.Struct("<BB3d3dBBd")
 def _payload(msg: Message) -> tuple[int, bytes]:
     if isinstance(msg, Command):
         flags = ((F_ENABLE if msg.enable else 0) | (F_ESTOP if msg.estop else 0)
-                 | (F_RESET if msg.reset else 0) | (F_POSITION if msg.position else 0))
+                 | (F_RESET if msg.reset else 0) | (F_POSITION if msg.position else 0)
+                 | (F_TARE if msg.tare else 0))
         return T_COMMAND, Command._fmt.pack(flags, *msg.v, *msg.handle)
     if isinstance(msg, Feedback):
         n, k = len(msg.q), len(msg.u)
@@ -252,7 +258,8 @@ def _decode_payload(kind: int, p: bytes) -> Message:
             flags, *vals = Command._fmt.unpack(p)
             return Command(v=(vals[0], vals[1], vals[2]), handle=(vals[3], vals[4], vals[5]),
                            enable=bool(flags & F_ENABLE), estop=bool(flags & F_ESTOP),
-                           reset=bool(flags & F_RESET), position=bool(flags & F_POSITION))
+                           reset=bool(flags & F_RESET), position=bool(flags & F_POSITION),
+                           tare=bool(flags & F_TARE))
         if kind == T_FEEDBACK:
             h = _FB_HEAD.unpack_from(p)
             n, k = h[8], h[9]
