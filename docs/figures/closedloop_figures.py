@@ -89,7 +89,7 @@ def rate_force(m: hh.Machine, gains: list[float], delays: list[float], dur: floa
 
 
 def rate_force_grid(m: hh.Machine, K_es: list[float], delays: list[float],
-                    gains: list[float], dur: float) -> list[dict[str, Any]]:
+                    gains: list[float], dur: float, **extra: Any) -> list[dict[str, Any]]:
     """Largest stable K_for of rate + direct force over environment stiffness x link delay.
 
     For each cell the gains are tried from the largest down until one is stable: ``limit``
@@ -105,7 +105,7 @@ def rate_force_grid(m: hh.Machine, K_es: list[float], delays: list[float],
             for g in sorted(gains, reverse=True):
                 loop = ClosedLoop(m, scheme="rate-force", operator="press", env="wall",
                                   K_for=g, x_db=0.0, delay=d, window=2.0,
-                                  env_params={"K_e": K_e})
+                                  env_params={"K_e": K_e}, **extra)
                 loop.run(dur)
                 verdicts.append((g, verdict(loop)["stable"]))
                 if verdicts[-1][1]:
@@ -178,8 +178,20 @@ def traces(m: hh.Machine, dur: float) -> dict[str, ClosedLoop]:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--damping", action="store_true",
+                    help="only the limits' sensitivity to the master's rendered damping "
+                         "(printed as JSON, ~35 s)")
     args = ap.parse_args()
     m = hh.load_machine("excavator-20t")
+    if args.damping:
+        ladder = [5e-6, 7e-6, 1e-5, 1.05e-5, 1.1e-5, 1.2e-5, 1.3e-5, 1.5e-5, 2e-5, 2.5e-5,
+                  3e-5, 4e-5, 5e-5, 7e-5, 1e-4, 1.5e-4, 2e-4, 3e-4]
+        print(json.dumps({str(B_c): [
+            {k: r[k] for k in ("K_e", "delay_s", "limit")}
+            for r in rate_force_grid(m, [2.0e5, 5.0e6], [0.0, 0.2], ladder, 12.0,
+                                     master_damping=B_c)]
+            for B_c in (0.0, 2.0, 5.0, 10.0)}, indent=1))
+        return
     dur = 8.0 if args.quick else 12.0
     gains = [1e-5, 2e-5, 3e-5, 5e-5, 7e-5, 1e-4, 2e-4, 5e-4]
     delays = [0.0, 0.1, 0.2]
