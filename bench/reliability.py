@@ -48,11 +48,8 @@ from typing import Any
 
 import numpy as np
 
-from hydrohaptic.devices.virtual import SimMachine, VirtualHandle
+from hydrohaptic.runtime.harness import StationPair
 from hydrohaptic.runtime.link import Impairment
-from hydrohaptic.runtime.loop import compute_n_ticks
-from hydrohaptic.runtime.machine_station import MachineStation, MachineStationConfig
-from hydrohaptic.runtime.operator_station import OperatorStation, OperatorStationConfig
 from hydrohaptic.runtime.protocol import Command, Feedback, Hello, HelloAck, encode
 
 BASE = 0.001
@@ -60,67 +57,9 @@ FRAME_REASONS = ("too_short", "too_long", "bad_length", "bad_magic", "bad_crc",
                  "bad_version", "bad_type", "bad_payload", "bad_frame")
 
 
-class RecordingMachine(SimMachine):
-    """SimMachine that records the command reaching the plant at every base tick."""
-
-    def __init__(self) -> None:
-        super().__init__("excavator-20t", env="none")
-        self.applied: list[tuple[float, np.ndarray]] = []
-
-    def step(self) -> None:
-        self.applied.append((self.meas.t, self._u.copy()))
-        super().step()
-
-
-class Pair:
-    """Machine and operator station on loopback, both stepped in simulated time."""
-
-    def __init__(self, impairment: Impairment | None = None) -> None:
-        self.device = RecordingMachine()
-        self.machine = MachineStation(MachineStationConfig(listen=("127.0.0.1", 0)),
-                                      device=self.device)
-        self.machine.open()
-        self.handle = VirtualHandle()
-        self.operator = OperatorStation(
-            OperatorStationConfig(connect=self.machine.link.address), self.handle,
-            impairment=impairment)
-        self.operator.open()
-        assert self.operator.link is not None
-        self.operator.link.clock = self.now  # blackouts and delays in simulated time
-        self.k = 0
-        self.operator_alive = True
-        self._m = [(t, compute_n_ticks(t.period, BASE)) for t in self.machine.tasks()]
-        self._o = [(t, compute_n_ticks(t.period, BASE)) for t in self.operator.tasks()]
-
-    def now(self) -> float:
-        return self.k * BASE
-
-    def run(self, duration: float, before_machine: Any = None) -> None:
-        for _ in range(int(round(duration / BASE))):
-            t = self.k * BASE
-            if self.operator_alive:
-                for task, every in self._o:
-                    if (self.k - task.offset) % every == 0:
-                        task.fn(t)
-            if before_machine is not None:
-                before_machine(t)
-            for task, every in self._m:
-                if (self.k - task.offset) % every == 0:
-                    task.fn(t)
-            self.k += 1
-
-    def rearm(self) -> None:
-        """Release enable with the handle centred, press it again, then move."""
-        t = self.now()
-        self.handle.t_enable = t + 0.05
-        self.handle.t_move = t + 0.1
-
-    def count(self, kind: str) -> int:
-        return sum(1 for _, k, _ in self.machine.events if k == kind)
-
-    def close(self) -> None:
-        self.operator.close()
-        self.machine.close()
+def Pair(impairment: Impairment | None = None) -> StationPair:
+    """Both stations on loopback in simulated time, link impairments on that clock too."""
+    return StationPair(impairment=impairment, simulated_link_clock=True)
 
 
 # ---------------------------------------------------------------------------- sections
