@@ -531,11 +531,14 @@ def test_requantise_moving_redraws_counts_only_where_the_joint_moves():
         requantise_moving(q_rec[:, 0], q_true[:, 0], moving[:, 0], res, rng)
 
 
-def test_causal_lowpass_is_the_differentiators_filter():
+def test_causal_lowpass_is_scipys_filter():
+    """Sample by sample, the low-pass (and the differentiator's angle) equal scipy's
+    lfilter started at the first sample's steady state (causal_derivatives)."""
     from hydrohaptic.estimation.filters import CausalDifferentiator, CausalLowpass
 
     rng = np.random.default_rng(3)
     x = np.cumsum(rng.normal(size=(400, 2)), axis=0) + 5.0
+    ref, _, _ = causal_derivatives(x, 0.01, 5.0)
     lp, diff = CausalLowpass(2, 0.01, 5.0), CausalDifferentiator(2, 0.01, 5.0)
     assert np.array_equal(diff.q_f, np.zeros(2))
     for k in range(len(x)):
@@ -543,7 +546,8 @@ def test_causal_lowpass_is_the_differentiators_filter():
         diff.update(x[k])
         if k == 0:
             assert y == pytest.approx(x[0].tolist(), abs=1e-12)  # starts at steady state
-        assert y == pytest.approx(diff.q_f.tolist(), abs=1e-9)
+        assert y == pytest.approx(ref[k].tolist(), abs=1e-9)
+        assert diff.q_f.tolist() == pytest.approx(ref[k].tolist(), abs=1e-9)
     q_f = diff.q_f
     q_f[:] = 0.0  # a copy: the filter's state is not changed
     assert not np.array_equal(diff.q_f, q_f)

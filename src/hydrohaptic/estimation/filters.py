@@ -115,7 +115,7 @@ class CausalDifferentiator:
         self.b, self.a = _butter(f_c, dt)
         self.dt = dt
         self.lag = causal_lag(f_c, dt)
-        self._z = np.zeros((ORDER, n))
+        self._lowpass = CausalLowpass(n, dt, f_c)
         self._q_prev = np.zeros(n)
         self._qd_prev = np.zeros(n)
         self._started = False
@@ -124,14 +124,9 @@ class CausalDifferentiator:
         """Feed the angles (rad); returns (qd, qdd), rad/s and rad/s^2."""
         q = np.asarray(q, dtype=float)
         if not self._started:
-            self._z = scipy.signal.lfilter_zi(self.b, self.a)[:, None] * q[None, :]
             self._q_prev = q.copy()
             self._started = True
-        b, a, z = self.b, self.a, self._z
-        # direct form II transposed, order 2
-        y = b[0] * q + z[0]
-        z[0] = b[1] * q - a[1] * y + z[1]
-        z[1] = b[2] * q - a[2] * y
+        y = np.array(self._lowpass.update(q.tolist()))
         qd = (y - self._q_prev) / self.dt
         qdd = (qd - self._qd_prev) / self.dt
         self._q_prev = y
@@ -147,9 +142,10 @@ class CausalDifferentiator:
 
 
 class CausalLowpass:
-    """The causal low-pass of :class:`CausalDifferentiator` (Butterworth order 2 at
-    ``f_c``, direct form II transposed, started at the first sample's steady state) for
-    other signals, sample by sample in Python floats (a handful of channels at 100 Hz).
+    """The causal low-pass of :func:`causal_derivatives` (Butterworth order 2 at ``f_c``,
+    direct form II transposed, started at the first sample's steady state), sample by
+    sample in Python floats (a handful of channels at 100 Hz);
+    :class:`CausalDifferentiator` filters the angles with it.
 
     Filtering the pressures with it, as the angles are, keeps every term of a force
     balance equally late (``causal_lag(f_c, dt, 0)``).
