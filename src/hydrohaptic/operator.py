@@ -644,17 +644,10 @@ class ForceTargetOperator(_Operator):
         it = self.update(obs)
         return Intent(list(it.x_des), list(it.xd_des), it.target_force, it.clutch, it.done)
 
-    def update(self, obs: Observation) -> Intent:
-        """:meth:`step`, returning the operator's own :class:`Intent` updated in place
-        (its lists are the operator's command; valid until the next call)."""
-        if self._mw:
-            return self._update_mw(obs)
-        target = self.target
-        if target is None:
-            raise RuntimeError("call begin_trial(target_force) first")
-        dt = self.dt
-        t = self.t + dt
-        self.t = t
+    def _perceive(self, obs: Observation) -> tuple[list[float], float | None]:
+        """One step of perception, shared by both strategies: the step's normals, and the
+        cue (with its Weber noise, an OU process) as perceived ``reaction_delay`` ago, or
+        None (not yet, or a missing / non-finite cue, counted in ``rejected``)."""
         z = self._normals()
         nz = self._noise
         nz.value = noise = nz.a * nz.value + nz.b * z[0]
@@ -667,7 +660,21 @@ class ForceTargetOperator(_Operator):
             q.append(None)
         else:
             q.append(cue * (1.0 + self.sigma * noise))
-        seen = q.popleft() if len(q) > self._delay_steps else None
+        return z, (q.popleft() if len(q) > self._delay_steps else None)
+
+    def update(self, obs: Observation) -> Intent:
+        """:meth:`step`, returning the operator's own :class:`Intent` updated in place
+        (its lists are the operator's command; valid until the next call)."""
+        if self._mw:
+            return self._update_mw(obs)
+        target = self.target
+        if target is None:
+            raise RuntimeError("call begin_trial(target_force) first")
+        dt = self.dt
+        t = self.t + dt
+        self.t = t
+        z, seen = self._perceive(obs)
+        axis = self.axis
         d = 1.0 if target > 0.0 else -1.0
         goal_axis = 0.0  # the goal is zero on every other axis
         hold = False
@@ -755,19 +762,8 @@ class ForceTargetOperator(_Operator):
         dt = self.dt
         t = self.t + dt
         self.t = t
-        z = self._normals()
-        nz = self._noise
-        nz.value = noise = nz.a * nz.value + nz.b * z[0]
+        z, seen = self._perceive(obs)
         axis = self.axis
-        src = getattr(obs, self._src)
-        q = self._queue
-        cue = src[axis] if src is not None and axis < len(src) else None
-        if cue is None or not (cue - cue == 0.0):
-            self.rejected += 1
-            q.append(None)
-        else:
-            q.append(cue * (1.0 + self.sigma * noise))
-        seen = q.popleft() if len(q) > self._delay_steps else None
         d = 1.0 if target > 0.0 else -1.0
         stiff = self.channel == "stiffness"
         g_b = self.gain_belief
