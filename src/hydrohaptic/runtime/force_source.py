@@ -348,7 +348,7 @@ class IdentifiedForce:
         self.force_offset = (np.array([r[7] for r in self._acts]) if tare_s > 0.0
                              else np.zeros(act.n))
         self._tare_sum = [0.0] * act.n
-        self._n_tare = int(math.floor(self.tare_s / self.dt + 1e-9)) + 1 if tare_s > 0 else 0
+        self._n_tare = self._window_calls() if tare_s > 0 else 0
         self._tare_start = 0  # call count at which the tare window opened
         self.retares = 0
         #: Whether the tare is done (True from the start when ``tare_s`` is 0).
@@ -512,6 +512,10 @@ class IdentifiedForce:
         self.status = "estimate"
         return [float(out[0]), float(out[1]), float(out[2])]
 
+    def _window_calls(self) -> int:
+        """Calls in a tare window of ``tare_s``: every call at or before ``tare_s``."""
+        return int(math.floor(self.tare_s / self.dt + 1e-9)) + 1
+
     def retare(self, tare_s: float | None = None) -> None:
         """Open a new tare window at the next call (``tare_s`` s, default the source's, or
         0.2 s when it was built without a tare), as at the start: the arm in free air, at
@@ -527,7 +531,7 @@ class IdentifiedForce:
             # offsets are removed as force_offset (the identified ones until the tare)
             self.force_offset = np.array([r[7] for r in self._acts])
         self.tare_s = float(s)
-        self._n_tare = int(math.floor(self.tare_s / self.dt + 1e-9)) + 1
+        self._n_tare = self._window_calls()
         self._tare_start = self.calls
         self._tare_sum = [0.0] * len(self._acts)
         self.tare_samples = 0
