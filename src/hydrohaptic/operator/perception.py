@@ -1,0 +1,133 @@
+"""What a simulated operator senses, with its noise and its delay.
+
+A simulated operator perceives what the feedback conveys (:class:`Observation`) with a
+relative noise given by the Weber fraction W of the channel (the just-noticeable
+difference over the reference; the cited figures:
+:mod:`hydrohaptic.operator.subjects`). The JND is taken at 75 % correct in a two-interval
+comparison of two noisy percepts, so the relative standard deviation of one percept is
+σ = W / (√2 · 0.6745) ≈ 1.05 W (:func:`weber_sigma`). The noise is slowly varying (an
+Ornstein-Uhlenbeck process, :class:`PerceptNoise`, with a correlation time of 0.5 s),
+since a judgement does not average away over 1 ms samples.
+
+Percepts reach the operator after the subject's reaction delay (:class:`ReactionDelay`,
+the one delay line of every operator).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+from typing import Generic, TypeVar
+
+#: z-score of 75 % correct.
+_Z75 = 0.6744897501960817
+
+_P = TypeVar("_P")
+
+
+def weber_sigma(weber: float) -> float:
+    """Relative standard deviation of one percept for a Weber fraction (75 % JND).
+
+    Parameters
+    ----------
+    weber : float
+        Weber fraction, dimensionless.
+
+    Returns
+    -------
+    float
+        σ = W / (√2 z_75), dimensionless.
+    """
+    return weber / (math.sqrt(2.0) * _Z75)
+
+
+@dataclass(slots=True)
+class Observation:
+    """What the operator can sense at one instant; channels not available are None.
+
+    Attributes
+    ----------
+    x_m, xd_m : list of float
+        Handle position and velocity (proprioception), per master axis, m and m/s.
+    f_felt : list of float or None
+        Feedback force felt per master axis, N (the scheme's f_fb).
+    stiffness_felt : list of float or None
+        Handle stiffness per master axis, N/m.
+    display_force : list of float or None
+        Endpoint force shown on a display per master axis, N.
+    p_tip : list of float or None
+        Tip position seen, cabin frame, m.
+    """
+
+    x_m: list[float]
+    xd_m: list[float]
+    f_felt: list[float] | None = None
+    stiffness_felt: list[float] | None = None
+    display_force: list[float] | None = None
+    p_tip: list[float] | None = None
+
+
+class PerceptNoise:
+    """Unit-variance Ornstein-Uhlenbeck noise sampled every dt, driven by the standard
+    normals it is given.
+
+    Parameters
+    ----------
+    z0 : float
+        Initial value (a standard normal: the process starts stationary).
+    tau : float
+        Correlation time, s (<= 0: white).
+    dt : float
+        Sample period, s.
+
+    Attributes
+    ----------
+    a, b : float
+        ``value <- a value + b z`` with ``a = exp(-dt / tau)``, ``b = sqrt(1 - a^2)``.
+    value : float
+        The current sample.
+    """
+
+    def __init__(self, z0: float, tau: float, dt: float) -> None:
+        self.a = math.exp(-dt / tau) if tau > 0.0 else 0.0
+        self.b = math.sqrt(1.0 - self.a * self.a)
+        self.value = z0
+
+    def step(self, z: float) -> float:
+        """Advance one sample with the standard normal ``z``; returns the new value."""
+        self.value = self.a * self.value + self.b * z
+        return self.value
+
+
+class ReactionDelay(Generic[_P]):
+    """The perception-to-action delay line: a percept pushed now comes out
+    ``round(delay / dt)`` pushes later.
+
+    Parameters
+    ----------
+    delay : float
+        Reaction delay, s.
+    dt : float
+        Step, s.
+
+    Attributes
+    ----------
+    steps : int
+        The delay in steps (>= 0).
+    """
+
+    def __init__(self, delay: float, dt: float) -> None:
+        self.steps = max(0, round(delay / dt))
+        self._queue: deque[_P | None] = deque()
+
+    def push(self, percept: _P | None) -> _P | None:
+        """Push this instant's percept (None: nothing perceived), pop the one from the
+        delay ago (None while the line fills)."""
+        q = self._queue
+        q.append(percept)
+        return q.popleft() if len(q) > self.steps else None
+
+    def clear(self) -> None:
+        """Empty the line (a new trial: nothing perceived yet)."""
+        self._queue.clear()
