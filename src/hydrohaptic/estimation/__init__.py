@@ -3,7 +3,9 @@
 - :mod:`.endpoint`: actuator forces and torques from pressures, ``tau_ext``, ``F_end_B``.
 - :mod:`.filters`: causal and zero-phase joint-rate / acceleration filters.
 - :mod:`.identification`: gravity (rho_G, seed 000 a-d), dynamic base parameters,
-  friction; weighted least squares with standard errors.
+  friction; weighted least squares with standard errors. Its parts:
+  :mod:`.regressors` (the models' regressors and parameters), :mod:`.least_squares`
+  (two-step weighted least squares) and :mod:`.robust_covariance` (clusters, CR2).
 - :mod:`.excitation`: Fourier-series exciting trajectories optimised for the condition
   number, runnable on the simulated plant.
 - :mod:`.contact`: residual threshold with hysteresis and minimum duration.
