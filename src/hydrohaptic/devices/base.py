@@ -51,6 +51,10 @@ class HandleReading:
     tare : bool
         Re-tare of the endpoint-force estimate requested (arm in free air, valves
         neutral).
+    clutch : bool
+        Clutch engaged (the default); released, a position scheme freezes the slave
+        reference while the operator re-centres the handle (indexing) and a rate scheme
+        commands zero.
     quit : bool
         The user asked to leave (keyboard 'q', window closed).
     """
@@ -61,6 +65,7 @@ class HandleReading:
     estop: bool = False
     reset: bool = False
     tare: bool = False
+    clutch: bool = True
     quit: bool = False
 
 
@@ -130,6 +135,13 @@ class HandleDevice(Device):
 
         The default does nothing (a device without actuators).
         """
+
+    def set_impedance(self, mass: float | None,  # noqa: B027
+                      damping: float | Sequence[float] | None,
+                      stiffness: float | Sequence[float] | None) -> None:
+        """Impedance a scheme asks the master to render (impedance matching: kg, N s/m,
+        N/m per axis; None keeps the device's). Default: ignored (a device that cannot
+        program its impedance)."""
 
     @property
     def force_max(self) -> float:

@@ -152,31 +152,35 @@ class SimMachine(MachineDevice):
 
     Parameters
     ----------
-    machine : str
-        Machine description name.
-    env : str
+    machine : str or Machine
+        Machine description (name, TOML path or loaded).
+    env : str or EnvironmentSpec
         Plant environment.
     seed : int
+    q0 : (n,) array, optional
+        Initial joint angles, rad (default the plant's working pose).
     """
 
-    def __init__(self, machine: str = "excavator-20t", env: str = "block", seed: int = 0) -> None:
+    def __init__(self, machine: Any = "excavator-20t", env: Any = "block", seed: int = 0,
+                 q0: NDArray[np.float64] | None = None) -> None:
         super().__init__()
         import hydrohaptic as hh
         from hydrohaptic.sim import Plant
 
-        self.machine = hh.load_machine(machine)
+        self.machine = hh.load_machine(machine) if isinstance(machine, str) else machine
         self.plant = Plant(self.machine, env=env)
         self.seed = seed
+        self.q0 = None if q0 is None else np.asarray(q0, dtype=float)
         self.joint_names = tuple(self.machine.joint_names)
         self.valve_names = tuple(self.plant.valve_names)
         self._u = np.zeros(self.plant.n_valves)
-        self.meas = self.plant.reset(seed=seed)
+        self.meas = self.plant.reset(seed=seed, q=self.q0)
 
     def open(self) -> None:
         """Reset the plant and compile its kernels (first step is slow)."""
-        self.meas = self.plant.reset(seed=self.seed)
+        self.meas = self.plant.reset(seed=self.seed, q=self.q0)
         self.plant.step(np.zeros(self.plant.n_valves))
-        self.meas = self.plant.reset(seed=self.seed)
+        self.meas = self.plant.reset(seed=self.seed, q=self.q0)
         self._u[:] = 0.0
         super().open()
 

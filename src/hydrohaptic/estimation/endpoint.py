@@ -32,7 +32,6 @@ True
 
 from __future__ import annotations
 
-import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -42,8 +41,8 @@ from hydrohaptic.machine import Machine
 
 #: Points of the moment-arm tables (uniform in the joint angle over its range).
 ARM_TABLE_POINTS = 4001
-#: Tables already made, per machine object and table size (tabulating takes ~1 s).
-_TABLES: dict[tuple[int, int], tuple[weakref.ref[Machine], Actuators]] = {}
+#: Tables already made, per machine description and table size (tabulating takes ~1 s).
+_TABLES: dict[tuple[str, str, int], Actuators] = {}
 
 
 @dataclass(frozen=True)
@@ -79,12 +78,14 @@ class Actuators:
         """Cylinders and motors of ``machine``; moment arms tabulated from the analytic
         geometry (piecewise-linear interpolation error < 1e-6 m/rad with the default).
 
-        The tables are made once per machine object and size and then shared."""
-        hit = _TABLES.get((id(machine), points))
-        if hit is not None and hit[0]() is machine:
-            return hit[1]
-        act = cls._tabulate(machine, points)
-        _TABLES[(id(machine), points)] = (weakref.ref(machine), act)
+        The tables are made once per machine description (its name and content) and
+        size, and then shared by every block that needs them (the one cache of moment-arm
+        tables: estimators, coordinated control, identification)."""
+        key = (machine.name, machine.spec.model_dump_json(), points)
+        act = _TABLES.get(key)
+        if act is None:
+            act = cls._tabulate(machine, points)
+            _TABLES[key] = act
         return act
 
     @classmethod

@@ -1,6 +1,9 @@
-"""UDP link between the stations, loopback by default, with an optional impairment layer.
+"""Datagram links between the stations: UDP (loopback by default) or in memory, with one
+impairment layer for both.
 
-:class:`UdpLink` is a non-blocking UDP socket: :meth:`UdpLink.send` never blocks and
+:class:`UdpLink` is a non-blocking UDP socket and :class:`MemoryLink` an endpoint on an
+in-process :class:`MemoryNetwork` (a simulated session); both are a
+:class:`DatagramLink`: :meth:`UdpLink.send` never blocks and
 :meth:`UdpLink.receive` returns what has arrived. An :class:`Impairment` delays, jitters,
 drops, duplicates or black-outs outgoing datagrams (seeded, for tests and fault
 studies); delayed datagrams leave on a later :meth:`UdpLink.poll` (called by
@@ -22,6 +25,7 @@ import heapq
 import random
 import socket
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -86,24 +90,25 @@ class Impairment:
         self.dropped = 0
 
 
-class UdpLink:
-    """Non-blocking UDP endpoint.
+class DatagramLink:
+    """One endpoint of a datagram link, with the impairment layer common to every transport.
+
+    :meth:`send` never blocks or raises: an :class:`Impairment` drops, delays, jitters,
+    duplicates or black-outs outgoing datagrams by :attr:`clock` (wall time live, the
+    simulated clock in a dry run), and the delayed ones leave on a later :meth:`poll`
+    (called by :meth:`send` and :meth:`receive`). Transports implement
+    :meth:`_raw_send`, :meth:`_raw_receive`, :attr:`address` and :meth:`close`.
 
     Parameters
     ----------
-    local : (str, int)
-        Address to bind; port 0 picks a free one. Default loopback.
     impairment : Impairment, optional
         Applied to outgoing datagrams.
     clock : callable
-        Time source for the impairment queue, s.
+        Time source of the impairment queue, s.
     """
 
-    def __init__(self, local: Address = (LOOPBACK, 0), impairment: Impairment | None = None,
+    def __init__(self, impairment: Impairment | None = None,
                  clock: Callable[[], float] = time.monotonic) -> None:
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.setblocking(False)
-        self.sock.bind(local)
         self.impairment = impairment
         self.clock = clock
         self._queue: list[tuple[float, int, bytes, Address]] = []
@@ -115,21 +120,27 @@ class UdpLink:
     @property
     def address(self) -> Address:
         """Bound (host, port)."""
-        host, port = self.sock.getsockname()[:2]
-        return str(host), int(port)
+        raise NotImplementedError
+
+    def _raw_send(self, data: bytes, addr: Address) -> None:
+        raise NotImplementedError
+
+    def _raw_receive(self, max_count: int) -> list[tuple[bytes, Address]]:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        """Release the endpoint (idempotent)."""
+
+    def maybe_pending(self) -> bool:
+        """False only when :meth:`receive` would certainly return nothing (a cheap test
+        for the 1 kHz path; a socket cannot tell without a system call: True)."""
+        return True
 
     def blackout(self, duration: float) -> None:
         """Drop every outgoing datagram for ``duration`` s from now (needs an impairment)."""
         if self.impairment is None:
             self.impairment = Impairment()
         self.impairment.blackout_until = self.clock() + duration
-
-    def _raw_send(self, data: bytes, addr: Address) -> None:
-        try:
-            self.sock.sendto(data, addr)
-            self.sent += 1
-        except OSError:  # full buffer, unreachable port: a lost datagram, not a crash
-            self.send_errors += 1
 
     def send(self, data: bytes, addr: Address) -> None:
         """Send (or queue, under impairment) one datagram; never blocks or raises OSError."""
@@ -152,7 +163,7 @@ class UdpLink:
         """Send the delayed datagrams that are due."""
         if not self._queue:
             return
-        now = self.clock()
+        now = self.clock() + 1e-9  # a datagram due at this tick is not a float ulp late
         while self._queue and self._queue[0][0] <= now:
             _, _, data, addr = heapq.heappop(self._queue)
             self._raw_send(data, addr)
@@ -160,6 +171,45 @@ class UdpLink:
     def receive(self, max_count: int = 256) -> list[tuple[bytes, Address]]:
         """Datagrams that have arrived (at most ``max_count``), oldest first."""
         self.poll()
+        out = self._raw_receive(max_count)
+        self.received += len(out)
+        return out
+
+
+class UdpLink(DatagramLink):
+    """Non-blocking UDP endpoint.
+
+    Parameters
+    ----------
+    local : (str, int)
+        Address to bind; port 0 picks a free one. Default loopback.
+    impairment : Impairment, optional
+        Applied to outgoing datagrams.
+    clock : callable
+        Time source for the impairment queue, s.
+    """
+
+    def __init__(self, local: Address = (LOOPBACK, 0), impairment: Impairment | None = None,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        super().__init__(impairment, clock)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setblocking(False)
+        self.sock.bind(local)
+
+    @property
+    def address(self) -> Address:
+        """Bound (host, port)."""
+        host, port = self.sock.getsockname()[:2]
+        return str(host), int(port)
+
+    def _raw_send(self, data: bytes, addr: Address) -> None:
+        try:
+            self.sock.sendto(data, addr)
+            self.sent += 1
+        except OSError:  # full buffer, unreachable port: a lost datagram, not a crash
+            self.send_errors += 1
+
+    def _raw_receive(self, max_count: int) -> list[tuple[bytes, Address]]:
         out: list[tuple[bytes, Address]] = []
         for _ in range(max_count):
             try:
@@ -169,9 +219,126 @@ class UdpLink:
             except OSError:  # ICMP port unreachable surfaces here on Linux
                 continue
             out.append((data, (str(addr[0]), int(addr[1]))))
-        self.received += len(out)
         return out
 
     def close(self) -> None:
         """Close the socket."""
         self.sock.close()
+
+
+#: Host part of :class:`MemoryLink` addresses.
+MEMORY_HOST = "memory"
+
+
+class MemoryNetwork:
+    """Datagrams between endpoints of one process, delivered at once (no sockets).
+
+    What :class:`UdpLink` does on loopback, without the kernel: a datagram sent to a
+    bound address is queued for its endpoint, one sent to an unbound address is lost.
+    Impairments (delay, jitter, loss, duplication, blackouts) are those of the sending
+    :class:`DatagramLink`, on its clock: a simulated session gets the same seeded
+    impairments on either transport.
+
+    Example
+    -------
+    >>> net = MemoryNetwork()
+    >>> a, b = MemoryLink(net), MemoryLink(net)
+    >>> a.send(b"hi", b.address)
+    >>> [d for d, _ in b.receive()]
+    [b'hi']
+    """
+
+    def __init__(self) -> None:
+        self._inbox: dict[Address, deque[tuple[bytes, Address]]] = {}
+        self._next_port = 1
+
+    def bind(self, port: int = 0) -> Address:
+        """Reserve ``(MEMORY_HOST, port)`` (port 0: the next free one)."""
+        if port == 0:
+            while (MEMORY_HOST, self._next_port) in self._inbox:
+                self._next_port += 1
+            port = self._next_port
+        addr = (MEMORY_HOST, int(port))
+        if addr in self._inbox:
+            raise OSError(f"address {addr} already bound on this memory network")
+        self._inbox[addr] = deque()
+        return addr
+
+    def unbind(self, addr: Address) -> None:
+        """Release an address (queued datagrams are dropped)."""
+        self._inbox.pop(addr, None)
+
+    def deliver(self, data: bytes, src: Address, dst: Address) -> bool:
+        """Queue ``data`` for ``dst``; False when nothing is bound there (lost)."""
+        box = self._inbox.get(dst)
+        if box is None:
+            return False
+        box.append((data, src))
+        return True
+
+    def take(self, addr: Address, max_count: int) -> list[tuple[bytes, Address]]:
+        """Up to ``max_count`` datagrams queued for ``addr``, oldest first."""
+        box = self._inbox.get(addr)
+        if not box:
+            return []
+        n = min(max_count, len(box))
+        return [box.popleft() for _ in range(n)]
+
+
+class MemoryLink(DatagramLink):
+    """An endpoint on a :class:`MemoryNetwork` (the in-memory link of a simulated session).
+
+    Parameters
+    ----------
+    network : MemoryNetwork
+    port : int
+        0 picks a free one.
+    impairment : Impairment, optional
+    clock : callable
+    """
+
+    def __init__(self, network: MemoryNetwork, port: int = 0,
+                 impairment: Impairment | None = None,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        super().__init__(impairment, clock)
+        self.network = network
+        self._address: Address | None = network.bind(port)
+        self._box = network._inbox[self._address]
+
+    @property
+    def address(self) -> Address:
+        """Bound (host, port)."""
+        if self._address is None:
+            raise OSError("memory link is closed")
+        return self._address
+
+    def _raw_send(self, data: bytes, addr: Address) -> None:
+        if self._address is None or not self.network.deliver(data, self._address, addr):
+            self.send_errors += 1
+            return
+        self.sent += 1
+
+    def _raw_receive(self, max_count: int) -> list[tuple[bytes, Address]]:
+        if self._address is None:
+            return []
+        return self.network.take(self._address, max_count)
+
+    def maybe_pending(self) -> bool:
+        """Whether datagrams have arrived or delayed ones wait to leave."""
+        return bool(self._box) or bool(self._queue)
+
+    def receive(self, max_count: int = 256) -> list[tuple[bytes, Address]]:
+        """Datagrams that have arrived (at most ``max_count``), oldest first."""
+        if self._queue:
+            self.poll()
+        if not self._box:  # the 1 kHz path: nothing arrived
+            return []
+        out = self._raw_receive(max_count)
+        self.received += len(out)
+        return out
+
+    def close(self) -> None:
+        """Release the address."""
+        if self._address is not None:
+            self.network.unbind(self._address)
+            self._address = None

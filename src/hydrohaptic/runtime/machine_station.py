@@ -24,6 +24,7 @@ Example
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import sys
 from collections import deque
@@ -33,16 +34,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from hydrohaptic.devices.base import MachineDevice, MachineReading
-from hydrohaptic.runtime.force_source import (  # noqa: F401 - re-exported
-    ForceSource,
-    IdentifiedForce,
-    PressureForce,
-    ZeroForce,
-)
-from hydrohaptic.runtime.link import Address, UdpLink
+from hydrohaptic.estimation.force import ForceEstimator, QuasiStaticForce
+from hydrohaptic.estimation.identified_force import IdentifiedForce
+from hydrohaptic.machine import Machine
+from hydrohaptic.runtime.link import Address, DatagramLink, UdpLink
 from hydrohaptic.runtime.loop import LoopStats, MultiRateLoop, Task, compute_n_ticks, run_ticks
 from hydrohaptic.runtime.protocol import (
     Feedback,
@@ -52,6 +49,7 @@ from hydrohaptic.runtime.protocol import (
     encode,
 )
 from hydrohaptic.runtime.safety import MachineSafety, SafetyConfig
+from hydrohaptic.teleop.coordinated import tip_servo
 
 
 @dataclass
@@ -76,10 +74,17 @@ class MachineStationConfig:
     K_servo : float
         Tip position servo gain for position schemes, 1/s.
     params : str or Path, optional
-        PARAMS.toml of ``hydrohaptic identify``: the force source is then
-        :class:`IdentifiedForce` (else :class:`PressureForce`).
+        PARAMS.toml of ``hydrohaptic identify``: the force estimator is then
+        :class:`~hydrohaptic.estimation.identified_force.IdentifiedForce` (else
+        :class:`~hydrohaptic.estimation.force.QuasiStaticForce`).
     tare_s : float
         Tare window of :class:`IdentifiedForce`, s.
+    rows : tuple of int, optional
+        Cabin rows (0 x, 1 y, 2 z) coordinated control commands; default all three.
+    estimator_cutoff : float
+        Low-pass cut-off of the quasi-static force estimate, Hz.
+    tare : bool
+        Zero the force estimate at the start (the arm in free air, at rest).
     """
 
     machine: str = "excavator-20t"
@@ -94,14 +99,23 @@ class MachineStationConfig:
     K_servo: float = 1.0
     params: str | Path | None = None
     tare_s: float = 0.2
+    rows: tuple[int, ...] | None = None
+    estimator_cutoff: float = 20.0
+    tare: bool = True
 
-    def validate(self) -> None:
+    def validate(self, machine: Machine | None = None) -> None:
         """Raise ValueError naming the first bad setting (before any bus is opened)."""
         import hydrohaptic as hh
 
         if self.plant not in ("sim", "can"):
             raise ValueError(f"--plant must be 'sim' or 'can', got {self.plant!r}")
-        machine = hh.load_machine(self.machine)  # MachineError (a ValueError) names it
+        if machine is None:
+            machine = hh.load_machine(self.machine)  # MachineError (a ValueError) names it
+        if self.rows is not None and (not self.rows or len(set(self.rows)) != len(self.rows)
+                                      or any(r not in (0, 1, 2) for r in self.rows)):
+            raise ValueError(f"rows must be distinct cabin rows 0, 1, 2, got {self.rows!r}")
+        if not self.estimator_cutoff > 0.0:
+            raise ValueError(f"estimator_cutoff must be > 0 Hz, got {self.estimator_cutoff!r}")
         if self.params is not None:
             self.identification(machine)
         if not (math.isfinite(self.tare_s) and self.tare_s >= 0.0):
@@ -128,7 +142,7 @@ class MachineStationConfig:
         if self.params is None:
             return None
         from hydrohaptic.estimation.cli import read_params
-        from hydrohaptic.runtime.force_source import check_identification
+        from hydrohaptic.estimation.identified_force import check_identification
 
         path = Path(self.params)
         ident = read_params(path)  # ValueError naming the file and the field
@@ -158,47 +172,59 @@ class MachineStation:
     device : MachineDevice, optional
         Default :func:`make_machine_device`.
     log : LogWriter, optional
-    force_source : ForceSource, optional
-        Default :class:`IdentifiedForce` when ``config.params`` is set, else
-        :class:`PressureForce`. A source with an ``on_event`` attribute that is None gets
-        the station's event hook (``(kind, detail)``, logged at the station's time).
+    force_source : ForceEstimator, optional
+        Default :class:`~hydrohaptic.estimation.identified_force.IdentifiedForce` when
+        ``config.params`` is set, else :class:`~hydrohaptic.estimation.force.QuasiStaticForce`.
+        An estimator with an ``on_event`` attribute that is None gets the station's event
+        hook (``(kind, detail)``, logged at the station's time).
     on_event : callable(t, kind, detail), optional
         Also receives every event.
+    machine : Machine, optional
+        The machine description already loaded (e.g. from a TOML file); default
+        ``load_machine(config.machine)``.
     """
 
     def __init__(self, config: MachineStationConfig, device: MachineDevice | None = None,
-                 log: Any | None = None, force_source: ForceSource | None = None,
-                 on_event: Callable[[float, str, str], None] | None = None) -> None:
-        config.validate()
+                 log: Any | None = None, force_source: ForceEstimator | None = None,
+                 on_event: Callable[[float, str, str], None] | None = None,
+                 machine: Machine | None = None) -> None:
         import hydrohaptic as hh
-        from hydrohaptic.kinematics import joint_poses
-        from hydrohaptic.teleop import CoordinatedController
+        from hydrohaptic.kinematics_fast import FastPose
+        from hydrohaptic.teleop import CoordinatedController, default_valves
+        from hydrohaptic.teleop.coordinated import FastCoordinated
 
+        self.machine = machine if machine is not None else hh.load_machine(config.machine)
+        config.validate(self.machine)
         self.cfg = config
-        self.machine = hh.load_machine(config.machine)
         self.device = device if device is not None else make_machine_device(config)
         self.log = log
         self._user_event = on_event
         self.echo = False
         self.events: deque[tuple[float, str, str]] = deque(maxlen=10000)
         self.safety = MachineSafety(config.safety, self._event)
-        self.ctl = CoordinatedController(self.machine, v_tip_max=config.v_tip_max)
-        self._joint_poses = joint_poses
+        # the inverse flow model knows the valves' spool overlap (the machine's figure)
+        overlap = float(self.machine.spec.hydraulics.spool_overlap)
+        valves = {k: dataclasses.replace(v, u_deadband=overlap)
+                  for k, v in default_valves(self.machine).items()}
+        self.ctl = CoordinatedController(self.machine, valves, rows=config.rows or (0, 1, 2),
+                                         v_tip_max=config.v_tip_max)
         names = self.device.valve_names
         # the same controller compiled (tables of the moment arms; equal to the reference to
         # 1e-6 m/rad, tests/teleop): a 100 Hz tick of tens of microseconds, not 0.3-0.7 ms
-        from hydrohaptic.closedloop import FastPose
         from hydrohaptic.estimation.endpoint import Actuators
-        from hydrohaptic.teleop.coordinated import FastCoordinated
 
         self._fast_ctl = FastCoordinated(self.ctl, names, Actuators.from_machine(self.machine))
         self._pose = FastPose(self.machine)
         if force_source is None:
             ident = config.identification(self.machine)
-            force_source = (PressureForce(self.machine, names) if ident is None else
-                            IdentifiedForce(self.machine, names, ident, config.tare_s,
-                                            dt=config.control_period))
-        self.force_source: ForceSource = force_source
+            force_source = (
+                QuasiStaticForce(self.machine, names, config.control_period,
+                                 config.estimator_cutoff, tare=config.tare)
+                if ident is None else
+                IdentifiedForce(self.machine, names, ident,
+                                config.tare_s if config.tare else 0.0,
+                                dt=config.control_period))
+        self.force_source: ForceEstimator = force_source
         self._tare_held = False  # the last command's tare request (rising edge acts)
         if getattr(force_source, "on_event", False) is None:  # end stops, tare -> events
             force_source.on_event = (  # type: ignore[attr-defined]
@@ -206,10 +232,11 @@ class MachineStation:
         self.n_valves = len(names)
         self.u = np.zeros(self.n_valves)          # command applied to the valves
         self._u_ctl = np.zeros(self.n_valves)     # last coordinated-control output
-        self.link: UdpLink | None = None
+        self._u_new = np.zeros(self.n_valves)     # work array of the control tick
+        self.link: DatagramLink | None = None
         self.seq = 0
         self.counter = 0
-        self.anchor: NDArray[np.float64] | None = None
+        self.anchor: list[float] | None = None
         self.p_tip_C = np.zeros(3)
         self.f_e_C = np.zeros(3)
         self.last_cmd_t = 0.0
@@ -229,11 +256,12 @@ class MachineStation:
         if self._user_event is not None:
             self._user_event(t, kind, detail)
 
-    def open(self) -> None:
-        """Open the device and bind the socket."""
+    def open(self, link: DatagramLink | None = None) -> None:
+        """Open the device and bind the socket (or take ``link``, e.g. a
+        :class:`~hydrohaptic.runtime.link.MemoryLink` of a simulated session)."""
         self.device.open()
         self.device.neutral()
-        self.link = UdpLink(self.cfg.listen)
+        self.link = link if link is not None else UdpLink(self.cfg.listen)
         self.reading = self.device.read()
         self._event(0.0, "station_start",
                     f"machine {self.cfg.machine} plant {self.cfg.plant} on "
@@ -274,8 +302,9 @@ class MachineStation:
     def base_tick(self, t: float) -> None:
         """Receive, watchdog, neutral if needed, step a simulated machine."""
         self._now = t
-        if self.link is not None:
-            for raw, addr in self.link.receive():
+        link = self.link
+        if link is not None and link.maybe_pending():
+            for raw, addr in link.receive():
                 acc = self.safety.receive(raw, addr, t)
                 if acc is not None:
                     if acc.reply_hello:
@@ -284,9 +313,9 @@ class MachineStation:
                     if acc.frame.type == 3:
                         self.last_cmd_t = acc.frame.t
                         self._tare_request(t, acc.frame.msg)
-        allowed = self.safety.tick(t) and self.safety.command is not None
-        if not allowed:
-            if np.any(self.u != 0.0):
+        safety = self.safety
+        if not (safety.tick(t) and safety.command is not None):  # motion not allowed
+            if self.u.any():
                 self.u[:] = 0.0
                 self._u_ctl[:] = 0.0
                 self.device.write_valves(self.u)
@@ -307,10 +336,6 @@ class MachineStation:
                 retare()
         self._tare_held = want
 
-    def _cabin(self, q: NDArray[np.float64]) -> NDArray[np.float64]:
-        R_B, _ = self._joint_poses(self.machine.chain, q)
-        return np.asarray(R_B[0], dtype=float)
-
     def control_tick(self, t: float) -> None:
         """Sensors, coordinated control of the accepted command, feedback, log."""
         self._now = t
@@ -318,37 +343,37 @@ class MachineStation:
         r = self.device.read()
         self.reading = r
         q = r.q
-        sensors_ok = r.fresh and bool(np.all(np.isfinite(q))) and bool(
-            np.all(np.isfinite(r.p_head))) and bool(np.all(np.isfinite(r.p_rod)))
+        # one sum per array: NaN or inf anywhere makes it non-finite
+        chk = float(q.sum()) + float(r.p_head.sum()) + float(r.p_rod.sum())
+        sensors_ok = r.fresh and chk - chk == 0.0
         if not sensors_ok:
             self.safety.fault(t, "sensor_fault", "stale or non-finite sensor data")
-        if sensors_ok:
-            self.p_tip_C = np.array(self._pose.tip_cabin(np.asarray(q, dtype=float)))
+        u = self._u_new
+        u[:] = 0.0
         motion = self.safety.motion(t) if sensors_ok else None
+        if sensors_ok:
+            p_tip = self._pose.tip_cabin(q)
+            self.p_tip_C[:] = p_tip
         if motion is None:
             self.anchor = None
-            u = np.zeros(self.n_valves)
         else:
             mode, vec = motion
             if mode == "position":
                 if self.anchor is None:
-                    self.anchor = self.p_tip_C.copy()
-                from hydrohaptic.teleop import tip_servo
-
+                    self.anchor = list(p_tip)
                 p_ref = [a + b for a, b in zip(self.anchor, vec, strict=True)]
-                v = tip_servo(p_ref, list(self.p_tip_C), self.cfg.K_servo, self.cfg.v_tip_max)
+                v = tip_servo(p_ref, p_tip, self.cfg.K_servo, self.cfg.v_tip_max)
             else:
                 self.anchor = None
                 v = list(vec)
-            u = np.zeros(self.n_valves)
             self._fast_ctl.step_into(np.ascontiguousarray(q, dtype=float), v, u)
-        if u.shape != self.u.shape or not np.all(np.isfinite(u)) or np.any(np.abs(u) > 1.0):
+        if not float(np.abs(u).max(initial=0.0)) <= 1.0:  # NaN fails too
             self.safety.reject(t, "controller_output", f"u={u.tolist()}")
-            u = np.zeros(self.n_valves)
-        self._u_ctl = u
+            u[:] = 0.0
+        self._u_ctl[:] = u
         self.u[:] = u
         self.device.write_valves(self.u)
-        if np.any(u != 0.0):
+        if u.any():
             self.moved = True
             self.neutral_since = None
         elif self.neutral_since is None:
@@ -363,22 +388,22 @@ class MachineStation:
         if r is None:
             return
         q = r.q
-        if np.all(np.isfinite(q)):
-            R_C = self._cabin(q)
+        if q.sum() - q.sum() == 0.0:  # finite angles
             try:
-                f_B = self.force_source(q, r)
+                f_C = self.force_source(q, r.p_head, r.p_rod, r.u)
             except Exception as exc:  # noqa: BLE001 - a force bug must not stop the loop
-                f_B = np.zeros(3)
+                f_C = [0.0, 0.0, 0.0]
                 self._event(t, "force_source_error", repr(exc))
-            self.f_e_C = R_C.T @ f_B if np.all(np.isfinite(f_B)) else np.zeros(3)
-        self._send(Feedback(state=self.safety.state_flags(),
-                            f_e=(float(self.f_e_C[0]), float(self.f_e_C[1]),
-                                 float(self.f_e_C[2])),
-                            force_source=self.force_source.code,
-                            p_tip=(float(self.p_tip_C[0]), float(self.p_tip_C[1]),
-                                   float(self.p_tip_C[2])),
-                            q=tuple(float(v) for v in q[:8]),
-                            u=tuple(float(v) for v in self.u[:8]),
+            chk = f_C[0] + f_C[1] + f_C[2] if len(f_C) == 3 else math.nan
+            if chk - chk == 0.0:
+                self.f_e_C[:] = f_C
+            else:
+                self.f_e_C[:] = 0.0
+        f0, f1, f2 = self.f_e_C.tolist()
+        p0, p1, p2 = self.p_tip_C.tolist()
+        self._send(Feedback(state=self.safety.state_flags(), f_e=(f0, f1, f2),
+                            force_source=self.force_source.code, p_tip=(p0, p1, p2),
+                            q=tuple(q[:8].tolist()), u=tuple(self.u[:8].tolist()),
                             echo_t=self.last_cmd_t))
         if self.log is not None:
             self.log.write("/machine/joint_state", t, q=q, qd=[0.0] * q.size)

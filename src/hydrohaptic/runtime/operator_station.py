@@ -7,7 +7,8 @@ Tasks (base tick 1 ms):
   zero when feedback stops (:class:`~hydrohaptic.runtime.safety.ForceGuard`), render;
 * every command period (10 ms): send a hello until paired, then the command (with the
   rolling alive counter of this task);
-* every heartbeat period (100 ms): heartbeat; log the master state.
+* every heartbeat period (100 ms): heartbeat;
+* every log period (10 ms): log the master state.
 
 The handle is a fraction of its range (-1..1); the scheme sees it scaled to the master's
 range (``x_range``, m; 5 mm, the maglev master's).
@@ -19,11 +20,11 @@ import math
 import secrets
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from hydrohaptic.devices.base import HandleDevice, HandleReading
-from hydrohaptic.runtime.link import Address, Impairment, UdpLink
+from hydrohaptic.runtime.link import Address, DatagramLink, Impairment, UdpLink
 from hydrohaptic.runtime.loop import LoopStats, MultiRateLoop, Task, compute_n_ticks, run_ticks
 from hydrohaptic.runtime.protocol import (
     S_ACTIVE,
@@ -53,7 +54,9 @@ class OperatorStationConfig:
         Machine station address.
     scheme : str
         Teleoperation scheme name.
-    base_period, command_period, heartbeat_period : float
+    scheme_params : dict
+        Gains of the scheme (overrides of :data:`hydrohaptic.teleop.registry.DEFAULTS`).
+    base_period, command_period, heartbeat_period, log_period : float
         s, integer multiples of the base tick.
     x_range : float
         Master half-range the handle fraction maps to, m.
@@ -63,20 +66,27 @@ class OperatorStationConfig:
 
     connect: Address = ("127.0.0.1", 47800)
     scheme: str = "rate-force"
+    scheme_params: dict[str, Any] = field(default_factory=dict)
     base_period: float = 0.001
     command_period: float = 0.01
     heartbeat_period: float = 0.1
+    log_period: float = 0.01
     x_range: float = 0.005
     link_timeout: float = 0.1
 
     def validate(self) -> None:
         """Raise ValueError naming the first bad setting."""
         from hydrohaptic.teleop import SCHEME_NAMES
+        from hydrohaptic.teleop.registry import DEFAULTS
 
         if self.scheme not in SCHEME_NAMES:
             raise ValueError(f"unknown scheme {self.scheme!r}; known: {list(SCHEME_NAMES)}")
+        unknown = sorted(set(self.scheme_params) - set(DEFAULTS))
+        if unknown:
+            raise ValueError(f"unknown scheme gain(s) {unknown}; known: {sorted(DEFAULTS)}")
         compute_n_ticks(self.command_period, self.base_period)
         compute_n_ticks(self.heartbeat_period, self.base_period)
+        compute_n_ticks(self.log_period, self.base_period)
         if not (math.isfinite(self.x_range) and self.x_range > 0.0):
             raise ValueError("x_range must be finite and > 0")
         host, port = self.connect
@@ -108,11 +118,12 @@ class OperatorStation:
         self.cfg = config
         self.device = device
         self.log = log
-        self.scheme = make_scheme(config.scheme)
+        self.scheme = make_scheme(config.scheme, rate_hz=1.0 / config.base_period,
+                                  **config.scheme_params)
         self.guard = ForceGuard(device.force_max, self.scheme.n)
         self.session = session if session is not None else (secrets.randbits(32) | 1)
         self.impairment = impairment
-        self.link: UdpLink | None = None
+        self.link: DatagramLink | None = None
         self.seq = 0
         self.counter = 0
         self.paired: HelloAck | None = None
@@ -136,6 +147,11 @@ class OperatorStation:
         self.sending = True
         self._now = 0.0
         self.quit = False
+        self._clutch = True
+        n = self.scheme.n
+        self._x_m = [0.0] * n
+        self._xd_m = [0.0] * n
+        self._zero3 = [0.0, 0.0, 0.0]
 
     def _event(self, t: float, kind: str, detail: str) -> None:
         self.counts[kind] = self.counts.get(kind, 0) + 1
@@ -145,11 +161,22 @@ class OperatorStation:
         if self._user_event is not None:
             self._user_event(t, kind, detail)
 
-    def open(self) -> None:
-        """Open the handle and the socket."""
+    def open(self, link: DatagramLink | None = None) -> None:
+        """Open the handle and the socket (or take ``link``, e.g. a
+        :class:`~hydrohaptic.runtime.link.MemoryLink` of a simulated session; the
+        station's impairment, if any, is set on it)."""
         self.device.open()
-        self.link = UdpLink(("127.0.0.1" if self.cfg.connect[0] == "127.0.0.1" else "0.0.0.0",
-                             0), impairment=self.impairment, clock=lambda: self._now)
+        if self.scheme.feedback.sets_impedance:
+            out = self.scheme.neutral()
+            self.device.set_impedance(out.mass, out.damping, out.stiffness)
+        if link is not None:
+            if self.impairment is not None:
+                link.impairment = self.impairment
+            self.link = link
+        else:
+            self.link = UdpLink(("127.0.0.1" if self.cfg.connect[0] == "127.0.0.1"
+                                 else "0.0.0.0", 0), impairment=self.impairment,
+                                clock=lambda: self._now)
         self._event(0.0, "station_start", f"session {self.session} scheme {self.cfg.scheme} "
                     f"device {self.device.name} -> {self.cfg.connect[0]}:{self.cfg.connect[1]}")
 
@@ -232,18 +259,27 @@ class OperatorStation:
         c = self.cfg
         return [Task("base", c.base_period, self.base_tick),
                 Task("command", c.command_period, self.command_tick),
-                Task("heartbeat", c.heartbeat_period, self.heartbeat_tick)]
+                Task("heartbeat", c.heartbeat_period, self.heartbeat_tick),
+                Task("log", c.log_period, self.log_tick)]
 
     def base_tick(self, t: float) -> None:
         """Receive, read the handle, scheme, bounded and ramped force, render."""
         self._now = t
-        self._receive(t)
+        link = self.link
+        if link is not None and link.maybe_pending():
+            self._receive(t)
         try:
             r = self.device.read(t)
         except Exception as exc:  # noqa: BLE001 - a failing handle means no enable
             r = HandleReading()
             self._event(t, "device_error", repr(exc))
-        if not (len(r.x) == 3 and all(math.isfinite(v) for v in (*r.x, *r.xd))):
+        x, xd = r.x, r.xd
+        if len(x) == 3 and len(xd) == 3:
+            chk = x[0] + x[1] + x[2] + xd[0] + xd[1] + xd[2]  # NaN or inf propagate
+            finite = chk - chk == 0.0
+        else:
+            finite = False
+        if not finite:
             self._reject(t, "handle_not_finite")
             r = HandleReading(estop=r.estop)
         self.reading = r
@@ -255,13 +291,17 @@ class OperatorStation:
             self.link_lost = True
             self._event(t, "link_lost", f"no feedback for {age:.3f} s; force ramped to zero")
         xr = self.cfg.x_range
-        n = self.scheme.n
-        x_m = [v * xr for v in r.x[:n]]
-        xd_m = [v * xr for v in r.xd[:n]]
-        f_e = self.f_e_C if not self.link_lost else [0.0, 0.0, 0.0]
-        out = self.scheme.step(x_m, xd_m, f_e)
-        self.command = list(out.command)
-        self.f_out = self.guard.apply(out.f_fb, age)
+        x_m, xd_m = self._x_m, self._xd_m
+        for i in range(len(x_m)):
+            x_m[i] = r.x[i] * xr
+            xd_m[i] = r.xd[i] * xr
+        f_e = self.f_e_C if not self.link_lost else self._zero3
+        if r.clutch != self._clutch:
+            self._clutch = r.clutch
+            self.scheme.set_clutch(r.clutch)
+        out = self.scheme.update(x_m, xd_m, f_e)
+        self.command[:] = out.command
+        self.guard.apply_into(out.f_fb, age, self.f_out)
         self.stiffness = out.stiffness
         self.device.render(self.f_out, self.stiffness)
 
@@ -282,10 +322,13 @@ class OperatorStation:
                            tare=r.tare))
 
     def heartbeat_tick(self, t: float) -> None:
-        """Heartbeat and log."""
+        """Heartbeat."""
         self._now = t
         if self.paired is not None:
             self._send(Heartbeat(role=0))
+
+    def log_tick(self, t: float) -> None:
+        """Log the master state."""
         if self.log is not None:
             xr = self.cfg.x_range
             K = self.stiffness if self.stiffness is not None else [0.0] * self.scheme.n

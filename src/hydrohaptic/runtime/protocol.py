@@ -30,6 +30,13 @@ import struct
 import zlib
 from dataclasses import dataclass, field
 
+from hydrohaptic.estimation.force import (  # noqa: F401 - the wire codes
+    FORCE_ESTIMATOR,
+    FORCE_NAMES,
+    FORCE_PLACEHOLDER,
+    FORCE_PRESSURE,
+)
+
 MAGIC = b"HH"
 VERSION = 1
 
@@ -61,12 +68,7 @@ S_WATCHDOG = 0x04
 S_NEED_CENTRE = 0x08
 S_NEED_ENABLE = 0x10
 
-# force sources
-FORCE_PRESSURE = 0
-FORCE_ESTIMATOR = 1
-FORCE_PLACEHOLDER = 2
-FORCE_NAMES = {FORCE_PRESSURE: "pressure-torques", FORCE_ESTIMATOR: "estimator",
-               FORCE_PLACEHOLDER: "placeholder-zero"}
+# force sources: the codes of hydrohaptic.estimation.force's estimators
 
 
 class ProtocolError(ValueError):

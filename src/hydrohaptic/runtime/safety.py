@@ -426,14 +426,30 @@ class ForceGuard:
 
     def apply(self, f: Sequence[float], age: float) -> list[float]:
         """Bounded, ramped force per axis, N; non-finite input gives zero force."""
-        if len(f) != self.n or not _finite(f):
+        out = [0.0] * self.n
+        self.apply_into(f, age, out)
+        return out
+
+    def apply_into(self, f: Sequence[float], age: float, out: list[float]) -> None:
+        """:meth:`apply` written into ``out`` (n floats; the 1 kHz path)."""
+        n = self.n
+        if len(f) != n:
             self.rejected += 1
-            return [0.0] * self.n
+            for i in range(n):
+                out[i] = 0.0
+            return
         s = self.scale(age)
-        out = []
-        for v, fm in zip(f, self.f_max, strict=True):
+        f_max = self.f_max
+        bad = 0.0  # inf * 0 and NaN * 0 are NaN
+        for i in range(n):
+            v = f[i]
+            bad += v * 0.0
+            fm = f_max[i]
             if v > fm or v < -fm:
                 self.limited += 1
                 v = fm if v > 0.0 else -fm
-            out.append(v * s)
-        return out
+            out[i] = v * s
+        if bad != 0.0 and not (bad == 0.0):  # NaN: a non-finite input, zero force
+            self.rejected += 1
+            for i in range(n):
+                out[i] = 0.0

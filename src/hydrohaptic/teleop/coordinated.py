@@ -45,12 +45,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hydrohaptic.hydraulics import _jit
-from hydrohaptic.kinematics import (
-    chain_arrays,
-    damped_rates_into,
-    pose_jacobian_into,
-    table_interp,
-)
+from hydrohaptic.kinematics import chain_arrays
+from hydrohaptic.kinematics_fast import damped_rates, interp, pose_jacobian
 from hydrohaptic.teleop.flow import (
     ValveParams,
     default_valves,
@@ -131,7 +127,7 @@ class CoordinatedController:
         Provider of ``tip_velocity_to_joint_rates(q, v, frame=, rows=, limit_margin=)`` and
         ``cylinder_rates(q, qd)`` with the :class:`~hydrohaptic.machine.Machine` signatures
         (default the machine itself). A faster, verified backend can be plugged in here,
-        e.g. :class:`hydrohaptic.closedloop.FastKinematics` (pinocchio Jacobian, tabulated
+        e.g. :class:`hydrohaptic.kinematics_fast.FastKinematics` (pinocchio Jacobian, tabulated
         moment arms).
     """
 
@@ -235,10 +231,6 @@ class CoordinatedController:
 # compiled step
 # ---------------------------------------------------------------------------------------
 
-#: Compiled kernels of :mod:`hydrohaptic.kinematics` (numba when installed).
-pose_jacobian = _jit(pose_jacobian_into)
-damped_rates = _jit(damped_rates_into)
-interp = _jit(table_interp)
 
 # slots of FastCoordinated's output kinds
 _SLOT_CYLINDER, _SLOT_MOTOR, _SLOT_NONE = 0, 1, 2
@@ -348,7 +340,7 @@ class FastCoordinated:
     uniform slow-down, cylinder rates, inverse flow model at the nominal pressure drops),
     with the cylinder moment arms read from tables instead of the analytic geometry and
     the valve commands written into an array. It equals ``controller`` stepped with
-    :class:`hydrohaptic.closedloop.FastKinematics` (pinocchio Jacobian, the same tables)
+    :class:`hydrohaptic.kinematics_fast.FastKinematics` (pinocchio Jacobian, the same tables)
     to rounding (tested to 1e-9), and the analytic reference to the tables' interpolation
     error (< 1e-6 m/rad).
 

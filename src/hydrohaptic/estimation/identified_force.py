@@ -1,122 +1,27 @@
-"""Force sources of the machine station: the endpoint force sent back to the operator.
+"""The identified model's endpoint-force estimator, a
+:class:`~hydrohaptic.estimation.force.ForceEstimator`.
 
-A force source is anything with a ``code`` (a ``FORCE_*`` flag of
-:mod:`hydrohaptic.runtime.protocol`, sent in every feedback frame) and
-``__call__(q, reading) -> f_B``: the force of the machine on the environment, base frame,
-N, (3,), from the joint angles (rad) and the :class:`~hydrohaptic.devices.base.MachineReading`
-(``p_head``, ``p_rod`` in valve order, Pa; ``u`` the valve command last applied). The
-station calls it at its feedback rate (100 Hz) and replaces a non-finite answer or an
-exception by zeros. Optional: an ``on_event`` attribute that is ``None`` is set by the
-station to a ``(kind, detail)`` hook that logs an event at the station's time; a
-``summary()`` method whose dict the station adds to its JSON summary.
-
-* :class:`ZeroForce` — placeholder, zeros (``FORCE_PLACEHOLDER``).
-* :class:`PressureForce` — static rigid model from the pressures (``FORCE_PRESSURE``).
-* :class:`IdentifiedForce` — the estimator of :mod:`hydrohaptic.estimation` with an
-  identified model (``FORCE_ESTIMATOR``): causal rates, model torque, tare, friction
-  weights, point solve, zeros at an end stop.
-
-Example
--------
->>> import numpy as np, hydrohaptic as hh
->>> from hydrohaptic.devices.base import MachineReading
->>> m = hh.load_machine("excavator-20t")
->>> src = ZeroForce()
->>> r = MachineReading(0.0, np.zeros(4), np.zeros(4), np.zeros(4), np.zeros(4))
->>> src(np.zeros(4), r).tolist()
-[0.0, 0.0, 0.0]
+:class:`IdentifiedForce` is the chain of
+:func:`hydrohaptic.estimation.pipeline.estimate_samples` made causal, one call per
+feedback period: causal rates, model torque, tare, friction weights, point solve, zeros
+at an end stop; flagged ``FORCE_ESTIMATOR``.
+:func:`check_identification` checks that identified parameters fit a machine.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from hydrohaptic.devices.base import MachineReading
-from hydrohaptic.runtime.protocol import FORCE_ESTIMATOR, FORCE_PLACEHOLDER, FORCE_PRESSURE
+from hydrohaptic.estimation.force import FORCE_ESTIMATOR, cabin_force
 
 if TYPE_CHECKING:
     from hydrohaptic.estimation.identification import Identification
     from hydrohaptic.machine import Machine
-
-class ForceSource(Protocol):
-    """Endpoint force for the feedback: ``code`` is a ``FORCE_*`` flag sent with it."""
-
-    code: int
-
-    def __call__(self, q: NDArray[np.float64], reading: MachineReading) -> NDArray[np.float64]:
-        """Force of the machine on the environment, base frame, N, (3,)."""
-        ...
-
-
-class ZeroForce:
-    """Placeholder: no force (flagged ``FORCE_PLACEHOLDER`` in every feedback frame)."""
-
-    code = FORCE_PLACEHOLDER
-
-    def __call__(self, q: NDArray[np.float64], reading: MachineReading) -> NDArray[np.float64]:
-        """Zeros, N."""
-        return np.zeros(3)
-
-
-class PressureForce:
-    """Endpoint force from the chamber pressures (static, rigid model).
-
-    Cylinder force F = p_head A_head − p_rod A_rod, joint torque τ = F · moment arm, less
-    the model's gravity torque; the endpoint force solves J_cᵀ f = τ_c in least squares
-    over the cylinder joints. No friction or inertia model and no tare: offsets of a few
-    hundred newtons at rest; flagged ``FORCE_PRESSURE``.
-
-    Parameters
-    ----------
-    machine : Machine
-    valve_names : tuple of str
-        Valve order of the pressure arrays.
-    """
-
-    code = FORCE_PRESSURE
-
-    def __init__(self, machine: Any, valve_names: tuple[str, ...]) -> None:
-        self.machine = machine
-        self.rows: list[tuple[int, int, Any]] = []
-        for i, name in enumerate(valve_names):
-            geo = machine.cylinders.get(name)
-            if geo is not None:
-                self.rows.append((i, int(geo.joint_index), geo))
-        self.joints = [j for _, j, _ in self.rows]
-        self._pin: tuple[Any, Any, Any] | None = None
-        try:  # pinocchio's gravity is ~1 us; the chain's Python version ~1 ms
-            import pinocchio as pin
-
-            model = pin.buildModelFromXML(machine.to_urdf())
-            if model.nq == machine.n:
-                self._pin = (pin, model, model.createData())
-        except Exception:  # noqa: BLE001 - fall back to the chain model
-            self._pin = None
-
-    def gravity(self, q: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Joint torques balancing gravity, N m."""
-        if self._pin is not None:
-            pin, model, data = self._pin
-            return np.asarray(pin.computeGeneralizedGravity(model, data, q), dtype=float)
-        return np.asarray(self.machine.gravity_torque(q), dtype=float)
-
-    def __call__(self, q: NDArray[np.float64], reading: MachineReading) -> NDArray[np.float64]:
-        """Force of the machine on the environment, base frame, N."""
-        if not self.rows:
-            return np.zeros(3)
-        tau = np.zeros(self.machine.n)
-        for i, j, geo in self.rows:
-            f_cyl = reading.p_head[i] * geo.area_head - reading.p_rod[i] * geo.area_rod
-            tau[j] += f_cyl * geo.moment_arm(float(q[j]))
-        tau_ext = tau - self.gravity(q)
-        J = self.machine.jacobian(q)[:, self.joints]
-        f, *_ = np.linalg.lstsq(J.T, tau_ext[self.joints], rcond=None)
-        return np.asarray(f, dtype=float)
 
 
 # --------------------------------------------------------------------------- identified model
@@ -281,11 +186,11 @@ class IdentifiedForce:
                  weights: str | None = "friction", end_margin: float = 0.005,
                  on_event: Callable[[str, str], None] | None = None,
                  compiled: bool = True, matched: bool = True) -> None:
-        from hydrohaptic.closedloop import FastPose
         from hydrohaptic.estimation.endpoint import Actuators
         from hydrohaptic.estimation.filters import CausalDifferentiator, CausalLowpass, causal_lag
         from hydrohaptic.estimation.identification import V_EPS
         from hydrohaptic.estimation.pipeline import end_stop_tables, friction_band
+        from hydrohaptic.kinematics_fast import FastPose
 
         names = tuple(valve_names)
         check_identification(machine, ident, names)
@@ -364,6 +269,7 @@ class IdentifiedForce:
         #: What the last call answered: "estimate", "tare", "end_stop" or "invalid".
         self.status = "tare" if not self.tare_done else "estimate"
         self._zero = [0.0, 0.0, 0.0]
+        self._f_C = [0.0, 0.0, 0.0]
 
     # ------------------------------------------------------------------ pieces
 
@@ -572,12 +478,16 @@ class IdentifiedForce:
         if self.on_event is not None:
             self.on_event(kind, detail)
 
-    def __call__(self, q: NDArray[np.float64], reading: MachineReading) -> NDArray[np.float64]:
-        """Force of the machine on the environment, base frame, N (``-F_end_B``)."""
-        u = reading.u
+    def __call__(self, q: NDArray[np.float64], p_head: NDArray[np.float64],
+                 p_rod: NDArray[np.float64], u: NDArray[np.float64] | None = None
+                 ) -> list[float]:
+        """The :class:`~hydrohaptic.estimation.force.ForceEstimator` call: f_e, the force
+        of the machine on the environment, cabin frame, N (``-F_end_B`` turned by
+        :func:`~hydrohaptic.estimation.force.cabin_force`); the valves count as neutral
+        when ``u`` is None or all zero."""
         neutral = bool(np.all(u == 0.0)) if u is not None and len(u) else True
-        f = self.update(q, reading.p_head, reading.p_rod, neutral=neutral)
-        return np.array([-f[0], -f[1], -f[2]])
+        F = self.update(q, p_head, p_rod, neutral=neutral)
+        return cabin_force(self._pose, F, q, self._f_C)
 
     def summary(self) -> dict[str, Any]:
         """Counts and the tare for the station's JSON summary."""

@@ -1,0 +1,190 @@
+"""Both stations in one process, stepped in simulated time: the dry run of a live session.
+
+A :class:`SimulatedSession` is the operator station and the machine station that the live
+commands run (``hydrohaptic operator-station``, ``hydrohaptic machine-station``), the same
+classes with the same tasks, safety gate, watchdog, arming and e-stop, stepped tick by tick
+on one base clock (no sleeping) and joined by a datagram link that is either
+
+* ``"memory"``: a :class:`~hydrohaptic.runtime.link.MemoryNetwork` (no sockets), or
+* ``"udp"``: real UDP sockets on 127.0.0.1.
+
+Impairments (delay, jitter, loss, duplication, blackouts) are the links'
+:class:`~hydrohaptic.runtime.link.Impairment`, seeded and timed by the simulated clock, so
+both transports give the same run; without impairment both give the same valve commands
+to the bit (``tests/runtime/test_session.py``).
+
+Each base tick runs, in order: the due datagrams of both links, the operator station's due
+tasks, the machine station's due tasks (its base task steps a simulated machine), then the
+caller's ``each(t)``. The period of every task is checked once, by
+:func:`~hydrohaptic.runtime.loop.compute_n_ticks` (:class:`~hydrohaptic.runtime.loop.Task`).
+
+Example
+-------
+>>> from hydrohaptic.devices.virtual import SimMachine, VirtualHandle
+>>> s = SimulatedSession(SimMachine("excavator-20t", env="none"), VirtualHandle(),
+...                      scheme="rate-force")
+>>> s.run(1.5)  # the virtual handle enables at 0.3 s and moves from 0.5 s
+>>> s.machine.moved, s.machine.safety.session == s.operator.session
+(True, True)
+>>> s.close()
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import replace
+from typing import Any
+
+from hydrohaptic.devices.base import HandleDevice, MachineDevice
+from hydrohaptic.machine import Machine
+from hydrohaptic.runtime.link import (
+    LOOPBACK,
+    DatagramLink,
+    Impairment,
+    MemoryLink,
+    MemoryNetwork,
+    UdpLink,
+)
+from hydrohaptic.runtime.loop import Task, compute_n_ticks
+from hydrohaptic.runtime.machine_station import MachineStation, MachineStationConfig
+from hydrohaptic.runtime.operator_station import OperatorStation, OperatorStationConfig
+
+#: Transports of a simulated session.
+LINKS: tuple[str, ...] = ("memory", "udp")
+
+
+class SimulatedSession:
+    """An operator station and a machine station joined by a link, in simulated time.
+
+    Parameters
+    ----------
+    device : MachineDevice
+        The machine side (a :class:`~hydrohaptic.devices.virtual.SimMachine`; its
+        :meth:`~hydrohaptic.devices.base.MachineDevice.step` advances the plant one tick).
+    handle : HandleDevice
+        The operator side (e.g. an
+        :class:`~hydrohaptic.devices.operator_model.OperatorModelHandle`).
+    scheme : str
+        Teleoperation scheme of the operator station.
+    link : {"memory", "udp"}
+    uplink, downlink : Impairment, optional
+        Impairments of operator -> machine and machine -> operator datagrams.
+    machine_config, operator_config : optional
+        Station settings; the session sets the addresses (and the operator's scheme).
+    machine : Machine, optional
+        The machine description (default ``device.machine`` when it has one).
+    log : LogWriter, optional
+        Both stations write to it.
+    force_source : ForceEstimator, optional
+        The machine station's estimator (default from its config).
+    """
+
+    def __init__(self, device: MachineDevice, handle: HandleDevice, *, scheme: str,
+                 link: str = "memory", uplink: Impairment | None = None,
+                 downlink: Impairment | None = None,
+                 machine_config: MachineStationConfig | None = None,
+                 operator_config: OperatorStationConfig | None = None,
+                 machine: Machine | None = None, log: Any | None = None,
+                 force_source: Any | None = None) -> None:
+        if link not in LINKS:
+            raise ValueError(f"link must be one of {', '.join(LINKS)}, got {link!r}")
+        mcfg = machine_config if machine_config is not None else MachineStationConfig()
+        ocfg = operator_config if operator_config is not None else OperatorStationConfig()
+        if mcfg.base_period != ocfg.base_period:
+            raise ValueError(f"the stations' base ticks differ: machine {mcfg.base_period} s, "
+                             f"operator {ocfg.base_period} s")
+        self.base = float(mcfg.base_period)
+        self.k = 0
+        self.link_kind = link
+        m = machine if machine is not None else getattr(device, "machine", None)
+        mcfg = replace(mcfg, listen=(LOOPBACK, 0),
+                       machine=m.name if m is not None else mcfg.machine)
+        self.device = device
+        self.handle = handle
+        self.machine = MachineStation(mcfg, device=device, log=log, machine=m,
+                                      force_source=force_source)
+        self.network = MemoryNetwork() if link == "memory" else None
+        m_link = self._endpoint(downlink)
+        self.machine.open(m_link)
+        self.operator = OperatorStation(replace(ocfg, connect=m_link.address, scheme=scheme),
+                                        handle, log=log)
+        o_link = self._endpoint(uplink)
+        self.operator.open(o_link)
+        self.links: tuple[DatagramLink, DatagramLink] = (o_link, m_link)
+        self._tasks = [*self._checked(self.operator.tasks()), *self._checked(self.machine.tasks())]
+        self._n_operator = len(self.operator.tasks())
+        #: Set False to stop stepping the operator station (it "dies").
+        self.operator_alive = True
+
+    def _endpoint(self, impairment: Impairment | None) -> DatagramLink:
+        if self.network is not None:
+            return MemoryLink(self.network, impairment=impairment, clock=self.now)
+        return UdpLink((LOOPBACK, 0), impairment=impairment, clock=self.now)
+
+    def _checked(self, tasks: list[Task]) -> list[tuple[Task, int]]:
+        return [(t, compute_n_ticks(t.period, self.base)) for t in tasks]
+
+    def now(self) -> float:
+        """Simulated time, s."""
+        return self.k * self.base
+
+    def run(self, duration: float, each: Callable[[float], None] | None = None,
+            before_machine: Callable[[float], None] | None = None,
+            observers: Sequence[Task] = ()) -> None:
+        """Step both stations for ``duration`` s (simulated).
+
+        Parameters
+        ----------
+        duration : float
+            s, rounded to base ticks.
+        each : callable(t), optional
+            Called after every tick.
+        before_machine : callable(t), optional
+            Called between the operator's and the machine's tasks (fault injection).
+        observers : sequence of Task
+            Run after the machine's tasks when due (traces, logs, progress); their periods
+            are checked like the stations'.
+        """
+        o_link, m_link = self.links
+        base = self.base
+        schedule, period = self._schedule(self._checked(list(observers)))
+        for _ in range(int(round(duration / base))):
+            k = self.k
+            t = k * base
+            if o_link._queue:  # impaired datagrams due now leave before either station runs
+                o_link.poll()
+            if m_link._queue:
+                m_link.poll()
+            op_fns, m_fns = schedule[k % period]
+            if self.operator_alive:
+                for fn in op_fns:
+                    fn(t)
+            if before_machine is not None:
+                before_machine(t)
+            for fn in m_fns:
+                fn(t)
+            if each is not None:
+                each(t)
+            self.k = k + 1
+
+    def _schedule(self, observers: list[tuple[Task, int]]
+                  ) -> tuple[list[tuple[list[Any], list[Any]]], int]:
+        """Per phase of the least common multiple of the periods (ticks): the operator's
+        due task functions, and the machine's then the observers', in declaration order."""
+        tasks = [*self._tasks, *observers]
+        period = math.lcm(*(every for _, every in tasks))
+        n_op = self._n_operator
+        table: list[tuple[list[Any], list[Any]]] = []
+        for p in range(period):
+            due = [(i, task.fn) for i, (task, every) in enumerate(tasks)
+                   if (p - task.offset) % every == 0]
+            table.append(([fn for i, fn in due if i < n_op], [fn for i, fn in due if i >= n_op]))
+        return table, period
+
+    def close(self) -> None:
+        """Close both stations (valves neutral, links released)."""
+        try:
+            self.operator.close()
+        finally:
+            self.machine.close()
