@@ -15,15 +15,38 @@ and a ``tool`` site. Arm geoms collide with the world but not with each other.
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
+from collections.abc import Mapping
+from typing import Protocol
 from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
-from hydrohaptic.chain import FloatArray, inertia_matrix, rpy_matrix
+from hydrohaptic.chain import Chain, FloatArray, inertia_matrix, rpy_matrix
+from hydrohaptic.cylinder_geometry import CylinderGeometry
+from hydrohaptic.machines.schema import MachineSpec
 
-if TYPE_CHECKING:
-    from hydrohaptic.machine import Machine
+
+class MachineDescription(Protocol):
+    """What the exporters read of a machine: its description, chain and cylinders.
+
+    :class:`hydrohaptic.Machine` is one; the exporters need nothing of its kinematics or
+    dynamics, so this module sits below :mod:`hydrohaptic.machine`.
+    """
+
+    @property
+    def spec(self) -> MachineSpec:
+        """Validated machine description."""
+        ...
+
+    @property
+    def chain(self) -> Chain:
+        """Serial chain built from ``spec``."""
+        ...
+
+    @property
+    def cylinders(self) -> Mapping[str, CylinderGeometry]:
+        """Cylinder geometry by cylinder name."""
+        ...
 
 
 def _fmt(v: FloatArray | tuple[float, ...] | list[float]) -> str:
@@ -55,7 +78,7 @@ _URDF_INERTIA = {"ixx": (0, 0), "ixy": (0, 1), "ixz": (0, 2), "iyy": (1, 1), "iy
                  "izz": (2, 2)}
 
 
-def to_urdf(machine: Machine) -> str:
+def to_urdf(machine: MachineDescription) -> str:
     """URDF text of the machine's serial chain.
 
     Example
@@ -125,7 +148,7 @@ def _site(name: str, pos: FloatArray) -> str:
 
 
 def to_mjcf(
-    machine: Machine,
+    machine: MachineDescription,
     *,
     timestep: float = 0.001,
     world_xml: str = "",
@@ -136,7 +159,9 @@ def to_mjcf(
 
     Parameters
     ----------
-    machine : Machine
+    machine : MachineDescription
+        A :class:`hydrohaptic.Machine` (or anything with its ``spec``, ``chain`` and
+        ``cylinders``).
     timestep : float
         Physics time step, s.
     world_xml : str
@@ -214,7 +239,7 @@ def to_mjcf(
         lines.extend(ind + s for s in sites[link.name])
         if lk is not None and i + 1 < len(spec.links) and spec.links[i + 1].joint.name == lk.joint:
             A = np.asarray(lk.rocker_pivot_xyz, dtype=float)
-            ax = machine.chain.axis[machine.joint_names.index(lk.joint)]
+            ax = machine.chain.axis[machine.chain.joint_names.index(lk.joint)]
             lines.extend(_bar_body("rocker", A, lk.rocker_length, lk.rocker_mass, ax, ind))
             for cname in rod_on_linkage:
                 lines.append(f'{ind}  <site name="{cname}_rod" pos="{lk.rocker_length!r} 0 0" '
@@ -254,7 +279,7 @@ def to_mjcf(
         out.append("  </equality>")
     if lk is not None:
         out.append("  <contact>")
-        driven = machine.chain.link_names[machine.joint_names.index(lk.joint)]
+        driven = machine.chain.link_names[machine.chain.joint_names.index(lk.joint)]
         out.append(f'    <exclude body1="rocker" body2={quoteattr(driven)}/>')
         out.append("  </contact>")
     tendon_cyls = [c for c in spec.cylinders if closed_linkage or c.rod_end.link != "linkage"]
@@ -277,7 +302,7 @@ def to_mjcf(
                 )
             else:
                 j = geo.joint_index
-                qs = np.linspace(machine.lower[j], machine.upper[j], 101)
+                qs = np.linspace(machine.chain.lower[j], machine.chain.upper[j], 101)
                 t_max = f_max * max(abs(geo.moment_arm(float(qq))) for qq in qs)
                 out.append(
                     f"    <motor name={quoteattr(cyl.name)} joint={quoteattr(cyl.joint)} "

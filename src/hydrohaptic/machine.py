@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hydrohaptic import dynamics, kinematics
+from hydrohaptic import dynamics, export, kinematics
 from hydrohaptic.chain import Chain, FloatArray
 from hydrohaptic.cylinder_geometry import CylinderGeometry, LinkageError, build_cylinders
 from hydrohaptic.machines.loader import MachineError, load_spec
@@ -198,15 +198,11 @@ class Machine:
 
     def to_urdf(self) -> str:
         """URDF text of the serial chain (cylinders and four-bar as comments)."""
-        from hydrohaptic.export import to_urdf
-
-        return to_urdf(self)
+        return export.to_urdf(self)
 
     def to_mjcf(self) -> str:
         """MJCF text: the chain, the four-bar closed by an equality, cylinders as tendons."""
-        from hydrohaptic.export import to_mjcf
-
-        return to_mjcf(self)
+        return export.to_mjcf(self)
 
     def __repr__(self) -> str:
         return f"Machine({self.name!r}, joints={self.joint_names})"
