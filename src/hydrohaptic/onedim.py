@@ -266,8 +266,9 @@ def simulate(
         Numeric parameter name -> array; all arrays and ``x_des``/``x_m0`` broadcast to one
         grid, simulated at once.
     passivity : bool
-        Wrap the force fed back to the master in a :class:`PassivityController`
-        (a time-domain passivity observer/controller at the master port).
+        Wrap the force fed back to the master in a time-domain passivity
+        observer/controller at the master port
+        (:class:`hydrohaptic.teleop.passivity.PassivityController`).
     alpha_max : float
         Cap on the controller's damping [N s/m].
     decimate : int
@@ -283,7 +284,7 @@ def simulate(
     >>> r.x_m.shape
     (1001,)
     """
-    from hydrohaptic.analysis.passivity import PassivityController
+    from hydrohaptic.teleop.passivity import PassivityController
 
     if scheme not in SCHEMES:
         raise ValueError(f"unknown scheme {scheme!r}; expected one of {', '.join(SCHEMES)}")

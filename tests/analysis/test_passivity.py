@@ -1,4 +1,4 @@
-"""Llewellyn's criterion and the time-domain passivity observer/controller."""
+"""Llewellyn's criterion, and the passivity controller in the delayed 1-D loop."""
 
 from __future__ import annotations
 
@@ -6,12 +6,7 @@ import numpy as np
 import pytest
 
 from hydrohaptic.analysis.bounds import max_gain
-from hydrohaptic.analysis.passivity import (
-    PassivityController,
-    hybrid_parameters,
-    llewellyn,
-    llewellyn_eta,
-)
+from hydrohaptic.analysis.passivity import hybrid_parameters, llewellyn, llewellyn_eta
 from hydrohaptic.onedim import OneDimParams, growth_ratio, simulate
 
 
@@ -33,27 +28,6 @@ def test_rate_schemes_are_not_absolutely_stable(scheme: str) -> None:
     res = llewellyn(OneDimParams(machine="ideal"), scheme)
     assert not res.absolutely_stable
     assert res.min_eta < 0
-
-
-def test_passivity_controller_keeps_energy_nonnegative() -> None:
-    rng = np.random.default_rng(1)
-    pc = PassivityController()
-    dt = 1e-3
-    out_energy = 0.0
-    for _ in range(5000):
-        f, v = rng.normal(size=2)
-        f_out = float(pc.step(f, v, dt))
-        out_energy += f_out * v * dt
-        assert float(pc.energy) >= -1e-12
-        assert out_energy == pytest.approx(float(pc.energy), abs=1e-9)
-    assert float(pc.dissipated) > 0
-
-
-def test_passivity_controller_is_transparent_when_passive() -> None:
-    pc = PassivityController()
-    f = [pc.step(2.0 * v, v, 1e-3) for v in np.sin(np.linspace(0, 20, 2000))]
-    np.testing.assert_allclose(np.ravel(f), 2.0 * np.sin(np.linspace(0, 20, 2000)))
-    assert float(np.max(pc.alpha)) == 0.0
 
 
 def test_passivity_controller_stabilises_delayed_direct_force_feedback() -> None:

@@ -9,6 +9,8 @@
   :class:`ForceDerivative`, :class:`StiffnessFeedback`, :class:`ImpedanceMatching`
   (eq. 3.6, :func:`impedance_match`).
 - :class:`AxisMap`: master axes <-> cabin frame.
+- :class:`PassivityController`: time-domain passivity observer/controller at a port
+  (Ryu & Hannaford), the ``passivity=True`` option of every scheme.
 - :class:`CoordinatedController`: tip velocity -> joint rates -> cylinder rates -> valve
   commands; :mod:`hydrohaptic.teleop.flow`: the inverse flow model.
 """
@@ -27,6 +29,7 @@ from hydrohaptic.teleop.feedback import (
     impedance_match,
 )
 from hydrohaptic.teleop.flow import ValveParams, default_valves, orifice_flow, valve_command
+from hydrohaptic.teleop.passivity import PassivityController
 from hydrohaptic.teleop.registry import SCHEME_NAMES, available_schemes, make_scheme
 from hydrohaptic.teleop.scheme import Scheme, SchemeOutput
 
@@ -41,6 +44,7 @@ __all__ = [
     "ForceDerivative",
     "ImpedanceMatching",
     "NoFeedback",
+    "PassivityController",
     "PositionCommand",
     "RateCommand",
     "Scheme",

@@ -30,6 +30,7 @@ from typing import Any
 from hydrohaptic.teleop.axes import AxisMap
 from hydrohaptic.teleop.commands import PositionCommand, RateCommand
 from hydrohaptic.teleop.feedback import FeedbackLaw
+from hydrohaptic.teleop.passivity import PassivityController
 
 
 @dataclass(slots=True)
@@ -86,7 +87,7 @@ class Scheme:
     passivity : bool
         Pass the feedback force of every master axis through a time-domain passivity
         observer/controller at the master port
-        (:class:`hydrohaptic.analysis.passivity.PassivityController`, Ryu & Hannaford): the
+        (:class:`hydrohaptic.teleop.passivity.PassivityController`, Ryu & Hannaford): the
         energy the teleoperator returns to the hand never exceeds what it received, so the
         loop stays passive whatever the link and machine delay. Power into the network is
         ``f_fb * xd_m`` per axis.
@@ -142,8 +143,6 @@ class Scheme:
         self._sets_impedance = self.feedback.sets_impedance  # looked up once
         self.port: Any = None
         if self.passivity:
-            from hydrohaptic.analysis.passivity import PassivityController
-
             self.port = PassivityController(self.alpha_max)
             self.port.reset((self.n,))
 
