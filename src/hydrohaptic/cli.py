@@ -11,12 +11,12 @@ import sys
 from pathlib import Path
 from typing import Annotated, Any
 
-import numpy as np
 import typer
 from rich.console import Console
 from rich.table import Table
 
 import hydrohaptic as hh
+from hydrohaptic.describe import machine_info
 from hydrohaptic.machines import MachineError
 
 app = typer.Typer(
@@ -72,50 +72,6 @@ def machines(as_json: JsonOpt = False) -> None:
         table.add_row(r["name"], r["title"], ", ".join(r["joints"]),
                       f"{r['operating_mass_kg'] / 1000:.1f}")
     console.print(table)
-
-
-def machine_info(m: hh.Machine) -> dict[str, Any]:
-    """Summary of a machine as a JSON-ready dict (joints, links, cylinders, envelope)."""
-    from hydrohaptic.envelope import envelope
-
-    links = []
-    for link in m.spec.links:
-        links.append({"name": link.name, "joint": link.joint.name, "type": link.joint.type,
-                      "mass_kg": link.mass, "com_m": list(link.com), "source": link.source})
-    joints = [
-        {"name": n, "lower_rad": float(lo), "upper_rad": float(hi),
-         "lower_deg": float(np.degrees(lo)), "upper_deg": float(np.degrees(hi))}
-        for n, lo, hi in zip(m.joint_names, m.lower, m.upper, strict=True)
-    ]
-    cylinders = []
-    for name, geo in m.cylinders.items():
-        lo = float(m.lower[geo.joint_index])
-        hi = float(m.upper[geo.joint_index])
-        arms = [abs(geo.moment_arm(float(q))) for q in np.linspace(lo, hi, 41)]
-        cylinders.append({
-            "name": name, "joint": geo.spec.joint, "count": geo.spec.count,
-            "bore_m": geo.spec.bore, "rod_m": geo.spec.rod, "stroke_m": geo.spec.stroke,
-            "area_head_m2": geo.area_head, "area_rod_m2": geo.area_rod,
-            "length_at_limits_m": [geo.length(lo), geo.length(hi)],
-            "moment_arm_range_m": [min(arms), max(arms)],
-            "force_at_working_pressure_N": m.spec.supply.p_working * geo.area_head,
-            "linkage": geo.linkage is not None,
-        })
-    return {
-        "name": m.name,
-        "title": m.spec.title,
-        "file": str(m.path) if m.path else None,
-        "operating_mass_kg": m.spec.operating_mass,
-        "gravity_m_s2": m.spec.gravity,
-        "joints": joints,
-        "links": links,
-        "cylinders": cylinders,
-        "supply": {"p_working_Pa": m.spec.supply.p_working,
-                   "p_relief_Pa": m.spec.supply.p_relief},
-        "planar_joints": list(m.spec.planar_joints),
-        "envelope_m": envelope(m).as_dict(),
-        "sources": dict(m.spec.sources),
-    }
 
 
 @app.command()

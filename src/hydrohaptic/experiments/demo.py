@@ -42,7 +42,7 @@ def _plt() -> Any:
 
 def section_machines(report: Report, summary: dict[str, Any], samples: int) -> None:
     """Machines, envelopes and the live model check."""
-    from hydrohaptic.cli import machine_info
+    from hydrohaptic.describe import machine_info
     from hydrohaptic.model_check import check_machine
 
     sec = report.section("Machines and their models")
@@ -126,7 +126,7 @@ def section_plant(report: Report, summary: dict[str, Any], logs: Path) -> None:
 
 def section_stability(report: Report, summary: dict[str, Any]) -> None:
     """The Routh bound of rate + direct force, delay, and the 1-D simulation around it."""
-    from hydrohaptic.analysis.cli import stability_report
+    from hydrohaptic.analysis.report import stability_report
     from hydrohaptic.onedim import OneDimParams, simulate
 
     plt = _plt()
