@@ -364,7 +364,7 @@ def test_identified_model_feeds_back_the_force(exc: hh.Machine, tmp_path: object
     from typer.testing import CliRunner
 
     from hydrohaptic.cli import app
-    from hydrohaptic.estimation.cli import params_toml
+    from hydrohaptic.estimation.params import params_toml
     from hydrohaptic.estimation.pipeline import identify_samples, load_samples
     from hydrohaptic.sim.run import run_open_loop
 

@@ -12,9 +12,9 @@ import pytest
 
 import hydrohaptic as hh
 from hydrohaptic.devices.base import MachineReading
-from hydrohaptic.estimation.cli import params_toml
 from hydrohaptic.estimation.filters import zero_phase_derivatives
 from hydrohaptic.estimation.identification import Identification
+from hydrohaptic.estimation.params import params_toml
 from hydrohaptic.estimation.pipeline import (
     Estimate,
     Samples,
@@ -24,13 +24,10 @@ from hydrohaptic.estimation.pipeline import (
     identify_samples,
     load_samples,
 )
-from hydrohaptic.runtime.force_source import IdentifiedForce
-from hydrohaptic.runtime.machine_station import (
-    MachineStation,
-    MachineStationConfig,
-    PressureForce,
-    ZeroForce,
-)
+from hydrohaptic.estimation.force import FORCE_PRESSURE, QuasiStaticForce, ZeroForce
+from hydrohaptic.estimation.identified_force import IdentifiedForce
+from hydrohaptic.kinematics_fast import FastPose
+from hydrohaptic.runtime.machine_station import MachineStation, MachineStationConfig
 from hydrohaptic.runtime.protocol import FORCE_ESTIMATOR
 from hydrohaptic.sim.run import run_open_loop
 
@@ -69,11 +66,12 @@ def _reading(s: Samples, k: int) -> MachineReading:
     return MachineReading(float(s.t[k]), s.q[k], s.p_head[k], s.p_rod[k], np.zeros(4))
 
 
-def test_moved_classes_still_importable_from_machine_station():
-    from hydrohaptic.runtime import force_source
-
-    assert PressureForce is force_source.PressureForce
-    assert ZeroForce is force_source.ZeroForce
+def _f_B(src: IdentifiedForce, q: np.ndarray, r: MachineReading) -> np.ndarray:
+    """The estimator's answer (f_e, cabin frame) turned back into the base frame, N."""
+    f_C = src(q, r.p_head, r.p_rod, r.u)
+    pose = FastPose(src.machine)
+    pose.update(np.asarray(q, dtype=float))
+    return pose.R_B[0] @ np.asarray(f_C)
 
 
 @pytest.mark.parametrize("model", MODELS)
@@ -141,7 +139,7 @@ def test_causal_live_estimate_in_steady_contact(runs):
     est = estimate_samples(s, ident, tare_s=TARE)
     sel = np.arange(0, len(s.t), 2)  # 100 Hz
     src = IdentifiedForce(s.machine, _names(s), ident, TARE, dt=2 * s.dt)
-    f = np.array([src(s.q[k], _reading(s, k)) for k in sel])
+    f = np.array([_f_B(src, s.q[k], _reading(s, k)) for k in sel])
     F = -f  # the source answers the machine's force on the environment
     n0 = src.tare_calls
     t = s.t[sel][n0:]
@@ -172,7 +170,7 @@ def test_matched_filter_keeps_free_motion_quiet(runs, model):
     rms = {"offline": float(np.sqrt(np.mean(np.sum(off[ok] ** 2, axis=1))))}
     for matched in (True, False):
         src = IdentifiedForce(s.machine, _names(s), ident, TARE, dt=2 * s.dt, matched=matched)
-        f = np.array([src(s.q[k], _reading(s, k)) for k in sel])[src.tare_calls:]
+        f = np.array([_f_B(src, s.q[k], _reading(s, k)) for k in sel])[src.tare_calls:]
         live = f[np.any(f != 0.0, axis=1)]
         rms[str(matched)] = float(np.sqrt(np.mean(np.sum(live**2, axis=1))))
         assert src.lag == (pytest.approx(0.045, abs=0.005) if matched else 0.0)
@@ -190,7 +188,7 @@ def test_matched_filter_stays_in_step_through_end_stops_and_bad_pressures(runs):
     ident = runs["idents"]["dynamic"]
     sel = np.arange(0, len(s.t), 2)
     ref_src = IdentifiedForce(s.machine, _names(s), ident, TARE, dt=2 * s.dt)
-    ref = np.array([ref_src(s.q[k], _reading(s, k)) for k in sel])
+    ref = np.array([_f_B(ref_src, s.q[k], _reading(s, k)) for k in sel])
     gap = range(300, 400)  # 1 s at 100 Hz, after the tare
     for kind in ("end_stop", "nan"):
         src = IdentifiedForce(s.machine, _names(s), ident, TARE, dt=2 * s.dt)
@@ -202,7 +200,7 @@ def test_matched_filter_stays_in_step_through_end_stops_and_bad_pressures(runs):
                 r = MachineReading(r.t, r.q, np.full_like(r.p_head, np.nan), r.p_rod, r.u)
             src.end_stop = ((lambda q: ["boom"]) if i in gap and kind == "end_stop"
                             else real_end_stop)
-            out.append(src(s.q[k], r))
+            out.append(_f_B(src, s.q[k], r))
         f = np.array(out)
         assert np.all(f[list(gap)] == 0.0)
         after = slice(gap.stop + 1, None)
@@ -244,10 +242,10 @@ def test_tare_window_closes_when_the_valves_move(runs):
     kinds: list[str] = []
     src.on_event = lambda kind, detail: kinds.append(kind)
     for _ in range(5):
-        src(s.q[0], _reading(s, 0))
+        _f_B(src, s.q[0], _reading(s, 0))
     assert not src.tare_done and src.status == "tare"
     moving = MachineReading(0.05, s.q[0], s.p_head[0], s.p_rod[0], np.array([0, 0.2, 0, 0]))
-    src(s.q[0], moving)
+    _f_B(src, s.q[0], moving)
     assert src.tare_done and src.tare_samples == 5 and src.status == "estimate"
     assert kinds == ["force_tare"]
 
@@ -301,11 +299,11 @@ def test_nan_input_never_gives_nan(runs):
     for k in range(len(s.t)):
         if k % 7 == 3:
             r = MachineReading(s.t[k], s.q[k], bad_p, s.p_rod[k], np.zeros(4))
-            out.append(src(s.q[k], r))
+            out.append(_f_B(src, s.q[k], r))
         elif k % 7 == 5:
-            out.append(src(bad_q, _reading(s, k)))
+            out.append(_f_B(src, bad_q, _reading(s, k)))
         else:
-            out.append(src(s.q[k], _reading(s, k)))
+            out.append(_f_B(src, s.q[k], _reading(s, k)))
     out = np.array(out)
     assert np.all(np.isfinite(out))
     assert src.invalid_calls == sum(1 for k in range(len(s.t)) if k % 7 in (3, 5))
@@ -386,7 +384,7 @@ def test_retare_absorbs_a_new_transducer_offset(runs):
                 r = MachineReading(r.t, r.q, ph, r.p_rod, r.u)
             if retare and i == 300:
                 src.retare()
-            out.append(src(s.q[k], r))
+            out.append(_f_B(src, s.q[k], r))
         if retare:
             assert src.retares == 1 and src.tare_done and src.tare_samples == 20  # 0.1975 s
         return np.array(out)
@@ -414,7 +412,11 @@ def test_station_retares_on_the_commands_rising_edge(runs):
     assert src.retares == 2
     plain = MachineStation(MachineStationConfig(listen=("127.0.0.1", 0)))
     plain._tare_request(0.0, Command(tare=True))
-    assert "retare_unsupported" in [k for _, k, _ in plain.events]
+    assert plain.force_source.retares == 1  # the quasi-static estimator re-tares too
+    zero = MachineStation(MachineStationConfig(listen=("127.0.0.1", 0)),
+                          force_source=ZeroForce())
+    zero._tare_request(0.0, Command(tare=True))
+    assert "retare_unsupported" in [k for _, k, _ in zero.events]
 
 
 def _cli(*args: str) -> list[str]:
@@ -450,9 +452,11 @@ def test_cli_params(runs, tmp_path):
     assert "force_tare" in r.stderr
 
 
-def test_default_station_keeps_pressure_force():
+def test_default_station_uses_the_quasi_static_estimator():
     st = MachineStation(MachineStationConfig(listen=("127.0.0.1", 0)))
-    assert isinstance(st.force_source, PressureForce)
-    assert st.summary()["force_source"] == {"name": "PressureForce", "code": 0}
+    assert isinstance(st.force_source, QuasiStaticForce)
+    summary = st.summary()["force_source"]
+    assert summary["name"] == "QuasiStaticForce" and summary["code"] == FORCE_PRESSURE
+    assert summary["model"] == "quasi-static" and summary["cutoff_hz"] == pytest.approx(20.0)
     st.close()
 
