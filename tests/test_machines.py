@@ -169,3 +169,21 @@ def test_log_loader_reproduces_seed000_table1() -> None:
     m = hh.load_machine("log-loader-215")
     abcd = seed000_gravity_parameters(m.planar_arm)
     np.testing.assert_allclose(abcd, [511.0, 6452.0, -7585.0, 82729.0], atol=0.5)
+
+
+def test_tool_kind_is_declared_and_checked(tmp_path: Path,
+                                           excavator_data: dict[str, Any]) -> None:
+    kinds = {n: hh.load_machine(n).spec.tool.kind for n in hh.available_machines()}
+    assert kinds == {"excavator-20t": "bucket", "feller-buncher": "bucket",
+                     "log-loader-215": "grapple"}
+    p = _write(tmp_path, _mutated(excavator_data, ["tool", "kind"], "saw"))
+    with pytest.raises(MachineError, match=r"tool\.kind.*'saw'"):
+        hh.load_machine(p)
+
+
+def test_arm_and_lift_joints_come_from_the_description() -> None:
+    for name, arm in (("excavator-20t", (1, 2, 3)), ("log-loader-215", (1, 2)),
+                      ("feller-buncher", (1, 2, 3, 4))):
+        m = hh.load_machine(name)
+        assert m.arm_index == arm
+        assert m.joint_names[m.lift_index] == "boom"

@@ -194,6 +194,30 @@ class Machine:
         """Chain indices of the planar joints."""
         return tuple(self.joint_names.index(j) for j in self.spec.planar_joints)
 
+    @property
+    def arm_index(self) -> tuple[int, ...]:
+        """Chain indices of the arm's joints: the declared ``planar_joints``, or, where the
+        description declares none, every joint after the first (the swing or cabin).
+
+        >>> import hydrohaptic as hh
+        >>> hh.load_machine("feller-buncher").arm_index
+        (1, 2, 3, 4)
+        """
+        return self.planar_index or tuple(range(1, self.n))
+
+    @property
+    def lift_index(self) -> int:
+        """Chain index of the joint that raises and lowers the arm (an excavator's boom):
+        the first of :attr:`arm_index`, else the only joint.
+
+        >>> import hydrohaptic as hh
+        >>> m = hh.load_machine("log-loader-215")
+        >>> m.joint_names[m.lift_index]
+        'boom'
+        """
+        arm = self.arm_index
+        return arm[0] if arm else 0
+
     # ------------------------------------------------------------------ export
 
     def to_urdf(self) -> str:

@@ -20,7 +20,7 @@ Example
 from __future__ import annotations
 
 import math
-from typing import Literal
+from typing import Literal, get_args
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
@@ -227,13 +227,22 @@ class LinkageSpec(_Strict):
     source: str = Field(min_length=3)
 
 
+#: Kind of work tool a description may declare (``tool.kind``).
+ToolKind = Literal["bucket", "grapple"]
+#: The values of :data:`ToolKind`.
+TOOL_KINDS: tuple[str, ...] = get_args(ToolKind)
+
+
 class ToolSpec(_Strict):
     """Tool point (bucket teeth, grapple centre, saw): a point (m) in the frame of ``link``;
-    ``width`` (m) is the width of the cutting edge (bucket) or jaws, across the arm."""
+    ``width`` (m) is the width of the cutting edge (bucket) or jaws, across the arm.
+    ``kind`` (one of :data:`TOOL_KINDS`, default ``"bucket"``) says what the tool is, for
+    those that draw or describe it (the browser view draws a bucket or a grapple)."""
 
     link: str = Field(min_length=1)
     xyz: Vec3
     width: float = Field(default=1.0, gt=0.0)
+    kind: ToolKind = "bucket"
     source: str = Field(min_length=3)
 
 
