@@ -48,7 +48,7 @@ from hydrohaptic.hydraulics import (
     hydraulic_step,
 )
 from hydrohaptic.machine import Machine
-from hydrohaptic.sim.environments import EnvironmentSpec
+from hydrohaptic.sim.environments import Environment, EnvironmentSpec, environment_class
 from hydrohaptic.sim.sensors import Sensors
 
 #: Slot of the valve command in ``Plant._kernel_args`` (the kernel's ``u_in``).
@@ -143,7 +143,10 @@ class Plant:
     ----------
     machine : Machine
     env : str or EnvironmentSpec
-        Environment name (``none``, ``block``, ``wall``, ``log``, ``soil``) or spec.
+        A registered environment's name (``none``, ``block``, ``wall``, ``log``, ``soil``
+        or one added with :func:`~hydrohaptic.sim.environments.register_environment`) or
+        its spec. After construction ``env`` is the placed spec and ``environment`` the
+        :class:`~hydrohaptic.sim.environments.Environment` whose hooks the plant calls.
     dt : float
         Step, s (MuJoCo and hydraulics alike).
     """
@@ -157,24 +160,23 @@ class Plant:
     def __post_init__(self) -> None:
         if isinstance(self.env, str):
             self.env = EnvironmentSpec(name=self.env)
-        if self.env.x is None or (self.env.top is None and self.env.name != "log"):
+        env_class = environment_class(self.env.name)
+        under_tool = env_class.top_under_tool
+        if self.env.x is None or (self.env.top is None and under_tool):
             # put the object 0.1 m under the tool of the working pose
             p_tip = self.machine.forward_kinematics(working_pose(self.machine))
             x = float(p_tip[0]) if self.env.x is None else self.env.x
             top = self.env.top
-            if top is None and self.env.name != "log":
+            if top is None and under_tool:
                 top = float(p_tip[2]) - 0.1 - TEETH_RADIUS
             self.env = dataclasses.replace(self.env, x=x, top=top)
         if not (0.0 < self.dt <= 0.01):
             raise ValueError(f"dt must be in (0, 0.01] s, got {self.dt!r}")
-        env = self.env
-        eq_xml = ""
-        if env.name == "log":
-            eq_xml = ('<connect name="grasp" site1="tool" site2="log_centre" active="false" '
-                      'solref="0.02 1"/>')
-        world = env.worldbody_xml()
-        xml = to_mjcf(self.machine, timestep=self.dt, world_xml=world, equality_xml=eq_xml,
-                      closed_linkage=False)
+        #: The environment whose hooks the plant calls (built from the placed spec).
+        self.environment: Environment = env_class(self.env)
+        environment = self.environment
+        xml = to_mjcf(self.machine, timestep=self.dt, world_xml=environment.worldbody_xml(),
+                      equality_xml=environment.equality_xml(), closed_linkage=False)
         self.mjcf = xml
         self.model = mujoco.MjModel.from_xml_string(xml)
         self.data = mujoco.MjData(self.model)
@@ -202,9 +204,10 @@ class Plant:
             elif name in fixed:
                 self._body_chain_index[b] = fixed[name]
         self._tool_link = self.machine.chain.tool_index
-        self._grasp_eq = m.equality("grasp").id if env.name == "log" else -1
-        self._tool_body = m.body(self.machine.spec.tool.link).id
-        self._teeth = m.site("tool").id
+        #: MuJoCo id of the tool link's body.
+        self.tool_body: int = m.body(self.machine.spec.tool.link).id
+        #: MuJoCo id of the site ``tool`` (the tool point: bucket teeth, grapple centre).
+        self.tool_site: int = m.site("tool").id
         self.sensors = Sensors(self.machine.spec.sensors, self.machine.n, self.hyd.n, self.dt)
         self._u = np.zeros(self.hyd.n)
         self._last_counts = np.zeros(len(EVENT_NAMES), dtype=np.int64)
@@ -234,7 +237,10 @@ class Plant:
             self._ctrl, self._ten_friction, self._ten_damping, self._dof_friction,
             self._dof_damping]
         self._f6 = np.zeros(6)
-        self._is_soil = env.name == "soil"
+        environment.bind(self)
+        # the environment's per-step hook, None when it has none (no call on the step)
+        self._env_step = (environment.step if type(environment).step is not Environment.step
+                          else None)
         self.reset()
 
     # ------------------------------------------------------------------ properties
@@ -261,6 +267,19 @@ class Plant:
         for e in self.events:
             out[e.kind] = out.get(e.kind, 0) + 1
         return out
+
+    def valve_of_joint(self, joint: int) -> int:
+        """Index of the valve driving chain joint ``joint``.
+
+        Raises
+        ------
+        ValueError
+            If no actuator drives that joint.
+        """
+        for i in range(self.hyd.n):
+            if int(self.hyd.joint_index[i]) == joint:
+                return i
+        raise ValueError(f"no valve drives joint {joint!r} of {self.machine.name!r}")
 
     def valve_sign(self) -> NDArray[np.float64]:
         """Sign of the joint rate a positive command produces, per valve (at the current
@@ -300,8 +319,7 @@ class Plant:
             raise ValueError(f"q {q0.tolist()} outside the joint limits "
                              f"[{self.machine.lower.tolist()}, {self.machine.upper.tolist()}]")
         d.qpos[self._qpos_adr] = q0
-        if self.env.name == "log":  # type: ignore[union-attr]
-            d.eq_active[self._grasp_eq] = 0
+        self.environment.reset(self)
         mujoco.mj_forward(m, d)
         # holding pressures: static balance of MuJoCo's own gravity (linkage included)
         tau_g = self._mujoco_gravity_torque()
@@ -368,8 +386,9 @@ class Plant:
         if not (type(u_in) is np.ndarray and u_in.dtype is self._f8 and u_in.ndim == 1
                 and len(u_in) == self._n_valves):
             u_in = self._coerce(valve_cmd)
-        if self._is_soil:
-            self._apply_soil()
+        env_step = self._env_step
+        if env_step is not None:
+            env_step(self)
         args = self._kernel_args
         args[_CMD] = u_in
         flags = hydraulic_step(*args)
@@ -428,53 +447,35 @@ class Plant:
 
     # ------------------------------------------------------------------ environment
 
-    def _teeth_state(self) -> tuple[FloatArray, FloatArray]:
-        """Position (m) and velocity (m/s) of the tool point, base frame."""
+    def tool_point_state(self) -> tuple[FloatArray, FloatArray]:
+        """Position (m) and linear velocity (m/s) of the tool point (site ``tool``), world
+        (= base) frame."""
         m, d = self.model, self.data
-        p = d.site_xpos[self._teeth].copy()
+        p = d.site_xpos[self.tool_site].copy()
         vel = np.zeros(6)
-        mujoco.mj_objectVelocity(m, d, mujoco.mjtObj.mjOBJ_SITE, self._teeth, vel, 0)
+        mujoco.mj_objectVelocity(m, d, mujoco.mjtObj.mjOBJ_SITE, self.tool_site, vel, 0)
         return p, vel[3:].copy()
 
-    def _soil_force(self) -> FloatArray:
-        env = self.env
-        assert isinstance(env, EnvironmentSpec)
-        p, v = self._teeth_state()
-        if not env.soil_contains(float(p[0]), float(p[1])):
-            return np.zeros(3)
-        mag = env.soil_force_magnitude(-float(p[2]), self.machine.spec.tool.width)
-        speed = float(np.linalg.norm(v))
-        if mag == 0.0 or speed < 1e-9:
-            return np.zeros(3)
-        return -mag * math.tanh(speed / env.v_smooth) * v / speed
-
-    def _apply_soil(self) -> None:
-        d = self.data
-        F = self._soil_force()
-        p, _ = self._teeth_state()
-        body = self._tool_body
-        d.xfrc_applied[body, :3] = F
-        d.xfrc_applied[body, 3:] = np.cross(p - d.xipos[body], F)
+    def record_event(self, kind: str, detail: str) -> None:
+        """Append an :class:`Event` at the present time (for environments' hooks)."""
+        self.events.append(Event(self.time, kind, detail))
 
     def grasp(self) -> bool:
-        """Close the grapple on the log if the tool is within 0.5 m of it (``log`` only).
+        """Close the tool on the environment's object if within reach (``log``: the tool
+        within 0.5 m of the log's grasp point).
 
         Returns whether the grasp closed.
+
+        Raises
+        ------
+        ValueError
+            When the environment has nothing to grasp.
         """
-        if self._grasp_eq < 0:
-            raise ValueError("grasp() needs the 'log' environment")
-        d = self.data
-        gap = np.linalg.norm(d.site_xpos[self._teeth] - d.site("log_centre").xpos)
-        if gap > 0.5:
-            return False
-        d.eq_active[self._grasp_eq] = 1
-        self.events.append(Event(self.time, "grasp", f"gap {gap:.3f} m"))
-        return True
+        return self.environment.grasp(self)
 
     def release(self) -> None:
-        """Open the grapple."""
-        if self._grasp_eq >= 0:
-            self.data.eq_active[self._grasp_eq] = 0
+        """Open the tool (nothing happens where nothing is grasped)."""
+        self.environment.release(self)
 
     # ------------------------------------------------------------------ truth
 
@@ -515,14 +516,7 @@ class Plant:
                 if F_link is not None and M_link is not None:
                     F_link[link] += f_on_arm
                     M_link[link] += np.cross(d.contact.pos[c], f_on_arm)
-        extra = []
-        if self._is_soil:
-            F = self._soil_force()
-            if np.any(F):
-                extra.append((self._teeth_state()[0], F))
-        if self._grasp_eq >= 0 and d.eq_active[self._grasp_eq]:
-            extra.append((d.site_xpos[self._teeth].copy(), self._grasp_force()))
-        for p, F in extra:
+        for p, F in self.environment.tool_forces(self):
             F_end += F
             in_contact = True
             if F_link is not None and M_link is not None:
@@ -585,19 +579,6 @@ class Plant:
                 out[i] += tau / arm
         return out
 
-    def _grasp_force(self) -> FloatArray:
-        """Force the grasped log exerts on the tool (world frame, N), from the equality's
-        constraint force."""
-        d = self.data
-        rows = [r for r in range(d.nefc)
-                if d.efc_type[r] == mujoco.mjtConstraint.mjCNSTR_EQUALITY
-                and d.efc_id[r] == self._grasp_eq]
-        if len(rows) != 3:
-            return np.zeros(3)
-        # connect rows are world-frame translations; efc_force is the force on body1 (the
-        # tool), checked in tests/sim against a hanging payload's weight
-        return np.array([d.efc_force[r] for r in rows])
-
     def state_summary(self) -> dict[str, Any]:
         """Time, events by kind and rejected commands, for JSON summaries."""
         return {"t": self.time, "events": self.event_counts,
@@ -635,7 +616,7 @@ def working_pose(machine: Machine, reach_fraction: float = 0.6, height: float = 
 
     reach = envelope(machine, per_joint=9).max_reach
     target = np.array([reach_fraction * reach, height])
-    idx = machine.planar_index or tuple(range(1, machine.n))
+    idx = machine.arm_index
     lo, hi = machine.lower, machine.upper
     mid = 0.5 * (lo + hi)
     q_base = np.where((lo <= 0.0) & (hi >= 0.0), 0.0, mid)
