@@ -43,12 +43,13 @@ def run_compensation(logs: Path, *, model: str = "gravity", excite_s: float = 30
         kwargs = {"qd_static": 0.3, "qdd_static": 2.0}
     ident = identify_samples(free, model, **kwargs)
     press = load_samples(pr_log)
-    out: dict[str, Any] = {"model": model, "params": ident.as_dict()}
+    arm = list(m.arm_index)
+    out: dict[str, Any] = {"model": model, "params": ident.as_dict(), "arm_index": arm,
+                           "arm_joints": [m.joint_names[j] for j in arm]}
     for name, s in (("free", free), ("contact", press)):
         tau_meas = s.joint_torques()
         tau_est = ident.torque(m, s.q, s.qd, s.qdd, s.actuators, with_offsets=False)
         out[name] = {"t": s.t, "tau_meas": tau_meas, "tau_est": tau_est}
-        arm = slice(1, m.n)
         out[name]["rms_N_m"] = np.sqrt(np.mean((tau_meas - tau_est)[:, arm] ** 2, axis=0))
     est = estimate_samples(press, ident)
     F_true = press.F_true_B
@@ -71,7 +72,7 @@ def figures(res: dict[str, Any]) -> list[tuple[Any, str]]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    names = ("boom", "stick", "bucket")
+    arm, names = res["arm_index"], res["arm_joints"]
     out = []
     for key, title, caption in (
         ("free", "free motion (seed 001 Fig. 7)",
@@ -82,14 +83,16 @@ def figures(res: dict[str, Any]) -> list[tuple[Any, str]]:
          "the difference is the torque of the contact, the reflected force of seed 001."),
     ):
         d = res[key]
-        fig, ax = plt.subplots(3, 1, figsize=(8, 6), sharex=True)
-        for j in range(3):
-            ax[j].plot(d["t"], d["tau_meas"][:, j + 1] / 1e3, label="measured (pressures)")
-            ax[j].plot(d["t"], d["tau_est"][:, j + 1] / 1e3, "--", label="estimated (model)")
-            ax[j].set_ylabel(f"{names[j]} [kN m]")
-        ax[0].set_title(title)
-        ax[0].legend(fontsize=8)
-        ax[2].set_xlabel("time [s]")
+        fig, grid = plt.subplots(len(arm), 1, figsize=(8, 2 * len(arm)), sharex=True,
+                                 squeeze=False)
+        rows = grid[:, 0]
+        for k, j in enumerate(arm):
+            rows[k].plot(d["t"], d["tau_meas"][:, j] / 1e3, label="measured (pressures)")
+            rows[k].plot(d["t"], d["tau_est"][:, j] / 1e3, "--", label="estimated (model)")
+            rows[k].set_ylabel(f"{names[k]} [kN m]")
+        rows[0].set_title(title)
+        rows[0].legend(fontsize=8)
+        rows[-1].set_xlabel("time [s]")
         fig.tight_layout()
         out.append((fig, caption))
     c = res["contact"]

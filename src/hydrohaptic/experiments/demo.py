@@ -81,7 +81,8 @@ def section_plant(report: Report, summary: dict[str, Any], logs: Path) -> None:
     plant = Plant(m, env="none")
     q0 = working_pose(m)
     plant.reset(seed=0, q=q0)
-    i = plant.valve_names.index("boom")
+    lift = m.lift_index  # the boom
+    i = plant.valve_of_joint(lift)
     u = np.zeros(plant.n_valves)
     t: list[float] = []
     v: list[float] = []
@@ -93,7 +94,7 @@ def section_plant(report: Report, summary: dict[str, Any], logs: Path) -> None:
             u[i] = 0.15
         meas = plant.step(u)
         t.append(meas.t)
-        v.append(float(plant.joint_velocity[1]))
+        v.append(float(plant.joint_velocity[lift]))
         pa.append(float(plant.hyd.S[i, 0]))
         pb.append(float(plant.hyd.S[i, 1]))
         cmd.append(float(u[i]))
@@ -306,7 +307,7 @@ def section_compensation(report: Report, summary: dict[str, Any], logs: Path, *,
         "torques of that run and of a pressing run on the rigid block.")
     for fig, caption in figures(res):
         sec.figure(fig, caption)
-    sec.table(["run", "boom RMS [N m]", "stick RMS [N m]", "bucket RMS [N m]"], [
+    sec.table(["run", *(f"{j} RMS [N m]" for j in res["arm_joints"])], [
         ["free motion", *res["free"]["rms_N_m"]],
         ["pressing", *res["contact"]["rms_N_m"]],
     ], caption="measured minus estimated joint torque")

@@ -126,13 +126,14 @@ def make_input(name: str, plant: Plant, duration: float, seed: int = 0) -> Input
 
 
 def _press_input(plant: Plant, duration: float) -> Input:
-    """Lower the boom until the tool stops descending (contact), then ramp the pressure of
-    the boom's lowering chamber from its value at contact to the working pressure over the
-    rest of the run with a proportional pressure loop on the measured pressure, so the
-    force on the object rises steadily (tens of kN)."""
+    """Lower the boom (the machine's lift joint, :attr:`~hydrohaptic.Machine.lift_index`)
+    until the tool stops descending (contact), then ramp the pressure of the boom's
+    lowering chamber from its value at contact to the working pressure over the rest of
+    the run with a proportional pressure loop on the measured pressure, so the force on
+    the object rises steadily (tens of kN). The approach slows over the last 0.5 m above
+    the environment's :meth:`~hydrohaptic.sim.environments.Environment.approach_height`."""
     machine = plant.machine
-    boom = machine.joint_names.index("boom")
-    v_boom = next(i for i in range(plant.n_valves) if plant.hyd.joint_index[i] == boom)
+    v_boom = plant.valve_of_joint(machine.lift_index)
     sign_down = -plant.valve_sign()[v_boom]  # command that lowers the boom
     p_work = machine.spec.supply.p_working
     state = {"contact_t": -1.0, "z_prev": math.inf, "t_prev": 0.0, "p0": 0.0}
@@ -140,8 +141,7 @@ def _press_input(plant: Plant, duration: float) -> Input:
     def lowering_pressure(meas: Measurement) -> float:
         return float(meas.p_rod[v_boom] if sign_down < 0 else meas.p_head[v_boom])
 
-    env = plant.env
-    top = getattr(env, "top_m", 0.0) if getattr(env, "name", "none") in ("block", "wall") else 0.0
+    top = plant.environment.approach_height()
 
     def press(t: float, meas: Measurement) -> FloatArray:
         u = np.zeros(plant.n_valves)
@@ -291,7 +291,7 @@ def excitation_trajectory(
     # coefficients' magnitudes bounds them loosely and would shrink the motion)
     ph = np.linspace(0.0, 2.0 * math.pi, 720, endpoint=False)[:, None] * k
     for j in range(n):
-        if m.joint_names[j] in ("swing", "cabin"):
+        if j == 0:  # the swing / cabin (as in _excite_centre)
             continue
         bound = np.max(np.abs(np.sin(ph) @ a[j] + (np.cos(ph) - 1.0) @ b[j]))
         rate_bound = w0 * np.max(np.abs(np.cos(ph) @ (a[j] * k) - np.sin(ph) @ (b[j] * k)))

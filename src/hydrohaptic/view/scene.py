@@ -76,10 +76,11 @@ def scene_model(machine: Machine, plant: Any | None = None) -> dict[str, Any]:
     dict
         ``joints`` (name, ``R0`` row-major 3x3, ``p0`` m, ``axis``, limits rad),
         ``links`` (name, frame index, outline points m, mass kg), ``tool`` (frame, point,
-        width m, kind ``bucket`` or ``grapple``), ``cylinders`` (name, parent frame,
-        base pin in it, rod pin as ``{"frame", "p"}`` or a four-bar table
-        ``{"frame", "q", "C"}``, bore m, valve index), ``linkage`` (rocker pivot in the
-        parent frame, coupler pin in the bucket frame), ``valves`` (names), ``env``.
+        width m, ``kind`` as the description's ``tool.kind`` declares it: ``bucket`` or
+        ``grapple``), ``cylinders`` (name, parent frame, base pin in it, rod pin as
+        ``{"frame", "p"}`` or a four-bar table ``{"frame", "q", "C"}``, bore m, valve
+        index), ``linkage`` (rocker pivot in the parent frame, coupler pin in the bucket
+        frame), ``valves`` (names), ``env``.
 
     Example
     -------
@@ -123,13 +124,12 @@ def scene_model(machine: Machine, plant: Any | None = None) -> dict[str, Any]:
                        "coupler_pin": _vec(fb.p_D_child)}
         cylinders.append(entry)
     tool = machine.spec.tool
-    kind = "grapple" if "grapple" in (machine.spec.title + tool.source).lower() else "bucket"
     base_link = machine.spec.links[0]
     scene: dict[str, Any] = {
         "machine": machine.name, "title": machine.spec.title,
         "joints": joints, "links": links, "cylinders": cylinders, "linkage": linkage,
         "tool": {"frame": int(chain.tool_index), "p": _vec(chain.p_tool),
-                 "width": float(tool.width), "kind": kind},
+                 "width": float(tool.width), "kind": tool.kind},
         "carrier": {"height": float(base_link.joint.origin_xyz[2]),
                     "mass": float(machine.spec.operating_mass)},
         "reach": float(sum(np.linalg.norm(chain.p_origin[i]) for i in range(1, chain.n))
