@@ -1,26 +1,25 @@
-"""Benchmark of the closed teleoperation loop (issue 4): prints JSON.
+"""Benchmark of the closed teleoperation loop: the two stations in simulated time. Prints JSON.
 
-Two variants of the same loop are run interleaved, seed by seed, in one process (the
-machine is shared and noisy: compare only figures of one run):
+The loop is :class:`hydrohaptic.closedloop.ClosedLoop`: the operator station (simulated
+operator, hand and master as its handle device) and the machine station (the simulated
+machine) stepped tick by tick, joined by an in-memory link or loopback UDP. Both links are
+run interleaved, seed by seed, in one process (the machine is shared and noisy: compare
+only figures of one run):
 
-- ``compiled``: the default (compiled machine side, truth probe, ``gc.freeze``);
-- ``baseline``: ``compiled=False, freeze_gc=False``, the previous path (pinocchio
-  Jacobian, numpy damped inverse, per-cylinder flow model, ``Plant.truth`` for the trace).
+- ``real_time_factor``: simulated over wall time of the whole loop (median, min, max of the
+  runs), and ``cpu_real_time_factor`` on the process's CPU time (less sensitive to other
+  jobs on the machine);
+- ``operator_tick_us``: wall time of the operator station's 1 kHz base task (receive,
+  operator, scheme, force guard, hand, master; p50 / p99 over every tick of a timed run);
+- ``machine_tick_us``: the machine station's base task (receive, safety gate, plant step);
+- ``control_call_us``, ``feedback_call_us``: one call of its 100 Hz control task
+  (sensors, coordinated control) and of its feedback task (force estimate, feedback frame).
 
-For each: ``real_time_factor`` (simulated over wall time of the whole loop: operator,
-master, scheme, link, controller, estimator, plant, trace; median, min, max of the runs),
-``master_step_us`` (wall time of the master-side computation of one 1 kHz step: link
-receive, operator, scheme, hand, master, link send; p50 / p99 over every step of the
-timed runs), ``controller_call_us`` (one machine-side call: force estimate + coordinated
-control, 100 Hz by default; p50 / p99). ``speedup`` is the ratio of the medians,
-compiled over baseline; ``plant_step_us`` is one plant step alone (median).
-``tick_us`` is the per-tick cost split by component (default loop, contact with the
-wall after a 2 s run): each component's own method called 3000 times on the loop's
-objects (operator, scheme, hand + master, link send + receive, plant), the machine
-side amortised over its 100 Hz calls, ``body`` the rest of a whole tick (wall time of a
-timed 2 s run over its ticks).
+With ``--against REF`` the same loop of the git revision ``REF`` (checked out into a
+temporary work tree) is timed in a subprocess, alternating with the current tree run by
+run, and ``against`` gives both real-time factors and their ratio (current over REF).
 
-Usage: ``.venv/bin/python bench/loop.py [--runs 5] [--duration 10]``
+Usage: ``.venv/bin/python bench/loop.py [--runs 5] [--duration 10] [--against REF]``
 """
 
 from __future__ import annotations
@@ -30,141 +29,132 @@ import json
 import os
 import platform
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 import hydrohaptic as hh
 from hydrohaptic.closedloop import ClosedLoop
 
-VARIANTS = {"compiled": {}, "baseline": {"compiled": False, "freeze_gc": False}}
+LINKS = ("memory", "udp")
+
+#: Times ClosedLoop.run in whatever source tree is on sys.path; prints [wall, cpu] RTFs.
+_RTF_SCRIPT = """
+import json, sys, time
+import hydrohaptic as hh
+from hydrohaptic.closedloop import ClosedLoop
+scheme, operator, env, duration, seed = sys.argv[1:6]
+m = hh.load_machine("excavator-20t")
+loop = ClosedLoop(m, scheme=scheme, operator=operator, env=env, seed=int(seed))
+loop.run(0.2)
+w, c = time.perf_counter(), time.process_time()
+loop.run(float(duration))
+w, c = time.perf_counter() - w, time.process_time() - c
+print(json.dumps([float(duration) / w, float(duration) / c]))
+"""
 
 
 def _pct(values: list[int], q: float) -> float:
     return float(np.percentile(np.asarray(values, dtype=float), q)) / 1e3
 
 
-def _per_call(fn: object, n: int = 3000) -> float:
-    """Median over 3 batches of the wall time of one call of ``fn()``, us."""
-    per = []
-    for _ in range(3):
-        t0 = time.perf_counter()
-        for _ in range(n):
-            fn()  # type: ignore[operator]
-        per.append((time.perf_counter() - t0) / n * 1e6)
-    return statistics.median(per)
+def _timed(fn: Any, sink: list[int]) -> Any:
+    perf = time.perf_counter_ns
+
+    def run(t: float) -> None:
+        t0 = perf()
+        fn(t)
+        sink.append(perf() - t0)
+
+    return run
 
 
-def tick_breakdown(m: hh.Machine, kw: dict[str, str]) -> dict[str, float]:
-    """Per-tick cost by component, us (see the module docstring)."""
-    from hydrohaptic.operator import Observation
+def task_times(m: hh.Machine, kw: dict[str, Any], duration: float) -> dict[str, list[int]]:
+    """Wall time (ns) of every call of the stations' tasks in one run."""
+    loop = ClosedLoop(m, **kw)
+    loop.run(0.2)
+    s = loop.session
+    names = {"operator_tick": s.operator.base_tick, "machine_tick": s.machine.base_tick,
+             "control_call": s.machine.control_tick, "feedback_call": s.machine.feedback_tick}
+    sinks: dict[str, list[int]] = {k: [] for k in names}
+    for task, _ in s._tasks:
+        for key, fn in names.items():
+            if task.fn == fn:  # bound methods of the same station compare equal
+                task.fn = _timed(task.fn, sinks[key])
+    loop.run(duration)
+    loop.close()
+    return sinks
 
-    loop = ClosedLoop(m, **kw, seed=0).run(2.0)
-    op, scheme, master, state, hand = loop.op, loop.scheme, loop.master, loop.state, loop.hand
-    f_e = [0.0, 0.0, -5.0e3]
-    obs = Observation(state.x, state.xd, [0.0, 0.0, 0.0], master.stiffness,
-                      [0.0, 0.0, 0.0], None)
-    op_step = getattr(op, "update", op.step)
-    sch_step = getattr(scheme, "update", scheme.step)
-    out = sch_step(state.x, state.xd, f_e)
-    it = op_step(obs)
-    f_h = [0.0] * 3
 
-    def hand_master() -> None:
-        if hasattr(hand, "force_into"):
-            hand.force_into(it.x_des, it.xd_des, state.x, state.xd, f_h)
-            master.step(state, f_h, out.f_fb, hand.m_h)
-        else:
-            master.step(state, hand.force(it.x_des, it.xd_des, state.x, state.xd),
-                        out.f_fb, hand.m_h)
-
-    link = loop.uplink
-    tick = [loop.tick]
-
-    def link_step() -> None:
-        tick[0] += 1
-        link.send(tick[0], [0.0, 0.0, 0.0])
-        link.receive(tick[0])
-
-    u = np.zeros(loop.plant.n_valves)
-    res = {"operator": _per_call(lambda: op_step(obs)),
-           "scheme": _per_call(lambda: sch_step(state.x, state.xd, f_e)),
-           "hand_master": _per_call(hand_master),
-           "link": _per_call(link_step)}
-    t_loop = ClosedLoop(m, **kw, seed=0)
-    t_loop.run(2.0)
-    res["plant"] = _per_call(lambda: t_loop.plant.step(u), 1000)
-    t_loop = ClosedLoop(m, **kw, seed=0)
-    t_loop.run(2.0)
-    w0 = t_loop.wall_time
-    t_loop.run(2.0)
-    res["whole_tick"] = (t_loop.wall_time - w0) / 2000 * 1e6
-    c_loop = ClosedLoop(m, **kw, seed=0)
-    c_loop.run(4.0, timing=True)
-    res["machine_side"] = float(np.mean(c_loop.controller_ns)) / 1e3 / c_loop.n_ctrl
-    res["body"] = res["whole_tick"] - sum(v for k, v in res.items() if k != "whole_tick")
-    res["real_time_factor"] = 1e3 / res["whole_tick"]
-    return {k: round(v, 2) for k, v in res.items()}
+def against(ref: str, kw: dict[str, Any], duration: float, runs: int) -> dict[str, Any]:
+    """Real-time factors of the current tree and of revision ``ref``, alternating."""
+    root = Path(__file__).resolve().parent.parent
+    with tempfile.TemporaryDirectory() as tmp:
+        tree = Path(tmp) / "ref"
+        subprocess.run(["git", "-C", str(root), "worktree", "add", "--detach", str(tree), ref],
+                       check=True, capture_output=True)
+        try:
+            out: dict[str, list[list[float]]] = {"current": [], ref: []}
+            for seed in range(runs):
+                for name, src in (("current", root / "src"), (ref, tree / "src")):
+                    env = {**os.environ, "PYTHONPATH": str(src)}
+                    r = subprocess.run([sys.executable, "-c", _RTF_SCRIPT, kw["scheme"],
+                                        kw["operator"], kw["env"], str(duration), str(seed)],
+                                       check=True, capture_output=True, text=True, env=env)
+                    out[name].append(json.loads(r.stdout.strip().splitlines()[-1]))
+        finally:
+            subprocess.run(["git", "-C", str(root), "worktree", "remove", "--force", str(tree)],
+                           capture_output=True)
+    med = {k: [statistics.median(r[0] for r in v), statistics.median(r[1] for r in v)]
+           for k, v in out.items()}
+    return {"ref": ref, "runs": runs,
+            "real_time_factor": {k: v[0] for k, v in med.items()},
+            "cpu_real_time_factor": {k: v[1] for k, v in med.items()},
+            "ratio_current_over_ref": med["current"][0] / med[ref][0],
+            "cpu_ratio_current_over_ref": med["current"][1] / med[ref][1]}
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__)
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--runs", type=int, default=5)
     ap.add_argument("--duration", type=float, default=10.0)
     ap.add_argument("--scheme", default="rate-stiffness")
     ap.add_argument("--operator", default="force-target")
     ap.add_argument("--env", default="wall")
-    ap.add_argument("--breakdown-only", action="store_true",
-                    help="print only tick_us (the per-component split)")
+    ap.add_argument("--against", metavar="REF", help="also time git revision REF")
     args = ap.parse_args()
     m = hh.load_machine("excavator-20t")
     kw = {"scheme": args.scheme, "operator": args.operator, "env": args.env}
-    for opts in VARIANTS.values():  # warm-up: numba compilation, caches
-        ClosedLoop(m, **kw, **opts).run(0.2)
-    if args.breakdown_only:
-        print(json.dumps({"tick_us": tick_breakdown(m, kw),
-                          "load_average": list(os.getloadavg())}, indent=2))
-        return
-    out: dict[str, object] = {"machine": m.name, **kw, "duration_s": args.duration,
-                              "runs": args.runs, "python": platform.python_version(),
-                              "cpus": os.cpu_count(),
-                              "load_average": list(os.getloadavg())}
-    rtf: dict[str, list[float]] = {k: [] for k in VARIANTS}
-    master: dict[str, list[int]] = {k: [] for k in VARIANTS}
-    ctrl: dict[str, list[int]] = {k: [] for k in VARIANTS}
+    ClosedLoop(m, **kw).run(0.2)  # warm-up: numba compilation, caches
+    out: dict[str, Any] = {"machine": m.name, **kw, "duration_s": args.duration,
+                           "runs": args.runs, "python": platform.python_version(),
+                           "cpus": os.cpu_count(), "load_average": list(os.getloadavg())}
+    rtf: dict[str, list[float]] = {k: [] for k in LINKS}
+    cpu: dict[str, list[float]] = {k: [] for k in LINKS}
     for seed in range(args.runs):
-        for name, opts in VARIANTS.items():
-            loop = ClosedLoop(m, **kw, seed=seed, **opts).run(args.duration)
-            rtf[name].append(loop.summary()["real_time_factor"])
-            t_loop = ClosedLoop(m, **kw, seed=seed, **opts)
-            t_loop.run(min(args.duration, 5.0), timing=True)
-            master[name] += t_loop.master_ns
-            ctrl[name] += t_loop.controller_ns
-    for name in VARIANTS:
-        r = rtf[name]
-        out[name] = {
-            "real_time_factor": {"median": statistics.median(r), "min": min(r), "max": max(r)},
-            "master_step_us": {"p50": _pct(master[name], 50), "p99": _pct(master[name], 99),
-                               "samples": len(master[name])},
-            "controller_call_us": {"p50": _pct(ctrl[name], 50), "p99": _pct(ctrl[name], 99),
-                                   "samples": len(ctrl[name])},
-        }
-    out["speedup"] = {
-        "real_time_factor": statistics.median(rtf["compiled"])
-        / statistics.median(rtf["baseline"]),
-        "controller_call_p50": _pct(ctrl["baseline"], 50) / _pct(ctrl["compiled"], 50),
-        "master_step_p99": _pct(master["baseline"], 99) / _pct(master["compiled"], 99),
-    }
-    loop = ClosedLoop(m, scheme=args.scheme, operator="hands-off", env=args.env)
-    u = np.zeros(loop.plant.n_valves)
-    per = []
-    for _ in range(5):
-        t0 = time.perf_counter()
-        for _ in range(2000):
-            loop.plant.step(u)
-        per.append((time.perf_counter() - t0) / 2000 * 1e6)
-    out["plant_step_us"] = {"median": statistics.median(per)}
-    out["tick_us"] = tick_breakdown(m, kw)
+        for link in LINKS:
+            loop = ClosedLoop(m, **kw, seed=seed, link=link)
+            c0 = time.process_time()
+            loop.run(args.duration)
+            cpu[link].append(args.duration / (time.process_time() - c0))
+            rtf[link].append(loop.summary()["real_time_factor"])
+            loop.close()
+    for link in LINKS:
+        out[link] = {"real_time_factor": {"median": statistics.median(rtf[link]),
+                                          "min": min(rtf[link]), "max": max(rtf[link])},
+                     "cpu_real_time_factor": statistics.median(cpu[link])}
+    sinks = task_times(m, {**kw, "seed": 0}, min(args.duration, 5.0))
+    for key, ns in sinks.items():
+        out[f"{key}_us"] = {"p50": _pct(ns, 50), "p99": _pct(ns, 99), "calls": len(ns)}
+    if args.against:
+        out["against"] = against(args.against, kw, args.duration, args.runs)
+    out["load_average_end"] = list(os.getloadavg())
     print(json.dumps(out, indent=2))
 
 

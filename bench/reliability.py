@@ -59,7 +59,7 @@ FRAME_REASONS = ("too_short", "too_long", "bad_length", "bad_magic", "bad_crc",
 
 def Pair(impairment: Impairment | None = None) -> StationPair:
     """Both stations on loopback in simulated time, link impairments on that clock too."""
-    return StationPair(impairment=impairment, simulated_link_clock=True)
+    return StationPair(impairment=impairment)
 
 
 # ---------------------------------------------------------------------------- sections

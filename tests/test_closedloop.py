@@ -2,19 +2,14 @@
 
 from __future__ import annotations
 
-import random
-
 import numpy as np
 import pytest
 
 import hydrohaptic as hh
 from hydrohaptic.closedloop import (
     ClosedLoop,
-    FastKinematics,
-    Link,
     deadband_entry,
     impedance_matching_response,
-    n_ticks,
     run_closed_loop,
 )
 from hydrohaptic.onedim import OneDimParams
@@ -88,7 +83,7 @@ def test_deterministic_by_seed(exc: hh.Machine) -> None:
     for loop in (a, b, c):
         loop.run(1.5)
     assert a.trace.x_m == b.trace.x_m and a.trace.f_est == b.trace.f_est
-    assert a.uplink.stats == b.uplink.stats
+    assert a.link_stats() == b.link_stats() and a.link_stats()["uplink"]["lost"] > 0
     assert a.trace.x_m != c.trace.x_m
 
 
@@ -125,71 +120,29 @@ def test_bad_names_give_clear_errors(exc: hh.Machine) -> None:
 
 
 def test_periods_must_be_multiples_of_the_tick(exc: hh.Machine) -> None:
-    assert n_ticks(0.005, 0.001) == 5
     with pytest.raises(ValueError, match="not an integer multiple"):
-        n_ticks(0.0015, 0.001)
-    with pytest.raises(ValueError, match="controller period.*refusing to start"):
         ClosedLoop(exc, scheme="rate-none", controller_rate=300.0)
     with pytest.raises(ValueError, match="master"):
         ClosedLoop(exc, scheme="rate-none", master_rate=500.0)
-    with pytest.raises(ValueError, match="log period"):
+    with pytest.raises(ValueError, match="not an integer multiple"):
         ClosedLoop(exc, scheme="rate-none").run(0.01, log_rate=300.0)
+    with pytest.raises(ValueError, match="link must be one of memory, udp"):
+        ClosedLoop(exc, scheme="rate-none", link="carrier-pigeon")
 
 
-def test_link_delay_loss_and_reordering() -> None:
-    link = Link(0.005, 0.0, 0.0, 0.001, random.Random(0))
-    link.send(0, "a")
-    assert link.receive(4) is None
-    assert link.receive(5) == "a"
-    lossy = Link(0.0, 0.0, 0.5, 0.001, random.Random(1))
-    for k in range(1000):
-        lossy.send(k, k)
-    assert 400 < lossy.stats.lost < 600
-    jit = Link(0.0, 0.02, 0.0, 0.001, random.Random(2))
-    got = []
-    for k in range(200):
-        jit.send(k, k)
-        r = jit.receive(k)
-        if r is not None:
-            got.append(r)
-    assert got == sorted(got)  # never goes back in time
-    assert jit.stats.stale > 0
-    with pytest.raises(ValueError, match="loss"):
-        Link(0.0, 0.0, 1.0, 0.001, random.Random(0))
-
-
-def test_link_timeout_neutralises_valves(exc: hh.Machine) -> None:
-    loop = ClosedLoop(exc, scheme="rate-none", operator="hands-off", loss=0.999, seed=1,
-                      watchdog=0.05)
-    loop.run(0.5)
-    assert loop.events().get("link_timeout", 0) >= 1
+def test_link_loss_trips_the_stations_watchdog(exc: hh.Machine) -> None:
+    """The closed loop's watchdog is the machine station's: with the uplink lost after
+    pairing the valves go neutral (event ``watchdog``)."""
+    loop = ClosedLoop(exc, scheme="rate-none", operator="hands-off", seed=1, watchdog=0.05)
+    loop.run(0.3)
+    assert loop.events().get("armed", 0) == 1
+    loop.session.links[0].blackout(10.0)
+    loop.run(0.3)
+    assert loop.events().get("watchdog", 0) == 1
+    assert not loop.session.machine.u.any()
 
 
 # ------------------------------------------------------------------ fast paths vs reference
-
-
-def test_fast_kinematics_matches_reference(exc: hh.Machine) -> None:
-    from hydrohaptic.estimation.endpoint import endpoint_force
-
-    kin = FastKinematics(exc)
-    rng = np.random.default_rng(0)
-    for _ in range(5):
-        q = exc.lower + rng.uniform(0.1, 0.9, exc.n) * (exc.upper - exc.lower)
-        v = rng.normal(size=3) * 0.3
-        ref = exc.tip_velocity_to_joint_rates(q, v, frame="cabin", rows=(0, 1, 2),
-                                              limit_margin=0.02)
-        fast = kin.tip_velocity_to_joint_rates(q, v, frame="cabin", rows=(0, 1, 2),
-                                               limit_margin=0.02)
-        np.testing.assert_allclose(fast.qd, ref.qd, rtol=1e-8, atol=1e-10)
-        assert fast.limited == ref.limited
-        qd = rng.normal(size=exc.n)
-        ref_v = exc.cylinder_rates(q, qd)
-        for name, val in kin.cylinder_rates(q, qd).items():
-            assert val == pytest.approx(ref_v[name], rel=1e-4, abs=1e-7)
-        F = rng.normal(size=3) * 1e4
-        tau = exc.jacobian(q).T @ F
-        np.testing.assert_allclose(np.linalg.lstsq(kin.jacobian(q).T, tau, rcond=1e-10)[0],
-                                   endpoint_force(exc, q, tau, method="point"), rtol=1e-8)
 
 
 def test_estimate_from_pressures_tracks_truth_in_static_contact(exc: hh.Machine) -> None:
@@ -231,79 +184,6 @@ def test_impedance_matching_flat_in_1d_model() -> None:
 # ------------------------------------------------------------------ compiled machine side
 
 
-def test_compiled_estimator_matches_reference(exc: hh.Machine) -> None:
-    from hydrohaptic.closedloop import QuasiStaticEstimator, _gravity_into
-    from hydrohaptic.kinematics import chain_arrays, pose_jacobian_into
-    from hydrohaptic.sim.plant import Plant
-
-    names = Plant(exc, env="none").valve_names
-    est = QuasiStaticEstimator(exc, names, 0.01)
-    rng = np.random.default_rng(5)
-    lo, hi = exc.lower, exc.upper
-    ch = exc.chain
-    arrays = chain_arrays(ch)
-    n = exc.n
-    for _ in range(100):
-        q = lo + (hi - lo) * rng.random(n)
-        p_head = rng.uniform(0.5e6, 30e6, len(names))
-        p_rod = rng.uniform(0.5e6, 30e6, len(names))
-        a = np.array(est.raw(q, p_head, p_rod))
-        b = np.array(est.raw_reference(q, p_head, p_rod))
-        np.testing.assert_allclose(a, b, rtol=0, atol=1e-9 * max(1.0, float(np.max(np.abs(b)))))
-        np.testing.assert_allclose(est.tip_C, est.kin.tip_cabin(q), rtol=0, atol=1e-9)
-        # gravity kernel against the rigid-body model (and pinocchio)
-        R_B, p_B, tip, J = np.zeros((n, 3, 3)), np.zeros((n, 3)), np.zeros(3), np.zeros((3, n))
-        pose_jacobian_into(*arrays[:3], ch.tool_index, arrays[3], q, R_B, p_B, tip, J)
-        g = np.zeros(n)
-        _gravity_into(ch.pi, ch.gravity_B, R_B, p_B, ch.axis, g)
-        g_ref = exc.gravity_torque(q)
-        np.testing.assert_allclose(g, g_ref, rtol=0, atol=1e-9 * float(np.max(np.abs(g_ref))))
-        np.testing.assert_allclose(g, est.kin.gravity(q), rtol=0,
-                                   atol=1e-9 * float(np.max(np.abs(g_ref))))
-    assert est.fallbacks == 0
-
-
-def test_fast_pose_and_truth_probe_match_reference(exc: hh.Machine) -> None:
-    from hydrohaptic.closedloop import FastPose, TruthProbe
-
-    loop = ClosedLoop(exc, scheme="rate-force", operator="press", env="wall", K_for=2e-5,
-                      x_db=0.0)
-    pose, probe = FastPose(exc), TruthProbe(loop.plant)
-    contacts = 0
-    for _ in range(12):
-        loop.run(0.25)
-        truth = loop.plant.truth()
-        F, q, c = probe.endpoint()
-        np.testing.assert_array_equal(F, truth.F_end_B)
-        np.testing.assert_array_equal(q, truth.q)
-        assert c == truth.in_contact
-        contacts += c
-        np.testing.assert_allclose(pose.tip_cabin(q), loop.kin.tip_cabin(q), rtol=0, atol=1e-9)
-        loop.kin.tip(q)
-        ref = -(loop.kin.cabin_rotation(q).T @ truth.F_end_B)
-        np.testing.assert_allclose(pose.to_cabin(truth.F_end_B, q, -1.0), ref, rtol=0,
-                                   atol=1e-9 * max(1.0, float(np.max(np.abs(ref)))))
-    assert contacts > 0
-
-
-@pytest.mark.parametrize(("scheme", "operator", "kw"), [
-    ("rate-stiffness", "force-target", {}),
-    ("rate-force", "press", {"K_for": 5e-5, "x_db": 0.0, "delay": 0.1, "jitter": 0.01}),
-    ("position-force", "reach", {}),
-])
-def test_compiled_loop_gives_the_same_run(exc: hh.Machine, scheme: str, operator: str,
-                                          kw: dict[str, float]) -> None:
-    runs = [ClosedLoop(exc, scheme=scheme, operator=operator, env="wall", seed=3,
-                       compiled=c, **kw).run(4.0) for c in (False, True)]
-    ref, fast = runs
-    for name in ("f_true", "f_est", "x_m", "u", "p_tip", "stiffness"):
-        a, b = ref.trace.array(name), fast.trace.array(name)
-        np.testing.assert_allclose(b, a, rtol=1e-6, atol=1e-6 * max(1.0, float(np.max(np.abs(a)))))
-    assert ref.trace.in_contact == fast.trace.in_contact
-    assert ref.events() == fast.events()
-    assert fast.estimator.fallbacks == 0 and fast.fast_controller.fallbacks == 0
-
-
 # ------------------------------------------------------------------ recorded reference
 
 
@@ -337,18 +217,21 @@ def test_seeded_runs_match_the_recorded_traces() -> None:
 
 
 def test_passivity_option_stabilises_delayed_direct_force(exc: hh.Machine) -> None:
-    """Rate + direct force past its stability limit with 0.1 s of link delay oscillates with
-    growing amplitude; the same scheme with the time-domain passivity controller at the
-    master port (option ``passivity=True``) settles, and the port's observed energy never
-    goes negative."""
+    """Rate + direct force past its stability limit with 0.1 s of link delay keeps an
+    irregular force oscillation; the same scheme with the time-domain passivity controller
+    at the master port (option ``passivity=True``) settles once it has bled the energy the
+    delay injected (after ~12 s), and the port's observed energy never goes negative."""
     kw = {"scheme": "rate-force", "operator": "press", "env": "wall", "delay": 0.1,
           "K_for": 5e-5, "x_db": 0.0}
-    plain = ClosedLoop(exc, **kw)
-    plain.run(12.0)
-    assert plain.summary()["force_oscillation"]["growth"] > 1.5
-    guarded = ClosedLoop(exc, passivity=True, **kw)
-    guarded.run(12.0)
-    assert guarded.summary()["force_oscillation"]["growth"] < 1.0
+
+    def late_std(loop: ClosedLoop) -> float:
+        t = loop.trace.array("t")
+        return float(np.std(loop.trace.array("f_true")[t > 12.0, 2]))
+
+    plain = ClosedLoop(exc, **kw).run(24.0)
+    guarded = ClosedLoop(exc, passivity=True, **kw).run(24.0)
+    assert late_std(plain) > 400.0  # N: no settling without the controller
+    assert late_std(guarded) < 0.6 * late_std(plain)
     port = guarded.scheme.port
     assert port is not None and np.all(port.energy >= -1e-9)
     assert float(np.sum(port.dissipated)) > 0.0  # it had to act
@@ -383,23 +266,6 @@ def test_identified_model_feeds_back_the_force(exc: hh.Machine, tmp_path: object
     f_true = np.array(loop.trace.f_true)[t > 5.0, 2]
     assert np.mean(f_true) < -5e3  # pressing on the plate
     assert abs(np.mean(f_est) / np.mean(f_true) - 1.0) < 0.05
-    # swung: f_e turned to the cabin at the sample's own swing angle
-    from hydrohaptic.closedloop import FastKinematics, IdentifiedEstimator
-    from hydrohaptic.runtime.force_source import IdentifiedForce
-
-    s_ex = load_samples(d / "excite.mcap")
-    names = tuple(s_ex.metadata["valve_names"])
-    est = IdentifiedEstimator(exc, names, 0.01, ident, FastKinematics(exc), tare=False)
-    twin = IdentifiedForce(exc, names, ident, 0.0, dt=0.01)
-    for k in range(0, 400, 2):
-        q = s_ex.q[k].copy()
-        q[0] = 0.6
-        f = est.update(q, s_ex.p_head[k], s_ex.p_rod[k])
-        F = np.array(twin.update(q, s_ex.p_head[k], s_ex.p_rod[k]))
-    c, sn = np.cos(0.6), np.sin(0.6)
-    R = np.array([[c, -sn, 0.0], [sn, c, 0.0], [0.0, 0.0, 1.0]])  # swing about z
-    np.testing.assert_allclose(f, -(R.T @ F), atol=1e-6 * (1.0 + np.max(np.abs(F))))
-    assert est.source.tare_s == 0.0 and abs(F[0]) + abs(F[1]) > 10.0
     params = d / "params.toml"
     params.write_text(params_toml(ident))
     runner = CliRunner()

@@ -268,7 +268,7 @@ class ClosedLoop:
         self.rows = rows
         ident = None
         if o["params"] is not None:
-            from hydrohaptic.estimation.cli import read_params
+            from hydrohaptic.estimation.params import read_params
 
             ident = (read_params(Path(o["params"])) if isinstance(o["params"], str | Path)
                      else o["params"])
@@ -327,7 +327,7 @@ class ClosedLoop:
         or an Identification alike), so that the log reproduces the run."""
         o = dict(self.options)
         if self.ident is not None:
-            from hydrohaptic.estimation.cli import params_toml
+            from hydrohaptic.estimation.params import params_toml
 
             o["params"] = params_toml(self.ident)
         return o

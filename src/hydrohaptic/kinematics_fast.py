@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from hydrohaptic.actuators import Actuators
 from hydrohaptic.hydraulics import _jit
 from hydrohaptic.kinematics import (
     chain_arrays,
@@ -240,9 +241,7 @@ class FastKinematics:
 
     def cylinder_rates(self, q: FloatArray, qd: FloatArray) -> dict[str, float]:
         """dl/dt of every cylinder (m/s), as :meth:`Machine.cylinder_rates`, with the
-        tabulated moment arms of :meth:`~hydrohaptic.estimation.endpoint.Actuators.from_machine`."""
-        from hydrohaptic.estimation.endpoint import Actuators
-
+        tabulated moment arms of :meth:`~hydrohaptic.actuators.Actuators.from_machine`."""
         act = Actuators.from_machine(self.machine)
         arms = act.moment_arms(np.asarray(q, dtype=float))
         return {name: float(arms[i]) * float(qd[int(act.joint_index[i])])

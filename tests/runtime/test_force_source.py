@@ -13,7 +13,9 @@ import pytest
 import hydrohaptic as hh
 from hydrohaptic.devices.base import MachineReading
 from hydrohaptic.estimation.filters import zero_phase_derivatives
+from hydrohaptic.estimation.force import FORCE_PRESSURE, QuasiStaticForce, ZeroForce
 from hydrohaptic.estimation.identification import Identification
+from hydrohaptic.estimation.identified_force import IdentifiedForce
 from hydrohaptic.estimation.params import params_toml
 from hydrohaptic.estimation.pipeline import (
     Estimate,
@@ -24,8 +26,6 @@ from hydrohaptic.estimation.pipeline import (
     identify_samples,
     load_samples,
 )
-from hydrohaptic.estimation.force import FORCE_PRESSURE, QuasiStaticForce, ZeroForce
-from hydrohaptic.estimation.identified_force import IdentifiedForce
 from hydrohaptic.kinematics_fast import FastPose
 from hydrohaptic.runtime.machine_station import MachineStation, MachineStationConfig
 from hydrohaptic.runtime.protocol import FORCE_ESTIMATOR

@@ -46,7 +46,7 @@ def test_operator_force_ramps_to_zero_within_100ms_of_link_loss(pair_factory):
     p.run(1.0)
     p.operator.f_e_C = [5000.0, 0.0, 0.0]
     p.machine.force_source = type("F", (), {"code": 2,
-                                            "__call__": lambda s, q, r: np.array([5e4, 0, 0])})()
+                                            "__call__": lambda s, q, ph, pr, u: [5e4, 0.0, 0.0]})()
     p.run(0.5)
     assert abs(p.operator.f_out[0]) > 0.0
     # machine goes silent: stop its sending

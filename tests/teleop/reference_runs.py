@@ -7,9 +7,16 @@ link and loop body (commit 0c9534a), and written again when the operators' noise
 schemes and masters unchanged bitwise); the tests recompute them with the current code and
 compare (operators, schemes, masters: exactly; closed loop: 1e-9).
 
+The closed-loop file was written again when the loop became the live stations stepped in
+simulated time (issue 14, "One system": pairing and arming at the start, commands at the
+station's 100 Hz, feedback half a control period after control, the station's watchdog,
+force guard and quasi-static estimator; docs/closedloop.md lists what changed and by how
+much). The master-side file is unchanged.
+
 Regenerate (only when a change of behaviour is intended)::
 
-    .venv/bin/python tests/teleop/reference_runs.py
+    .venv/bin/python tests/teleop/reference_runs.py          # both files
+    .venv/bin/python tests/teleop/reference_runs.py loop     # the closed-loop file only
 """
 
 from __future__ import annotations
@@ -60,7 +67,7 @@ def loop_runs() -> dict[str, np.ndarray]:
             [*loop.state.x, *loop.state.xd, *loop.state.f_cmd, *loop.master.stiffness,
              loop.state.rejected, loop.scheme.rejected, loop.op.rejected,
              NAN if loop.done_at is None else loop.done_at,
-             *vars(loop.uplink.stats).values(), *vars(loop.downlink.stats).values()],
+             *loop.link_stats()["uplink"].values(), *loop.link_stats()["downlink"].values()],
             dtype=float)
         out[f"{key}/events"] = np.array(sorted(s["events"].items()), dtype=object).astype(str)
     return out
@@ -199,8 +206,11 @@ def step_outputs() -> dict[str, np.ndarray]:
 
 
 if __name__ == "__main__":
+    import sys
+
     DATA.mkdir(exist_ok=True)
-    np.savez_compressed(STEPS_FILE, **step_outputs())
+    if sys.argv[1:] != ["loop"]:
+        np.savez_compressed(STEPS_FILE, **step_outputs())
     np.savez_compressed(LOOP_FILE, **loop_runs())
     print(f"wrote {STEPS_FILE} ({STEPS_FILE.stat().st_size} B), "
           f"{LOOP_FILE} ({LOOP_FILE.stat().st_size} B)")

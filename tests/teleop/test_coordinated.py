@@ -143,10 +143,11 @@ _CTL = CoordinatedController(hh.load_machine("excavator-20t"))
 
 
 def test_fast_coordinated_matches_reference(excavator: hh.Machine) -> None:
-    from hydrohaptic.closedloop import FastKinematics, actuators
+    from hydrohaptic.actuators import Actuators
+    from hydrohaptic.kinematics_fast import FastKinematics
     from hydrohaptic.teleop.coordinated import FastCoordinated
 
-    act = actuators(excavator)
+    act = Actuators.from_machine(excavator)
     for rows in ((0, 1, 2), (0, 2)):
         ref = CoordinatedController(excavator, rows=rows,
                                     kinematics=FastKinematics(excavator))
@@ -173,10 +174,10 @@ def test_fast_coordinated_matches_reference(excavator: hh.Machine) -> None:
 
 
 def test_fast_coordinated_rejects_and_writes_valve_order(excavator: hh.Machine) -> None:
-    from hydrohaptic.closedloop import actuators
+    from hydrohaptic.actuators import Actuators
     from hydrohaptic.teleop.coordinated import FastCoordinated
 
-    act = actuators(excavator)
+    act = Actuators.from_machine(excavator)
     ctl = CoordinatedController(excavator)
     order = ("bucket", "swing", "not-a-valve", "boom", "stick")
     fast = FastCoordinated(ctl, order, act)

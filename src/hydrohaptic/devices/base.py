@@ -148,6 +148,11 @@ class HandleDevice(Device):
         """Largest force the device renders per axis, N."""
         return 10.0
 
+    def machine_status(self, active: bool) -> None:  # noqa: B027
+        """Whether the machine reports motion enabled (armed), from every feedback frame
+        and heartbeat; for devices that show it or model an operator who waits for it.
+        Default: ignored."""
+
     def feedback(self, p_tip: Sequence[float], f_e: Sequence[float]) -> None:  # noqa: B027
         """Machine feedback (tip position, m; endpoint force, N; cabin frame), for devices
         that model an operator who looks at the machine. Default: ignored."""

@@ -9,8 +9,10 @@ the operator station runs it exactly as it runs a gamepad or a real haptic devic
 
 One base tick of the operator station, in order (the order of seed 000's loop):
 
-1. :meth:`feedback` (when a feedback frame arrives): the endpoint force shown to the
-   operator and the tip position seen;
+1. :meth:`feedback` and :meth:`machine_status` (when a feedback frame arrives): the
+   endpoint force shown to the operator, the tip position seen, whether the machine is
+   armed (the operator holds the handle centred and presses enable until it is, then
+   begins the task);
 2. :meth:`read`: the operator perceives (handle position and rate, the force and
    stiffness felt during the last tick, the display) and sets its intent; the reading is
    the handle position as a fraction of the master's range and the intent's clutch;
@@ -28,10 +30,11 @@ Example
 ...         from hydrohaptic.operator import Intent
 ...         return Intent([1e-3, 0.0, 0.0], [0.0] * 3, None, True, False)
 >>> dev = OperatorModelHandle(Hold(), MaglevMaster(3))
+>>> dev.machine_status(True)  # the machine is armed: the task begins
 >>> for k in range(2000):
 ...     _ = dev.read(k * 1e-3); dev.render([0.0] * 3, None)
->>> round(dev.state.x[0] * 1e3, 2)  # mm: the hand's spring against the master's
-0.67
+>>> round(dev.state.x[0] * 1e3, 3)  # mm: K_h x_des / (K_h + K_c) = 200 * 1 / (200 + 300)
+0.4
 """
 
 from __future__ import annotations
@@ -62,8 +65,10 @@ class OperatorModelHandle(HandleDevice):
     sees_tip : bool
         The operator watches the tip (``Observation.p_tip``; reach tasks).
     t_enable : float
-        Time the operator presses enable, s: arming needs enable released first, so it
-        must come after the station's first command (two command periods is enough).
+        How long after the first feedback frame (the machine paired and answering) the
+        operator presses enable, s: the machine arms on a rising edge of enable, so the
+        station must have sent at least one command with enable released by then (two
+        command periods is enough).
     """
 
     name = "operator-model"
@@ -93,8 +98,14 @@ class OperatorModelHandle(HandleDevice):
         self.t_done: float | None = None
         #: Called with that time, once.
         self.on_done: Callable[[float], None] | None = None
+        #: The machine has reported motion enabled: the task runs.
+        self.machine_active = False
+        self._hold = Intent([0.0] * n, [0.0] * n, None, True, False)
         #: Feedback frames seen.
         self.feedback_count = 0
+        #: Station time of the first feedback frame, s.
+        self.t_first_feedback: float | None = None
+        self._t = 0.0
         self._reading = HandleReading(x=[0.0] * 3, xd=[0.0] * 3)
 
     # ------------------------------------------------------------------ HandleDevice
@@ -116,15 +127,27 @@ class OperatorModelHandle(HandleDevice):
         """A feedback frame: the display shows ``f_e`` (cabin, N), the tip is seen at
         ``p_tip`` (cabin, m)."""
         self.feedback_count += 1
+        if self.t_first_feedback is None:
+            self.t_first_feedback = self._t
         f = list(f_e)
         self.obs.display_force = (self._to_master(f) if self._to_master is not None
                                   else f[: self.master.dof])
         if self._sees_tip:
             self.obs.p_tip = list(p_tip)
 
+    def machine_status(self, active: bool) -> None:
+        """The operator starts the task once the machine reports motion enabled."""
+        if active:
+            self.machine_active = True
+
     def read(self, t: float) -> HandleReading:
-        """The operator's step at ``t``; the handle as a fraction of the master's range."""
-        intent = self.op.update(self.obs)
+        """The operator's step at ``t``; the handle as a fraction of the master's range.
+
+        Until the machine reports motion enabled the operator holds the handle centred
+        (the machine arms only on enable pressed with the handle centred) and the task
+        has not begun."""
+        self._t = t
+        intent = self.op.update(self.obs) if self.machine_active else self._hold
         self.intent = intent
         if intent.done and self.t_done is None:
             self.t_done = t
@@ -135,7 +158,8 @@ class OperatorModelHandle(HandleDevice):
         for i in range(min(n, 3)):
             r.x[i] = st.x[i] / rng[i]
             r.xd[i] = st.xd[i] / rng[i]
-        r.enable = t >= self.t_enable
+        t_fb = self.t_first_feedback
+        r.enable = t_fb is not None and t >= t_fb + self.t_enable
         r.clutch = intent.clutch
         return r
 

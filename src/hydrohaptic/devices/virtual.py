@@ -198,7 +198,9 @@ class SimMachine(MachineDevice):
     def write_valves(self, u: NDArray[np.float64]) -> None:
         """Set the command used by the next :meth:`step`; bad values -> neutral."""
         a = np.asarray(u, dtype=float)
-        if a.shape != self._u.shape or not np.all(np.isfinite(a)) or np.any(np.abs(a) > 1.0):
+        vals = a.tolist() if a.ndim == 1 else None
+        if (vals is None or len(vals) != self._u.shape[0]
+                or not all(-1.0 <= x <= 1.0 for x in vals)):  # NaN fails too
             self.rejected += 1
             self._u[:] = 0.0
             return

@@ -18,10 +18,7 @@ from hydrohaptic.datalog.mcap_log import LogError
 from hydrohaptic.estimation.identification import MODELS
 from hydrohaptic.estimation.params import params_toml, read_params
 
-# read_params and params_toml live in hydrohaptic.estimation.params; they stay importable
-# from here for hydrohaptic.closedloop and hydrohaptic.runtime.machine_station until those
-# import them from there.
-__all__ = ["estimate", "identify", "params_toml", "read_params"]
+__all__ = ["estimate", "identify"]
 
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print machine-readable JSON.")]
 

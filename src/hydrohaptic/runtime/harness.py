@@ -1,11 +1,10 @@
-"""Both stations on loopback UDP, stepped together in simulated time.
+"""Both stations on loopback UDP, stepped together in simulated time, for tests.
 
-:class:`StationPair` runs a machine station (on a :class:`RecordingMachine`, the simulated
-machine that records every valve command reaching the plant) and an operator station
-tick by tick on a 1 ms base clock: the same tasks and offsets as the wall-clock
-:class:`~hydrohaptic.runtime.loop.MultiRateLoop`, with real sockets on 127.0.0.1, but
-deterministic and faster than real time. For tests, benchmarks (``bench/reliability.py``)
-and dry runs of a configuration.
+:class:`StationPair` is a :class:`~hydrohaptic.runtime.session.SimulatedSession` of a
+machine station on a :class:`RecordingMachine` (the simulated machine that records every
+valve command reaching the plant) and an operator station, with helpers to read the
+machine station's events. For tests, benchmarks (``bench/reliability.py``) and dry runs
+of a configuration.
 
 Example
 -------
@@ -19,16 +18,14 @@ True
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
 from hydrohaptic.devices.virtual import SimMachine, VirtualHandle
 from hydrohaptic.runtime.link import Impairment
-from hydrohaptic.runtime.loop import compute_n_ticks
-from hydrohaptic.runtime.machine_station import MachineStation, MachineStationConfig
-from hydrohaptic.runtime.operator_station import OperatorStation, OperatorStationConfig
+from hydrohaptic.runtime.machine_station import MachineStationConfig
+from hydrohaptic.runtime.session import SimulatedSession
 
 #: Base tick of the pair, s.
 BASE_TICK = 0.001
@@ -48,76 +45,39 @@ class RecordingMachine(SimMachine):
         super().step()
 
 
-class StationPair:
-    """A machine and an operator station on loopback, stepped in simulated time.
+class StationPair(SimulatedSession):
+    """A machine station on a :class:`RecordingMachine` and an operator station, on
+    loopback UDP (or in memory), stepped in simulated time: a
+    :class:`~hydrohaptic.runtime.session.SimulatedSession` with test helpers.
 
     Parameters
     ----------
     handle : HandleDevice, optional
         The operator's device (default a :class:`~hydrohaptic.devices.virtual.VirtualHandle`).
     impairment : Impairment, optional
-        Loss, delay, blackouts of the operator's link.
+        Loss, delay, blackouts of the operator's outgoing datagrams (timed by the
+        simulated clock).
     scheme : str
         The operator station's teleoperation scheme.
-    simulated_link_clock : bool
-        Time the operator link's impairments (delays, blackouts) by the pair's simulated
-        clock instead of the wall clock.
     machine : str
         Machine of the simulated device.
+    link : {"udp", "memory"}
     """
 
     def __init__(self, handle: Any | None = None, impairment: Impairment | None = None,
-                 scheme: str = "rate-force", simulated_link_clock: bool = False,
-                 machine: str = "excavator-20t") -> None:
-        self.device = RecordingMachine(machine)
-        self.machine = MachineStation(MachineStationConfig(machine=machine,
-                                                           listen=("127.0.0.1", 0)),
-                                      device=self.device)
-        self.machine.open()
-        assert self.machine.link is not None
-        self.handle = handle if handle is not None else VirtualHandle()
-        self.operator = OperatorStation(
-            OperatorStationConfig(connect=self.machine.link.address, scheme=scheme),
-            self.handle, impairment=impairment)
-        self.operator.open()
-        if simulated_link_clock:
-            assert self.operator.link is not None
-            self.operator.link.clock = self.now
-        self.k = 0
-        #: Set False to stop stepping the operator station (it "dies").
-        self.operator_alive = True
-        self._m = [(t, compute_n_ticks(t.period, BASE_TICK)) for t in self.machine.tasks()]
-        self._o = [(t, compute_n_ticks(t.period, BASE_TICK)) for t in self.operator.tasks()]
-
-    def now(self) -> float:
-        """Simulated time, s."""
-        return self.k * BASE_TICK
-
-    def run(self, duration: float, before_machine: Callable[[float], None] | None = None,
-            each: Callable[[float], None] | None = None) -> None:
-        """Step both stations for ``duration`` s: each base tick the operator's due tasks,
-        ``before_machine(t)``, the machine's due tasks, then ``each(t)``."""
-        for _ in range(int(round(duration / BASE_TICK))):
-            t = self.k * BASE_TICK
-            if self.operator_alive:
-                for task, every in self._o:
-                    if (self.k - task.offset) % every == 0:
-                        task.fn(t)
-            if before_machine is not None:
-                before_machine(t)
-            for task, every in self._m:
-                if (self.k - task.offset) % every == 0:
-                    task.fn(t)
-            if each is not None:
-                each(t)
-            self.k += 1
+                 scheme: str = "rate-force", machine: str = "excavator-20t",
+                 link: str = "udp") -> None:
+        self.recorder = RecordingMachine(machine)
+        super().__init__(self.recorder, handle if handle is not None else VirtualHandle(),
+                         scheme=scheme, link=link, uplink=impairment,
+                         machine_config=MachineStationConfig(machine=machine))
 
     def rearm(self) -> None:
         """A :class:`VirtualHandle` releases enable centred, presses it again in 0.05 s
         and moves from 0.1 s from now."""
         t = self.now()
-        self.handle.t_enable = t + 0.05
-        self.handle.t_move = t + 0.1
+        self.handle.t_enable = t + 0.05  # type: ignore[attr-defined]
+        self.handle.t_move = t + 0.1  # type: ignore[attr-defined]
 
     def kinds(self) -> list[str]:
         """Kinds of the machine station's events, in order."""
@@ -131,8 +91,3 @@ class StationPair:
     def count(self, kind: str) -> int:
         """Number of the machine station's events of ``kind``."""
         return sum(1 for _, k, _ in self.machine.events if k == kind)
-
-    def close(self) -> None:
-        """Close both stations (sockets, logs)."""
-        self.operator.close()
-        self.machine.close()

@@ -141,8 +141,8 @@ class MachineStationConfig:
         """
         if self.params is None:
             return None
-        from hydrohaptic.estimation.cli import read_params
         from hydrohaptic.estimation.identified_force import check_identification
+        from hydrohaptic.estimation.params import read_params
 
         path = Path(self.params)
         ident = read_params(path)  # ValueError naming the file and the field
@@ -239,6 +239,7 @@ class MachineStation:
         self.anchor: list[float] | None = None
         self.p_tip_C = np.zeros(3)
         self.f_e_C = np.zeros(3)
+        self._f_e_list = [0.0, 0.0, 0.0]  # the same, as Python floats
         self.last_cmd_t = 0.0
         self.reading: MachineReading | None = None
         self.loop: MultiRateLoop | None = None
@@ -343,8 +344,8 @@ class MachineStation:
         r = self.device.read()
         self.reading = r
         q = r.q
-        # one sum per array: NaN or inf anywhere makes it non-finite
-        chk = float(q.sum()) + float(r.p_head.sum()) + float(r.p_rod.sum())
+        # NaN or inf anywhere makes the sum non-finite (Python floats: a few values)
+        chk = sum(q.tolist()) + sum(r.p_head.tolist()) + sum(r.p_rod.tolist())
         sensors_ok = r.fresh and chk - chk == 0.0
         if not sensors_ok:
             self.safety.fault(t, "sensor_fault", "stale or non-finite sensor data")
@@ -367,13 +368,15 @@ class MachineStation:
                 self.anchor = None
                 v = list(vec)
             self._fast_ctl.step_into(np.ascontiguousarray(q, dtype=float), v, u)
-        if not float(np.abs(u).max(initial=0.0)) <= 1.0:  # NaN fails too
-            self.safety.reject(t, "controller_output", f"u={u.tolist()}")
+        ul = u.tolist()
+        if not all(-1.0 <= x <= 1.0 for x in ul):  # NaN fails the comparison too
+            self.safety.reject(t, "controller_output", f"u={ul}")
             u[:] = 0.0
+            ul = [0.0] * len(ul)
         self._u_ctl[:] = u
         self.u[:] = u
         self.device.write_valves(self.u)
-        if u.any():
+        if any(ul):
             self.moved = True
             self.neutral_since = None
         elif self.neutral_since is None:
@@ -388,22 +391,26 @@ class MachineStation:
         if r is None:
             return
         q = r.q
-        if q.sum() - q.sum() == 0.0:  # finite angles
+        ql = q.tolist()
+        chk = sum(ql)
+        if chk - chk == 0.0:  # finite angles
             try:
                 f_C = self.force_source(q, r.p_head, r.p_rod, r.u)
             except Exception as exc:  # noqa: BLE001 - a force bug must not stop the loop
                 f_C = [0.0, 0.0, 0.0]
                 self._event(t, "force_source_error", repr(exc))
             chk = f_C[0] + f_C[1] + f_C[2] if len(f_C) == 3 else math.nan
+            f_e = self._f_e_list
             if chk - chk == 0.0:
-                self.f_e_C[:] = f_C
+                f_e[0], f_e[1], f_e[2] = float(f_C[0]), float(f_C[1]), float(f_C[2])
             else:
-                self.f_e_C[:] = 0.0
-        f0, f1, f2 = self.f_e_C.tolist()
+                f_e[0] = f_e[1] = f_e[2] = 0.0
+            self.f_e_C[:] = f_e
+        f0, f1, f2 = self._f_e_list
         p0, p1, p2 = self.p_tip_C.tolist()
         self._send(Feedback(state=self.safety.state_flags(), f_e=(f0, f1, f2),
                             force_source=self.force_source.code, p_tip=(p0, p1, p2),
-                            q=tuple(q[:8].tolist()), u=tuple(self.u[:8].tolist()),
+                            q=tuple(ql[:8]), u=tuple(self.u[:8].tolist()),
                             echo_t=self.last_cmd_t))
         if self.log is not None:
             self.log.write("/machine/joint_state", t, q=q, qd=[0.0] * q.size)

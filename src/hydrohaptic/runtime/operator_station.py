@@ -239,6 +239,7 @@ class OperatorStation:
                 self.p_tip = list(msg.p_tip)
                 self.force_source = msg.force_source
                 self.machine_state = msg.state
+                self.device.machine_status(bool(msg.state & S_ACTIVE))
                 self.last_feedback = t
                 if msg.echo_t > self._last_echo and t >= msg.echo_t:
                     self._last_echo = msg.echo_t
@@ -249,6 +250,7 @@ class OperatorStation:
                 self.device.feedback(self.p_tip, self.f_e_C)
             elif fr.type == T_HEARTBEAT and isinstance(msg, Heartbeat):
                 self.machine_state = msg.state
+                self.device.machine_status(bool(msg.state & S_ACTIVE))
             else:
                 self._reject(t, "unexpected_type")
 

@@ -35,6 +35,9 @@ def simulate(
     operator: Annotated[str, typer.Option(
         help="Simulated operator task for --scheme runs.")] = "force-target",
     delay: Annotated[float, typer.Option(help="One-way link delay for --scheme runs, s.")] = 0.0,
+    link: Annotated[str, typer.Option(
+        help="Link between the operator and machine stations of --scheme runs: memory "
+             "(in process) or udp (loopback sockets); the same run either way.")] = "memory",
     seed: Annotated[int, typer.Option(help="Seed of sensor noise and inputs.")] = 0,
     params: Annotated[Path | None, typer.Option(
         help="PARAMS.toml of 'hydrohaptic identify': --scheme runs feed back the identified "
@@ -58,6 +61,8 @@ def simulate(
         _fail(f"--duration must be > 0 s, got {duration}")
     if log is not None and not log.parent.exists():
         _fail(f"--log folder {log.parent} does not exist")
+    if link not in ("memory", "udp"):
+        _fail(f"--link must be memory or udp, got {link!r}")
     if params is not None:
         if scheme is None:
             _fail("--params needs --scheme (it sets the closed loop's force estimate)")
@@ -76,7 +81,9 @@ def simulate(
             if scheme is not None:
                 from hydrohaptic.closedloop import run_closed_loop
 
-                extra = {} if params is None else {"params": params}
+                extra: dict[str, object] = {"link": link}
+                if params is not None:
+                    extra["params"] = params
                 summary = run_closed_loop(m, scheme=scheme, operator=operator, env=env,
                                           duration=duration, delay=delay, seed=seed,
                                           log_path=log, log_rate=log_rate, progress=tick,
