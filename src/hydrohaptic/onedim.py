@@ -11,6 +11,11 @@ The model (design.md section 4)::
              f_fb = K_for s/(tau_f s + 1) f_e         (filtered force derivative)
              K_c  -> clip(K_c + K_r |f_e|, K_c, K_max) (stiffness feedback, f_fb = 0)
 
+Each scheme's command and feedback here are its 1-D law,
+:attr:`hydrohaptic.teleop.SchemeSpec.oned` (:class:`~hydrohaptic.teleop.OneDimLaw`): a
+scheme registered with :func:`hydrohaptic.teleop.register_scheme` with a 1-D law runs
+here by name, and :func:`oned_schemes` lists them.
+
 with the machine ``H = exp(-delay s) H_0(s)``, ``H_0`` ideal (1), first order
 ``1/(tau s + 1)`` or second order ``omega_n^2/(s^2 + 2 zeta omega_n s + omega_n^2)``.
 The delay is exact here (a ring buffer of past master states), never a Pade approximant;
@@ -41,8 +46,10 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from hydrohaptic.teleop.registry import SchemeLoadError, scheme_spec, schemes
+from hydrohaptic.teleop.spec import OneDimLaw
+
 Scheme = Literal["position-force", "rate-force", "rate-derivative", "rate-stiffness"]
-SCHEMES: tuple[str, ...] = ("position-force", "rate-force", "rate-derivative", "rate-stiffness")
 MachineOrder = Literal["ideal", "first", "second"]
 Hand = Literal["compliant", "force-source"]
 
@@ -223,6 +230,37 @@ class SimResult:
     energy: FloatArray
 
 
+def oned_schemes() -> tuple[str, ...]:
+    """Names of the registered schemes that have a 1-D law (entry points included)."""
+    return tuple(s.name for s in schemes() if s.oned is not None)
+
+
+#: The built-in schemes with a 1-D law (every registered one: :func:`oned_schemes`).
+SCHEMES: tuple[str, ...] = tuple(s.name for s in schemes(load=False) if s.oned is not None)
+
+
+def oned_law(scheme: str) -> OneDimLaw:
+    """The 1-D law of a registered scheme.
+
+    Raises
+    ------
+    ValueError
+        Unknown scheme, or one without a 1-D law (the message says which and lists the
+        schemes that have one).
+    """
+    try:
+        law = scheme_spec(scheme).oned
+    except SchemeLoadError:
+        raise
+    except ValueError:
+        raise ValueError(f"unknown scheme {scheme!r}; expected one of "
+                         f"{', '.join(oned_schemes())}") from None
+    if law is None:
+        raise ValueError(f"scheme {scheme!r} has no 1-D law (SchemeSpec.oned is None); "
+                         f"schemes with one: {', '.join(oned_schemes())}")
+    return law
+
+
 def deadband(x: ArrayLike, x_db: ArrayLike) -> FloatArray:
     """Rate command with a deadband (seed 000 eq. 3.17): ``sign(x) max(|x| - x_db, 0)`` [m]."""
     x = np.asarray(x, dtype=float)
@@ -253,7 +291,7 @@ def simulate(
     params : OneDimParams
         Nominal parameters.
     scheme : str
-        One of :data:`SCHEMES`.
+        A registered scheme with a 1-D law (:func:`oned_schemes`).
     duration : float
         Simulated time [s].
     dt : float
@@ -286,8 +324,7 @@ def simulate(
     """
     from hydrohaptic.teleop.passivity import PassivityController
 
-    if scheme not in SCHEMES:
-        raise ValueError(f"unknown scheme {scheme!r}; expected one of {', '.join(SCHEMES)}")
+    law = oned_law(scheme)
     if dt <= 0 or duration <= 0:
         raise ValueError("dt and duration must be > 0")
     sweep = dict(sweep or {})
@@ -309,7 +346,7 @@ def simulate(
         raise ValueError("delay cannot be swept within one simulate call")
     n_d = int(round(delay / dt))
 
-    rate = scheme.startswith("rate")
+    rate = law.command == "rate"
     order = params.machine
     gain = P["K_vel"] if rate else P["K_pos"]
     x_des_v = np.broadcast_to(xd_in, shape)
@@ -321,7 +358,7 @@ def simulate(
     y = np.zeros(shape)
     yd = np.zeros(shape)
     x_e = np.zeros(shape)
-    z = np.zeros(shape)  # derivative filter state
+    fb = law.feedback(P)
     K_c = P["K_c"].copy()
     # ring buffer of (x_m, v_m, a_m) history; slot k holds the state of step n - n_d
     buf = np.zeros((max(n_d, 1), 3, *shape))
@@ -337,7 +374,7 @@ def simulate(
     decay = np.exp(-dt / P["tau"])
     w2 = P["omega_n"] ** 2
     two_zw = 2.0 * P["zeta"] * P["omega_n"]
-    ideal_implicit = (order == "ideal") and (not rate) and n_d == 0 and scheme == "position-force"
+    ideal_implicit = (order == "ideal") and (not rate) and n_d == 0 and law.direct_force
 
     for n in range(n_steps + 1):
         # delayed master state seen by the machine
@@ -346,7 +383,7 @@ def simulate(
             xd, vd, ad = buf[slot, 0].copy(), buf[slot, 1].copy(), buf[slot, 2].copy()
         else:
             xd, vd, ad = x_m, v_m, a_m
-        if scheme == "rate-stiffness":
+        if law.deadband:
             u = gain * deadband(xd, P["x_db"])
             ud = gain * np.where(np.abs(xd) > P["x_db"], vd, 0.0)
         else:
@@ -366,17 +403,8 @@ def simulate(
         else:
             x_e, v_e, a_e = y_now, yd_now, ydd_now
         f_e = P["m_l"] * a_e + P["B_e"] * v_e + P["K_e"] * x_e
-        # feedback to the master
-        if scheme in ("position-force", "rate-force"):
-            f_fb = P["K_for"] * f_e
-        elif scheme == "rate-derivative":
-            if n == 0:
-                z = f_e.copy()
-            f_fb = P["K_for"] * (f_e - z) / P["tau_f"]
-        else:
-            f_fb = np.zeros(shape)
-            K_c = np.clip(P["K_c"] + P["K_r"] * np.abs(f_e), P["K_c"],
-                          np.maximum(P["K_max"], P["K_c"]))
+        # feedback to the master: the scheme's 1-D law
+        f_fb, K_c = fb.force(f_e, K_c)
         if pc is not None:
             f_fb = pc.step(f_fb, v_m, dt)
         f_hand = P["B_h"] * (0.0 - v_m) + P["K_h"] * (x_des_v - x_m)
@@ -413,8 +441,7 @@ def simulate(
             y = y + dt * yd
         if rate:
             x_e = x_e + dt * (v_e if order == "ideal" else 0.5 * (y_now + y))
-        if scheme == "rate-derivative":
-            z = z + dt * (f_e - z) / P["tau_f"]
+        fb.advance(f_e, dt)
     t = np.arange(n_keep, dtype=float) * (dt * decimate)
     return SimResult(t=t, **out)
 

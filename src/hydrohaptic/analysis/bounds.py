@@ -19,6 +19,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from hydrohaptic.analysis.models import (
     closed_loop_poles,
+    command_gain,
     loop_polys,
     padd,
     pmul,
@@ -291,7 +292,7 @@ def pc_stable(p: OneDimParams, scheme: str, G: float) -> bool:
 
     ``K_for`` is set to ``G / K_pos`` or ``G / K_vel``.
     """
-    k = p.K_pos if scheme.startswith("position") else p.K_vel
+    k = command_gain(p, scheme)
     q = p.with_(K_for=G / k)
     return bool(np.max(closed_loop_poles(q, scheme).real) < 0.0)
 

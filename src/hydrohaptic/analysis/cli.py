@@ -10,8 +10,14 @@ from typing import Annotated, Any
 import numpy as np
 import typer
 
-from hydrohaptic.analysis.report import GAIN_NAMES, stability_report
-from hydrohaptic.onedim import SCHEMES, OneDimParams, parse_assignment
+from hydrohaptic.analysis.report import GAIN_NAMES, gain_name, stability_report
+from hydrohaptic.onedim import OneDimParams, parse_assignment
+from hydrohaptic.teleop.registry import scheme_spec
+
+
+def _fail(message: str) -> None:
+    sys.stderr.write(f"error: {message}\n")
+    raise typer.Exit(code=2)
 
 
 def _plot(p: OneDimParams, scheme: str, doc: dict[str, Any], path: Path) -> None:
@@ -21,7 +27,8 @@ def _plot(p: OneDimParams, scheme: str, doc: dict[str, Any], path: Path) -> None
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6.0, 4.0))
-    if scheme == "rate-stiffness":
+    law = scheme_spec(scheme).oned
+    if scheme_spec(scheme).linear is None and law is not None:
         from hydrohaptic.onedim import simulate
 
         r = simulate(p, scheme, duration=10.0, x_des=0.006, decimate=10)
@@ -29,7 +36,8 @@ def _plot(p: OneDimParams, scheme: str, doc: dict[str, Any], path: Path) -> None
         ax.axhline(p.x_db * 1e3, ls="--", c="k", lw=0.8, label="deadband")
         ax.set_xlabel("t [s]")
         ax.set_ylabel("handle position [mm]")
-        ax.set_title(f"stiffness feedback, K_r = {p.K_r:g}, delay = {p.delay:g} s")
+        ax.set_title(f"{scheme}, {law.gain} = {getattr(p, law.gain):g}, "
+                     f"delay = {p.delay:g} s")
     else:
         from hydrohaptic.analysis.bounds import max_gain
 
@@ -38,7 +46,7 @@ def _plot(p: OneDimParams, scheme: str, doc: dict[str, Any], path: Path) -> None
         ax.semilogy(delays, bounds, label="bound (Pade)")
         ax.semilogy([p.delay], [doc["gain"]], "o", label="chosen gain")
         ax.set_xlabel("delay [s]")
-        ax.set_ylabel(f"max {GAIN_NAMES[scheme]}")
+        ax.set_ylabel(f"max {gain_name(scheme)}")
         ax.set_title(f"{scheme}: stable below the curve")
     ax.legend()
     ax.grid(True, which="both", alpha=0.3)
@@ -49,7 +57,9 @@ def _plot(p: OneDimParams, scheme: str, doc: dict[str, Any], path: Path) -> None
 
 def stability(
     scheme: Annotated[str, typer.Option(
-        help="position-force | rate-force | rate-derivative | rate-stiffness")] = "rate-force",
+        help="A registered scheme with a linear model or a deadband study: "
+             f"{' | '.join(GAIN_NAMES)}, or one a module or a 'hydrohaptic.schemes' "
+             "entry point registers.")] = "rate-force",
     delay: Annotated[float | None, typer.Option(help="Machine transport delay [s].")] = None,
     set_: Annotated[list[str] | None, typer.Option(
         "--set", help="Override a parameter, NAME=VALUE (SI units); repeatable.")] = None,
@@ -57,9 +67,10 @@ def stability(
     plot: Annotated[Path | None, typer.Option(help="Write a figure to FILE (PNG).")] = None,
 ) -> None:
     """Largest stable feedback gain of a scheme in the 1-D model of seed 000 section 3."""
-    if scheme not in SCHEMES:
-        raise typer.BadParameter(f"unknown scheme {scheme!r}; expected one of "
-                                 f"{', '.join(SCHEMES)}", param_hint="--scheme")
+    try:
+        gain_name(scheme)  # registered, and the analysis applies to it
+    except ValueError as exc:
+        _fail(f"--scheme: {exc}")
     p = OneDimParams()
     for item in set_ or []:
         try:

@@ -17,6 +17,12 @@ polynomial is affine in the product gain ``G`` (``K_pos K_for`` or ``K_vel K_for
 
 and ``chi(s) = D(s) + G N(s)`` (design.md section 4 for ``H = 1``).
 
+Each scheme's part, its command ``C`` and the loop ``F C / G``, is its linear model,
+:attr:`hydrohaptic.teleop.SchemeSpec.linear` (:class:`~hydrohaptic.teleop.LinearModel`):
+``D = L_den M D_H D_T`` and ``N = L_num E N_H N_T``. A registered scheme with a linear
+model is analysed here by name (:func:`linear_schemes`); one without (stiffness feedback,
+nonlinear) raises a ValueError that says so (:func:`linear_model`).
+
 Polynomials are numpy arrays, highest power first, with any leading batch shape
 ``(..., degree + 1)`` so grids of parameters are handled at once.
 """
@@ -31,9 +37,50 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from hydrohaptic.onedim import PARAM_NAMES, OneDimParams
+from hydrohaptic.teleop.registry import SchemeLoadError, scheme_spec, schemes
+from hydrohaptic.teleop.spec import LinearModel
 
 FloatArray = NDArray[np.float64]
-LINEAR_SCHEMES: tuple[str, ...] = ("position-force", "rate-force", "rate-derivative")
+
+
+def linear_schemes() -> tuple[str, ...]:
+    """Names of the registered schemes that have a linear model (entry points included)."""
+    return tuple(s.name for s in schemes() if s.linear is not None)
+
+
+#: The built-in schemes with a linear model (every registered one: :func:`linear_schemes`).
+LINEAR_SCHEMES: tuple[str, ...] = tuple(s.name for s in schemes(load=False)
+                                        if s.linear is not None)
+
+
+def linear_model(scheme: str) -> LinearModel:
+    """The linear model of a registered scheme.
+
+    Raises
+    ------
+    ValueError
+        Unknown scheme, or one without a linear model (the message says so and lists the
+        schemes that have one).
+    """
+    try:
+        spec = scheme_spec(scheme)
+    except SchemeLoadError:
+        raise
+    except ValueError:
+        raise ValueError(f"unknown scheme {scheme!r}; schemes with a linear model: "
+                         f"{', '.join(linear_schemes())}") from None
+    if spec.linear is None:
+        how = (" (its 1-D law is studied by simulation: hydrohaptic.analysis.stiffness)"
+               if spec.oned is not None and spec.oned.gain_grid else "")
+        raise ValueError(f"no linear model for scheme {scheme!r}{how}; schemes with one: "
+                         f"{', '.join(linear_schemes())}")
+    return spec.linear
+
+
+def loop_shape(model: LinearModel, P: Mapping[str, Any]) -> tuple[FloatArray, FloatArray]:
+    """``(L_num, L_den)``: the model's loop ``F C / G`` as batched polynomials."""
+    num, den = model.loop(P)
+    return poly(*num), poly(*den)
 
 
 # -- batched polynomial algebra --------------------------------------------------------
@@ -158,28 +205,27 @@ def loop_polys(p: OneDimParams, scheme: str, sweep: Mapping[str, ArrayLike] | No
     >>> D.round(3).tolist(), N.tolist()
     ([0.5, 15.0, 500.0, 0.0], [2000.0, 100000.0, 100000.0])
     """
+    model = linear_model(scheme)
     P = param_arrays(p, sweep)
     M = master_poly(P)
     E = environment_poly(P)
     NH, DH = machine_polys(P, p.machine, p.pade_order)
-    if scheme == "position-force":
-        D = pmul(M, DH)
-    elif scheme == "rate-force":
-        D = pmul(poly(np.ones_like(P["tau"]), np.zeros_like(P["tau"])), pmul(M, DH))
-    elif scheme == "rate-derivative":
-        D = pmul(poly(P["tau_f"], np.ones_like(P["tau_f"])), pmul(M, DH))
-    else:
-        raise ValueError(f"no linear model for scheme {scheme!r}; "
-                         f"expected one of {', '.join(LINEAR_SCHEMES)}")
-    N = pmul(E, NH)
+    L_num, L_den = loop_shape(model, P)
+    D = pmul(L_den, pmul(M, DH))
+    N = pmul(L_num, pmul(E, NH))
     batch = np.broadcast_shapes(D.shape[:-1], N.shape[:-1])
     return (np.broadcast_to(D, (*batch, D.shape[-1])),
             np.broadcast_to(N, (*batch, N.shape[-1])))
 
 
+def command_gain(p: OneDimParams, scheme: str) -> float:
+    """The command's gain: ``K_pos`` [-] (position) or ``K_vel`` [1/s] (rate)."""
+    return float(linear_model(scheme).command_gain(p.as_dict()))
+
+
 def product_gain(p: OneDimParams, scheme: str) -> float:
     """The loop's product gain: ``K_pos K_for`` (position) or ``K_vel K_for`` (rate)."""
-    return p.K_pos * p.K_for if scheme.startswith("position") else p.K_vel * p.K_for
+    return command_gain(p, scheme) * p.K_for
 
 
 def machine_response(p: OneDimParams, s: ArrayLike) -> NDArray[np.complex128]:
@@ -217,18 +263,14 @@ def machine_tf(p: OneDimParams) -> Any:
 
 
 def feedback_path_tf(p: OneDimParams, scheme: str) -> Any:
-    """python-control TF from master position x_m [m] to feedback force f_fb [N]."""
+    """python-control TF from master position x_m [m] to feedback force f_fb [N]:
+    ``G L_num / L_den E H`` (the scheme's loop, its common factors cancelled)."""
     ct = _control()
+    model = linear_model(scheme)
+    num, den = loop_shape(model, p.as_dict())
     E = ct.tf([p.m_l, p.B_e, p.K_e], [1.0])
     H = machine_tf(p)
-    if scheme == "position-force":
-        return p.K_for * E * H * p.K_pos
-    if scheme == "rate-force":
-        return p.K_for * E * H * ct.tf([p.K_vel], [1.0, 0.0])
-    if scheme == "rate-derivative":
-        # K_for s/(tau_f s + 1) * K_vel/s: the s/s is cancelled analytically
-        return ct.tf([p.K_for * p.K_vel], [p.tau_f, 1.0]) * E * H
-    raise ValueError(f"no linear model for scheme {scheme!r}")
+    return ct.tf((product_gain(p, scheme) * num).tolist(), den.tolist()) * E * H
 
 
 def master_tf(p: OneDimParams) -> Any:
@@ -251,11 +293,10 @@ def closed_loop_tf(p: OneDimParams, scheme: str) -> Any:
     ct = _control()
     hand = ct.tf([p.hand_damping, p.hand_stiffness], [1.0])
     xm_per_f = ct.feedback(master_tf(p), feedback_path_tf(p, scheme))
-    ct_ = _control()
-    if scheme == "position-force":
-        cmd = ct_.tf([p.K_pos], [1.0])
+    if linear_model(scheme).command == "position":
+        cmd = ct.tf([p.K_pos], [1.0])
     else:
-        cmd = ct_.tf([p.K_vel], [1.0, 0.0])
+        cmd = ct.tf([p.K_vel], [1.0, 0.0])
     return hand * xm_per_f * cmd * machine_tf(p)
 
 

@@ -14,6 +14,9 @@ For the schemes of seed 000 (machine ``H``, ``Z_m = m_m s + B_c + K_c/s``):
 - rate + direct force: ``h21 = -K_vel H / s`` (the command integrates);
 - rate + force derivative: ``h12 = K_for s/(tau_f s + 1)``, ``h21 = -K_vel H / s``.
 
+In general ``h12 = F(s)`` and ``h21 = -C(s) H``, from the scheme's linear model
+(:attr:`hydrohaptic.teleop.SchemeSpec.linear`).
+
 Llewellyn: the two-port is absolutely stable (stable with every passive hand and
 environment) iff, for all frequencies, ``Re h11 >= 0``, ``Re h22 >= 0`` and
 ``eta = 2 Re h11 Re h22 - Re(h12 h21) - |h12 h21| >= 0``.
@@ -26,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from hydrohaptic.analysis.models import machine_response
+from hydrohaptic.analysis.models import linear_model, machine_response
 from hydrohaptic.onedim import OneDimParams
 
 FloatArray = NDArray[np.float64]
@@ -43,7 +46,8 @@ def hybrid_parameters(
     p : OneDimParams
         Parameters (gains ``K_pos``/``K_vel``, ``K_for``, master, machine).
     scheme : str
-        ``position-force``, ``rate-force`` or ``rate-derivative``.
+        A registered scheme with a linear model (``position-force``, ``rate-force``,
+        ``rate-derivative``...).
     omega : array_like
         Frequencies [rad/s], > 0.
     delay : float, optional
@@ -53,23 +57,18 @@ def hybrid_parameters(
     -------
     h11 [N s/m], h12 [-], h21 [-], h22 [m/(N s)] : complex arrays
     """
+    model = linear_model(scheme)
     w = np.asarray(omega, dtype=float)
     s = 1j * w
     T = p.delay if delay is None else delay
     H = machine_response(p, s) * np.exp(-s * T)
     h11 = (p.m_m + p.m_h) * s + p.B_c + p.K_c / s
     h22 = np.zeros_like(s)
-    if scheme == "position-force":
-        h12 = p.K_for * np.ones_like(s)
+    h12 = model.feedback(p.as_dict(), s)
+    if model.command == "position":
         h21 = -p.K_pos * H
-    elif scheme == "rate-force":
-        h12 = p.K_for * np.ones_like(s)
-        h21 = -p.K_vel * H / s
-    elif scheme == "rate-derivative":
-        h12 = p.K_for * s / (p.tau_f * s + 1.0)
-        h21 = -p.K_vel * H / s
     else:
-        raise ValueError(f"no linear two-port for scheme {scheme!r}")
+        h21 = -p.K_vel * H / s
     return h11, h12, h21, h22
 
 

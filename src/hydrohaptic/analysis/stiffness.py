@@ -60,7 +60,7 @@ class Convergence:
 
 def convergence(p: OneDimParams, sweep: Mapping[str, ArrayLike] | None = None, *,
                 x_des: float | ArrayLike = 0.006, duration: float = 15.0, dt: float = 1e-3,
-                tol: float = 0.02) -> Convergence:
+                tol: float = 0.02, scheme: str = "rate-stiffness") -> Convergence:
     """Map convergence into the deadband over a parameter grid (one vectorised simulation).
 
     Parameters
@@ -75,6 +75,8 @@ def convergence(p: OneDimParams, sweep: Mapping[str, ArrayLike] | None = None, *
         Run length and step [s].
     tol : float
         Relative tolerance on the deadband edge.
+    scheme : str
+        The scheme whose 1-D law is simulated (one whose command has the deadband).
 
     Examples
     --------
@@ -82,7 +84,7 @@ def convergence(p: OneDimParams, sweep: Mapping[str, ArrayLike] | None = None, *
     >>> c.converged.tolist()
     [True, True]
     """
-    r = simulate(p, "rate-stiffness", duration=duration, dt=dt, x_des=x_des, sweep=sweep)
+    r = simulate(p, scheme, duration=duration, dt=dt, x_des=x_des, sweep=sweep)
     x_db = np.broadcast_to(np.asarray((sweep or {}).get("x_db", p.x_db), dtype=float),
                            r.x_m.shape[1:])
     inside = np.abs(r.x_m) <= x_db * (1.0 + tol)

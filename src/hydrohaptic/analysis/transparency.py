@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from hydrohaptic.analysis.models import machine_response, product_gain
+from hydrohaptic.analysis.models import linear_model, machine_response, product_gain
 from hydrohaptic.onedim import OneDimParams
 
 FloatArray = NDArray[np.float64]
@@ -44,18 +44,17 @@ def master_impedance(p: OneDimParams, omega: ArrayLike) -> ComplexArray:
 def feedback_impedance(p: OneDimParams, scheme: str, omega: ArrayLike) -> ComplexArray:
     """Feedback force per master displacement, ``F E H C`` at ``s = j omega`` [N/m].
 
-    The delay is exact here (``exp(-j omega delay)``).
+    The delay is exact here (``exp(-j omega delay)``); ``F`` and ``C`` are the scheme's
+    linear model (:attr:`hydrohaptic.teleop.SchemeSpec.linear`).
     """
+    model = linear_model(scheme)
     s = _s(omega)
     H = machine_response(p, s) * np.exp(-s * p.delay)
     E = environment_impedance(p, omega)
-    if scheme == "position-force":
-        return np.asarray(p.K_for * E * H * p.K_pos)
-    if scheme == "rate-force":
-        return np.asarray(p.K_for * E * H * p.K_vel / s)
-    if scheme == "rate-derivative":
-        return np.asarray(p.K_for * s / (p.tau_f * s + 1.0) * E * H * p.K_vel / s)
-    raise ValueError(f"no linear feedback for scheme {scheme!r}")
+    F = model.feedback(p.as_dict(), s)
+    if model.command == "position":
+        return np.asarray(F * E * H * p.K_pos)
+    return np.asarray(F * E * H * p.K_vel / s)
 
 
 def felt_impedance(p: OneDimParams, scheme: str, omega: ArrayLike,
