@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from hydrohaptic.onedim import SCHEMES, OneDimParams, simulate
+from hydrohaptic.onedim import OneDimParams, oned_law, simulate
 
 #: Columns of the results table, in order.
 COLUMNS = ("key", "scheme", "gain", "delay", "subject", "duration", "stable", "growth",
@@ -47,10 +47,10 @@ class Cell:
     Attributes
     ----------
     scheme : str
-        One of :data:`hydrohaptic.onedim.SCHEMES`.
+        A registered scheme with a 1-D law (:func:`hydrohaptic.onedim.oned_schemes`).
     gain : float
-        Multiplier on the scheme's nominal feedback gain (K_for, or K_r for stiffness
-        feedback).
+        Multiplier on the scheme's nominal feedback gain, its 1-D law's ``gain`` (K_for,
+        or K_r for stiffness feedback).
     delay : float
         Machine transport delay, s.
     subject : str
@@ -79,19 +79,15 @@ def cell_params(cell: Cell) -> OneDimParams:
 
     hand = subject(cell.subject).hand
     base = OneDimParams()
+    gain = oned_law(cell.scheme).gain
     changes: dict[str, Any] = {"K_h": hand.K_h, "B_h": hand.B_h, "m_h": hand.m_h,
-                               "delay": cell.delay}
-    if cell.scheme == "rate-stiffness":
-        changes["K_r"] = base.K_r * cell.gain
-    else:
-        changes["K_for"] = base.K_for * cell.gain
+                               "delay": cell.delay, gain: getattr(base, gain) * cell.gain}
     return base.with_(**changes)
 
 
 def run_cell(cell: Cell) -> dict[str, Any]:
     """Simulate one cell and summarise it (a row of :data:`COLUMNS`)."""
-    if cell.scheme not in SCHEMES:
-        raise ValueError(f"unknown scheme {cell.scheme!r}; expected one of {', '.join(SCHEMES)}")
+    oned_law(cell.scheme)  # a registered scheme with a 1-D law, else ValueError
     t0 = time.perf_counter()
     with np.errstate(all="ignore"):  # an unstable cell overflows: that is its result
         res = simulate(cell_params(cell), cell.scheme, duration=cell.duration, x_des=X_DES,
@@ -133,8 +129,7 @@ def grid(schemes: Sequence[str], gains: Sequence[float], delays: Sequence[float]
     from hydrohaptic.operator import SUBJECTS
 
     for s in schemes:
-        if s not in SCHEMES:
-            raise ValueError(f"unknown scheme {s!r}; expected one of {', '.join(SCHEMES)}")
+        oned_law(s)  # a registered scheme with a 1-D law, else ValueError
     for s in subjects:
         if s not in SUBJECTS:
             raise ValueError(f"unknown subject {s!r}; known: {', '.join(SUBJECTS)}")

@@ -44,15 +44,21 @@ PAPER_CI95 = (-410.0, 125.0)
 #: the measurements in docs/experiments.md (more trials stopped by judgement, as seed 000's
 #: operators did; fewer growing oscillations).
 TRIALS_STRATEGY = "move-and-wait"
-#: Schemes of the comparison: (label, CLI scheme name, scheme options). The passivity
-#: variant wraps direct force feedback in the time-domain passivity controller.
-COMPARISON_SCHEMES: tuple[tuple[str, str, dict[str, Any]], ...] = (
-    ("rate-none", "rate-none", {}),
-    ("rate-force", "rate-force", {}),
-    ("rate-force+passivity", "rate-force", {"passivity": True}),
-    ("rate-derivative", "rate-derivative", {}),
-    ("rate-stiffness", "rate-stiffness", {"K_r": 0.1}),
-)
+
+
+def comparison_schemes(*, load: bool = True) -> tuple[tuple[str, str, dict[str, Any]], ...]:
+    """Schemes of the comparison: (label, scheme name, scheme options), every registered
+    scheme's :attr:`~hydrohaptic.teleop.SchemeSpec.comparison` entries in registration
+    order (the passivity variant of ``rate-force`` wraps direct force feedback in the
+    time-domain passivity controller). ``load``: load the schemes' entry points first."""
+    from hydrohaptic.teleop import schemes
+
+    return tuple((label, s.name, dict(opts)) for s in schemes(load=load)
+                 for label, opts in s.comparison)
+
+
+#: :func:`comparison_schemes` of the schemes registered at import (the built-in ones).
+COMPARISON_SCHEMES: tuple[tuple[str, str, dict[str, Any]], ...] = comparison_schemes(load=False)
 
 
 @dataclass(frozen=True)
@@ -246,11 +252,10 @@ def run_trials(
     """
     import hydrohaptic as hh
     from hydrohaptic.operator import STRATEGIES, SUBJECTS
-    from hydrohaptic.teleop import SCHEME_NAMES
+    from hydrohaptic.teleop import scheme_spec
 
     hh.load_machine(machine_name)
-    if scheme not in SCHEME_NAMES:
-        raise ValueError(f"unknown scheme {scheme!r}; named schemes: {', '.join(SCHEME_NAMES)}")
+    scheme_spec(scheme)  # a registered scheme, else ValueError naming the known ones
     for s in subjects:
         if s not in SUBJECTS:
             raise ValueError(f"unknown subject {s!r}; known: {', '.join(SUBJECTS)}")

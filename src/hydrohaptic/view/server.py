@@ -76,7 +76,8 @@ def parse_command(text: str | bytes) -> dict[str, Any]:
     Accepted: ``{"type": "input", "x": [x, y, z], "enable": bool, "source": str}`` (axes
     as fractions of the handle range, each in [-1, 1]; source one of :data:`SOURCES`),
     ``{"type": "estop"}``, ``{"type": "reset"}``, ``{"type": "scheme", "name": str}``
-    (a name of :data:`hydrohaptic.teleop.SCHEME_NAMES`), ``{"type": "ping", "t": float}``.
+    (a registered scheme, :func:`hydrohaptic.teleop.available_schemes`),
+    ``{"type": "ping", "t": float}``.
 
     Returns
     -------
@@ -99,7 +100,7 @@ def parse_command(text: str | bytes) -> dict[str, Any]:
     ...
     hydrohaptic.view.server.CommandError: not_finite: nan
     """
-    from hydrohaptic.teleop import SCHEME_NAMES
+    from hydrohaptic.teleop import available_schemes
 
     if len(text) > MAX_MESSAGE:
         raise CommandError("too_long", f"{len(text)} bytes")
@@ -128,7 +129,7 @@ def parse_command(text: str | bytes) -> dict[str, Any]:
         return {"type": kind}
     if kind == "scheme":
         name = obj.get("name")
-        if name not in SCHEME_NAMES:
+        if name not in available_schemes():
             raise CommandError("unknown_scheme", repr(name)[:40])
         return {"type": "scheme", "name": name}
     if kind == "ping":

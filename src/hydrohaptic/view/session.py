@@ -172,12 +172,13 @@ class SessionConfig:
     def validate(self) -> None:
         """Raise ValueError naming the first bad setting."""
         from hydrohaptic.sim.environments import ENVIRONMENTS
-        from hydrohaptic.teleop import SCHEME_NAMES
+        from hydrohaptic.teleop import available_schemes
 
         if self.env not in ENVIRONMENTS:
             raise ValueError(f"env must be one of {list(ENVIRONMENTS)}, got {self.env!r}")
-        if self.scheme not in SCHEME_NAMES:
-            raise ValueError(f"scheme must be one of {list(SCHEME_NAMES)}, got {self.scheme!r}")
+        if self.scheme not in available_schemes():
+            raise ValueError(f"scheme must be one of {list(available_schemes())}, got "
+                             f"{self.scheme!r}")
         if not (math.isfinite(self.delay) and 0.0 <= self.delay <= 1.0):
             raise ValueError(f"delay must be in [0, 1] s, got {self.delay!r}")
         compute_n_ticks(self.snapshot_period, self.base_period)
@@ -248,11 +249,11 @@ class LiveSession:
             ms = self.ms
             self.ms.link.impairment = Impairment(delay=cfg.delay, seed=cfg.seed + 1)
             self.ms.link.clock = lambda: ms._now
-        from hydrohaptic.teleop import SCHEME_NAMES
+        from hydrohaptic.teleop import available_schemes
         from hydrohaptic.view.scene import scene_model
 
         self.scene = scene_model(self.machine, self.plant)
-        self.scene["schemes"] = list(SCHEME_NAMES)
+        self.scene["schemes"] = list(available_schemes())
         self._moving_geoms = [g["id"] for g in self.scene["env"] if g["moving"]]
         n = cfg.record_ticks
         self._steps = np.zeros(n)
