@@ -79,7 +79,7 @@ from hydrohaptic.runtime.operator_station import OperatorStationConfig
 from hydrohaptic.runtime.safety import SafetyConfig
 from hydrohaptic.runtime.session import LINKS, SimulatedSession
 from hydrohaptic.sim.environments import EnvironmentSpec
-from hydrohaptic.teleop import SCHEME_NAMES, make_scheme
+from hydrohaptic.teleop import SCHEME_NAMES, make_scheme, scheme_spec
 from hydrohaptic.teleop.registry import DEFAULTS as SCHEME_DEFAULTS
 
 if TYPE_CHECKING:
@@ -144,19 +144,6 @@ class HeldOperator:
     def update(self, obs: Observation) -> Intent:
         """As :meth:`step` (the intent is the operator's own already)."""
         return self._intent
-
-
-def _channel(scheme_name: str, p: dict[str, Any]) -> tuple[str, float, float]:
-    """Force-target channel, true cue-to-force gain and cue at zero force for a scheme."""
-    fb = scheme_name.split("-", 1)[1]
-    if fb == "stiffness":
-        return "stiffness", 1.0 / p["K_r"], p["K_nom"]
-    if fb in ("force", "impedance"):
-        return "force", 1.0 / p["K_for"], 0.0
-    if fb == "derivative":
-        # the filter's high-frequency gain: it conveys force *changes* only
-        return "force", p["tau_d"] / p["K_for_d"], 0.0
-    return "display", 1.0, 0.0
 
 
 # ---------------------------------------------------------------------------------------
@@ -342,7 +329,7 @@ class ClosedLoop:
         self.op: ForceTargetOperator | ReachOperator | HeldOperator
         name = self.operator_name
         if name == "force-target":
-            channel, gain, cue0 = _channel(self.scheme_name, p)
+            channel, gain, cue0 = scheme_spec(self.scheme_name).perceived(p)
             op = ForceTargetOperator(subj, channel, gain, cue_zero=cue0, axis=axis, n_axes=3,
                                      x_max=x_max, integrate=self.mode == "position",
                                      timeout=math.inf, seed=self.seed, dt=self.dt)

@@ -76,11 +76,10 @@ class OperatorStationConfig:
 
     def validate(self) -> None:
         """Raise ValueError naming the first bad setting."""
-        from hydrohaptic.teleop import SCHEME_NAMES
+        from hydrohaptic.teleop import scheme_spec
         from hydrohaptic.teleop.registry import DEFAULTS
 
-        if self.scheme not in SCHEME_NAMES:
-            raise ValueError(f"unknown scheme {self.scheme!r}; known: {list(SCHEME_NAMES)}")
+        scheme_spec(self.scheme)  # a registered scheme, else ValueError naming the known
         unknown = sorted(set(self.scheme_params) - set(DEFAULTS))
         if unknown:
             raise ValueError(f"unknown scheme gain(s) {unknown}; known: {sorted(DEFAULTS)}")
