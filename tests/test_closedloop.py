@@ -279,3 +279,29 @@ def test_identified_model_feeds_back_the_force(exc: hh.Machine, tmp_path: object
                             "--params", str(params), "--json"])
     assert r.exit_code == 0, r.output
     assert "identified gravity" in r.output
+
+
+def test_any_master_runs_the_loop_the_gimbal_joystick_too(exc: hh.Machine) -> None:
+    """The loop takes any MasterDevice: seed 001's 2-axis gimbal (angles, rad; its own PD
+    spring) drives reach (cabin x) and height (cabin z); with gains for its +-25 deg
+    (full deflection 0.5 m/s, deadband 10 %) a reach by sight gets the tip to the target."""
+    from hydrohaptic.master import GimbalJoystick, MaglevMaster
+
+    gains = {"K_vel": 0.5 / 0.436, "x_db": 0.0436}
+    loop = ClosedLoop(exc, scheme="rate-none", operator="reach", env="none", master="gimbal",
+                      reach_offset=(0.5, 0.0, 0.3), **gains).run(4.0)
+    s = loop.summary()
+    assert isinstance(loop.master, GimbalJoystick) and loop.axes.axes == ((0, 1.0), (2, 1.0))
+    assert s["task"]["distance_m"] < 0.1 < s["max_handle_excursion_m"]  # rad on the gimbal
+    assert s["events"]["armed"] == 1
+    own = GimbalJoystick(K_p=2.0, rate_hz=1000.0)
+    assert ClosedLoop(exc, scheme="rate-none", operator="reach", master=own,
+                      **gains).master is own
+    with pytest.raises(ValueError, match="master: steps at 500 Hz"):
+        ClosedLoop(exc, scheme="rate-none", master=GimbalJoystick(rate_hz=500.0))
+    with pytest.raises(ValueError, match="axes: 2 master axes mapped, the master has 3"):
+        ClosedLoop(exc, scheme="rate-none", master=MaglevMaster(3), axes=((0, 1.0), (2, 1.0)))
+    with pytest.raises(ValueError, match="task_axis 1: no master axis drives cabin axis 1"):
+        ClosedLoop(exc, scheme="rate-none", operator="press", master="gimbal", task_axis=1)
+    with pytest.raises(ValueError, match="master must be"):
+        ClosedLoop(exc, scheme="rate-none", master="haptic-glove")

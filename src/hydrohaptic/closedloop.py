@@ -63,7 +63,7 @@ from hydrohaptic.devices.virtual import SimMachine
 from hydrohaptic.estimation.force import cabin_force
 from hydrohaptic.kinematics_fast import FastPose
 from hydrohaptic.machine import Machine
-from hydrohaptic.master import MaglevMaster
+from hydrohaptic.master import GimbalJoystick, MaglevMaster, MasterDevice
 from hydrohaptic.operator import (
     ForceTargetOperator,
     Intent,
@@ -80,6 +80,7 @@ from hydrohaptic.runtime.safety import SafetyConfig
 from hydrohaptic.runtime.session import LINKS, SimulatedSession
 from hydrohaptic.sim.environments import EnvironmentSpec
 from hydrohaptic.teleop import SCHEME_NAMES, make_scheme, scheme_spec
+from hydrohaptic.teleop.axes import AxisMap
 from hydrohaptic.teleop.registry import DEFAULTS as SCHEME_DEFAULTS
 
 if TYPE_CHECKING:
@@ -90,6 +91,11 @@ FloatArray = NDArray[np.float64]
 
 #: Simulated operator tasks (``--operator``).
 OPERATORS: tuple[str, ...] = ("force-target", "reach", "press", "hands-off")
+
+#: Master axes -> (cabin axis, sign) of a master with fewer than three axes: a 2-axis
+#: joystick drives reach (cabin x) and height (cabin z), the task axis of the trials.
+DEFAULT_AXES: dict[int, tuple[tuple[int, float], ...]] = {1: ((2, 1.0),),
+                                                          2: ((0, 1.0), (2, 1.0))}
 
 #: Options :func:`run_closed_loop` accepts besides the scheme's own gains.
 LOOP_OPTIONS: dict[str, Any] = {
@@ -110,6 +116,9 @@ LOOP_OPTIONS: dict[str, Any] = {
     "K_servo": 1.5,                # 1/s, tip servo gain of position schemes
     "v_tip_max": 1.0,              # m/s
     "rows": None,                  # cabin rows commanded; default the scheme's axes
+    "master": "maglev",            # "maglev", "gimbal" or a MasterDevice (1 kHz)
+    "axes": None,                  # master axis -> (cabin axis, sign); default identity
+                                   # (3 axes) or DEFAULT_AXES (a 2-axis master)
     "master_damping": 5.0,         # N s/m rendered by the maglev (all schemes)
     "master_stiffness": None,      # N/m; default the scheme's K_nom
     "estimator_cutoff": 20.0,      # Hz, low-pass of the quasi-static force estimate
@@ -235,15 +244,30 @@ class ClosedLoop:
         if not (math.isfinite(o["watchdog"]) and o["watchdog"] > 0.0):
             raise ValueError(f"watchdog must be > 0 s, got {o['watchdog']!r}")
 
-        # the operator side: scheme (for its axes and mode), master, operator, hand
-        probe_scheme = make_scheme(scheme, rate_hz=1.0 / dt, **options)
+        # the operator side: master, scheme (for its axes and mode), operator, hand
+        p = self.scheme_params
+        self.master = self._make_master()
+        n_m = self.master.dof
+        axes_opt = o["axes"]
+        if axes_opt is None:
+            axes = AxisMap.identity(3) if n_m == 3 else AxisMap(DEFAULT_AXES.get(n_m, ()))
+        else:
+            axes = axes_opt if isinstance(axes_opt, AxisMap) else AxisMap(
+                tuple((int(j), float(sg)) for j, sg in axes_opt))
+        if axes.n != n_m:
+            raise ValueError(f"axes: {axes.n} master axes mapped, the master has {n_m}")
+        probe_scheme = make_scheme(scheme, axes=axes, rate_hz=1.0 / dt, **options)
         self.mode = probe_scheme.mode
         self.axes = probe_scheme.axes
-        p = self.scheme_params
-        k_master = o["master_stiffness"] if o["master_stiffness"] is not None else p["K_nom"]
-        self.master = MaglevMaster(dof=3, damping=o["master_damping"], stiffness=k_master,
-                                   rate_hz=1.0 / dt)
-        self._channel_scheme = probe_scheme
+        task = int(o["task_axis"])
+        if task not in (0, 1, 2):
+            raise ValueError(f"task_axis must be 0, 1 or 2, got {task!r}")
+        driven = [i for i, (j, _) in enumerate(self.axes.axes) if j == task]
+        if not driven and operator in ("force-target", "press"):
+            raise ValueError(f"task_axis {task}: no master axis drives cabin axis {task} "
+                             f"(axes {self.axes.axes})")
+        #: The master axis that drives the task's cabin axis.
+        self.task_master_axis = driven[0] if driven else 0
         self.pose = FastPose(machine)
         self.meas = self.device.meas
         self.p0_C = self.pose.tip_cabin(self.meas.q)
@@ -252,6 +276,11 @@ class ClosedLoop:
                                           sees_tip=isinstance(self.op, ReachOperator),
                                           t_enable=2.0 / o["uplink_rate"])
         rows = tuple(o["rows"]) if o["rows"] is not None else self.axes.rows
+        ranges = {lim.upper for lim in self.master.limits} | {-lim.lower
+                                                             for lim in self.master.limits}
+        if len(ranges) != 1:
+            raise ValueError("the master's axes must share one symmetric range (the handle "
+                             f"is a fraction of it), got {self.master.limits}")
         self.rows = rows
         ident = None
         if o["params"] is not None:
@@ -271,7 +300,8 @@ class ClosedLoop:
 
             force = IdentifiedForce(machine, self.device.valve_names, ident,
                                     mcfg.tare_s if o["tare"] else 0.0, dt=mcfg.control_period)
-        ocfg = OperatorStationConfig(scheme_params=dict(options), base_period=dt,
+        ocfg = OperatorStationConfig(scheme_params=dict(options), axes=self.axes.axes,
+                                     base_period=dt,
                                      command_period=self.n_up * dt,
                                      x_range=self.master.limits[0].upper)
         imp = dict(delay=self.delay, jitter=float(o["jitter"]), loss=float(o["loss"]),
@@ -319,18 +349,36 @@ class ClosedLoop:
             o["params"] = params_toml(self.ident)
         return o
 
+    def _make_master(self) -> MasterDevice:
+        """The ``master`` option: a MasterDevice (its impedance as built), ``"maglev"`` (3
+        axes, ``master_damping``, ``master_stiffness`` or the scheme's K_nom) or
+        ``"gimbal"`` (seed 001's 2-axis joystick, its own PD spring)."""
+        o, rate = self.options, 1.0 / self.dt
+        m = o["master"]
+        if isinstance(m, MasterDevice):
+            if abs(m.rate_hz - rate) > 1e-9 * rate:
+                raise ValueError(f"master: steps at {m.rate_hz:g} Hz, the loop at {rate:g} Hz")
+            return m
+        if m == "maglev":
+            k = o["master_stiffness"]
+            return MaglevMaster(dof=3, damping=o["master_damping"],
+                                stiffness=self.scheme_params["K_nom"] if k is None else k,
+                                rate_hz=rate)
+        if m == "gimbal":
+            return GimbalJoystick(rate_hz=rate)
+        raise ValueError(f"master must be 'maglev', 'gimbal' or a MasterDevice, got {m!r}")
+
     def _make_operator(self) -> None:
         o, p = self.options, self.scheme_params
         subj = subject(o["subject"])
-        axis = int(o["task_axis"])
-        if axis not in (0, 1, 2):
-            raise ValueError(f"task_axis must be 0, 1 or 2, got {axis!r}")
+        axis = self.task_master_axis
+        n_m = self.master.dof
         x_max = 0.8 * self.master.limits[0].upper
         self.op: ForceTargetOperator | ReachOperator | HeldOperator
         name = self.operator_name
         if name == "force-target":
             channel, gain, cue0 = scheme_spec(self.scheme_name).perceived(p)
-            op = ForceTargetOperator(subj, channel, gain, cue_zero=cue0, axis=axis, n_axes=3,
+            op = ForceTargetOperator(subj, channel, gain, cue_zero=cue0, axis=axis, n_axes=n_m,
                                      x_max=x_max, integrate=self.mode == "position",
                                      timeout=math.inf, seed=self.seed, dt=self.dt)
             op.begin_trial(float(o["target_force"]))
@@ -342,7 +390,7 @@ class ClosedLoop:
                                     mode=self.mode, K_pos=p["K_pos"], x_max=x_max,
                                     seed=self.seed, dt=self.dt)
         else:
-            x_des = [0.0, 0.0, 0.0]
+            x_des = [0.0] * n_m
             if name == "press":
                 x_des[axis] = -float(o["press"])
             self.op = HeldOperator(subj.hand, x_des)
@@ -640,7 +688,7 @@ def deadband_entry(loop: ClosedLoop, axis: int | None = None, tol: float = 0.02
     tol)`` on ``axis``, default the task axis) to the end of the run; None if it is outside
     at the end. Seed 000 section 3.2.2: stiffness feedback is stable if the handle enters
     the deadband in finite time."""
-    a = int(loop.options["task_axis"]) if axis is None else axis
+    a = loop.task_master_axis if axis is None else axis
     x_db = float(loop.scheme_params["x_db"])
     t = loop.trace.array("t")
     x = np.abs(loop.trace.array("x_m")[:, a])

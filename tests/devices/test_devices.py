@@ -140,3 +140,23 @@ def test_real_gamepad():
     g.open()
     assert len(g.read(0.0).x) == 3
     g.close()
+
+
+def test_sim_operator_reaches_by_sight_through_the_stations() -> None:
+    """The ``sim-operator`` handle (an OperatorModelHandle whose reach target is set from
+    the first tip it sees) arms the machine, drives the tip to the target and releases
+    enable when it is there (the machine logs ``deadman``)."""
+    import math
+
+    from hydrohaptic.devices.virtual import SimOperatorHandle
+    from hydrohaptic.runtime.harness import StationPair
+
+    pair = StationPair(handle=SimOperatorHandle(offset=(0.5, 0.0, -0.3)), scheme="rate-none")
+    try:
+        pair.run(8.0)
+        h = pair.handle
+        assert pair.kinds()[:3] == ["station_start", "paired", "armed"]
+        assert h.done and "deadman" in pair.kinds()
+        assert math.dist(pair.machine.p_tip_C.tolist(), h.op.target) < 0.1  # m
+    finally:
+        pair.close()

@@ -24,6 +24,7 @@ from hydrohaptic.devices.base import (
     MachineReading,
     register_device,
 )
+from hydrohaptic.devices.operator_model import OperatorModelHandle
 
 
 @register_device("virtual")
@@ -65,11 +66,22 @@ class VirtualHandle(HandleDevice):
         return r
 
 
+class _AwaitingTip:
+    """Placeholder operator of :class:`SimOperatorHandle` until the tip is first seen."""
+
+    def __init__(self, hand: Any) -> None:
+        self.hand = hand
+        self.done = False
+        self.rejected = 0
+
+
 @register_device("sim-operator")
-class SimOperatorHandle(HandleDevice):
+class SimOperatorHandle(OperatorModelHandle):
     """A simulated operator (:class:`~hydrohaptic.operator.ReachOperator`) with a passive
     hand on a 3-DOF maglev master model, reaching ``offset`` (m, cabin frame) from the
-    tip's first reported position by sight, in rate mode.
+    tip's first reported position by sight, in rate mode: an
+    :class:`~hydrohaptic.devices.operator_model.OperatorModelHandle` whose operator is
+    made when the first feedback frame shows the tip, and who releases enable when done.
 
     Parameters
     ----------
@@ -82,67 +94,34 @@ class SimOperatorHandle(HandleDevice):
 
     def __init__(self, offset: tuple[float, float, float] = (0.8, 0.0, -0.4),
                  subject: str = "nominal", seed: int = 0) -> None:
-        super().__init__()
         from hydrohaptic.master import MaglevMaster
         from hydrohaptic.operator import PassiveHand
         from hydrohaptic.operator import subject as make_subject
 
-        self.master = MaglevMaster(3)
-        self.state = self.master.initial_state()
-        self.hand = PassiveHand()
+        super().__init__(_AwaitingTip(PassiveHand()), MaglevMaster(3), sees_tip=True,
+                         t_enable=0.3)
         self.subj = make_subject(subject)
         self.offset = offset
         self.seed = seed
-        self.range = [lim.upper for lim in self.master.limits]
-        self.op: Any = None
-        self.p_tip: list[float] | None = None
-        self.f_fb = [0.0, 0.0, 0.0]
-        self.t_enable = 0.3
-        self._t = 0.0
-
-    @property
-    def force_max(self) -> float:
-        """Maglev force limit, N."""
-        return float(self.master.limits[0].force_max)
 
     def feedback(self, p_tip: Sequence[float], f_e: Sequence[float]) -> None:
-        """Tip position seen by the operator, m."""
+        """Tip position seen by the operator, m; the first one sets the target."""
         if len(p_tip) == 3 and all(math.isfinite(v) for v in p_tip):
-            self.p_tip = [float(v) for v in p_tip]
-            if self.op is None:
+            super().feedback(p_tip, f_e)
+            if isinstance(self.op, _AwaitingTip):
                 from hydrohaptic.operator import ReachOperator
 
-                target = [a + b for a, b in zip(self.p_tip, self.offset, strict=True)]
+                target = [a + float(b) for a, b in zip(p_tip, self.offset, strict=True)]
                 self.op = ReachOperator(self.subj, target, seed=self.seed,
-                                        x_max=0.8 * self.range[0], dt=self.master.dt)
-
-    def render(self, f: Sequence[float], stiffness: Sequence[float] | None) -> None:
-        """The feedback force acts on the master model."""
-        self.f_fb = [float(v) for v in f]
-        if stiffness is not None:
-            for i, k in enumerate(stiffness):
-                self.master.set_stiffness_axis(i, float(k))
+                                        x_max=0.8 * self.master.limits[0].upper,
+                                        dt=self.master.dt)
 
     def read(self, t: float) -> HandleReading:
-        """Advance the operator and master to ``t`` (1 ms steps) and sample the handle."""
-        from hydrohaptic.operator import Observation
-
-        st = self.state
-        done = False
-        while self._t < t - 1e-9:
-            self._t += self.master.dt
-            if self.op is not None and self._t >= self.t_enable:
-                intent = self.op.step(Observation(list(st.x), list(st.xd), f_felt=self.f_fb,
-                                                  p_tip=self.p_tip))
-                x_des, xd_des, done = intent.x_des, intent.xd_des, intent.done
-            else:
-                x_des, xd_des = [0.0] * 3, [0.0] * 3
-            f_hand = self.hand.force(x_des, xd_des, st.x, st.xd)
-            self.master.step(st, f_hand, self.f_fb)
-        x = [v / r for v, r in zip(st.x, self.range, strict=True)]
-        xd = [v / r for v, r in zip(st.xd, self.range, strict=True)]
-        enable = self.op is not None and t >= self.t_enable and not done
-        return HandleReading(x=x, xd=xd, enable=enable)
+        """:meth:`OperatorModelHandle.read` (held centred, enable released, until the
+        first feedback frame); enable released again once the tip has arrived."""
+        r = super().read(t)
+        r.enable = r.enable and not self.done
+        return r
 
 
 @register_device("sim")

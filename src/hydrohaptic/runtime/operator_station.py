@@ -56,6 +56,9 @@ class OperatorStationConfig:
         Teleoperation scheme name.
     scheme_params : dict
         Gains of the scheme (overrides of :data:`hydrohaptic.teleop.registry.DEFAULTS`).
+    axes : tuple of (int, float), optional
+        Handle axis i -> (cabin axis, sign) (:class:`~hydrohaptic.teleop.axes.AxisMap`);
+        default the identity on three axes.
     base_period, command_period, heartbeat_period, log_period : float
         s, integer multiples of the base tick.
     x_range : float
@@ -67,6 +70,7 @@ class OperatorStationConfig:
     connect: Address = ("127.0.0.1", 47800)
     scheme: str = "rate-force"
     scheme_params: dict[str, Any] = field(default_factory=dict)
+    axes: tuple[tuple[int, float], ...] | None = None
     base_period: float = 0.001
     command_period: float = 0.01
     heartbeat_period: float = 0.1
@@ -117,7 +121,10 @@ class OperatorStation:
         self.cfg = config
         self.device = device
         self.log = log
-        self.scheme = make_scheme(config.scheme, rate_hz=1.0 / config.base_period,
+        from hydrohaptic.teleop.axes import AxisMap
+
+        axes = None if config.axes is None else AxisMap(tuple(config.axes))
+        self.scheme = make_scheme(config.scheme, axes=axes, rate_hz=1.0 / config.base_period,
                                   **config.scheme_params)
         self.guard = ForceGuard(device.force_max, self.scheme.n)
         self.session = session if session is not None else (secrets.randbits(32) | 1)
