@@ -245,7 +245,6 @@ class ClosedLoop:
             raise ValueError(f"watchdog must be > 0 s, got {o['watchdog']!r}")
 
         # the operator side: master, scheme (for its axes and mode), operator, hand
-        p = self.scheme_params
         self.master = self._make_master()
         n_m = self.master.dof
         axes_opt = o["axes"]
