@@ -84,7 +84,8 @@ class OperatorModelHandle(HandleDevice):
         self.master = master
         self.state = master.initial_state()
         n = master.dof
-        self._range = [lim.upper for lim in master.limits]
+        # (axis, 1 / half-range) of the handle axes reported (at most three)
+        self._inv_range = [(i, 1.0 / lim.upper) for i, lim in enumerate(master.limits[:3])]
         self._to_master = to_master
         self._render_k = True
         self.f_fb = [0.0] * n
@@ -153,13 +154,14 @@ class OperatorModelHandle(HandleDevice):
             self.t_done = t
             if self.on_done is not None:
                 self.on_done(t)
-        st, rng, r = self.state, self._range, self._reading
-        n = len(rng)
-        for i in range(min(n, 3)):
-            r.x[i] = st.x[i] / rng[i]
-            r.xd[i] = st.xd[i] / rng[i]
-        t_fb = self.t_first_feedback
-        r.enable = t_fb is not None and t >= t_fb + self.t_enable
+        st, r = self.state, self._reading
+        x, xd, rx, rxd = st.x, st.xd, r.x, r.xd
+        for i, inv in self._inv_range:
+            rx[i] = x[i] * inv
+            rxd[i] = xd[i] * inv
+        if not r.enable:
+            t_fb = self.t_first_feedback
+            r.enable = t_fb is not None and t >= t_fb + self.t_enable
         r.clutch = intent.clutch
         return r
 

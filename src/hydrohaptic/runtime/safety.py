@@ -438,7 +438,7 @@ class ForceGuard:
             for i in range(n):
                 out[i] = 0.0
             return
-        s = self.scale(age)
+        s = 1.0 if 0.0 <= age <= self.grace else self.scale(age)
         f_max = self.f_max
         bad = 0.0  # inf * 0 and NaN * 0 are NaN
         for i in range(n):
