@@ -99,3 +99,20 @@ def test_loop_rates_and_overrun_skips_without_burst():
     assert min(gaps) >= 0.001 - 1e-12  # never two ticks for one deadline (no burst)
     assert all(abs((t / 0.01) - round(t / 0.01)) < 1e-9 for t in slow)
     assert stats.summary()["p50_s"] < 0.001
+
+
+def test_feedback_carries_every_joint_and_valve_up_to_max_axes() -> None:
+    """A machine of up to MAX_AXES (24) joints and valves fits a feedback frame (within
+    MAX_FRAME) whole; one more is refused at encoding, not truncated."""
+    from hydrohaptic.runtime.protocol import MAX_AXES, MAX_FRAME, Feedback, decode, encode
+
+    q = tuple(0.01 * i for i in range(MAX_AXES))
+    u = tuple(-0.02 * i for i in range(MAX_AXES))
+    raw = encode(Feedback(state=1, f_e=(1.0, 2.0, 3.0), force_source=0, p_tip=(4.0, 5.0, 6.0),
+                          q=q, u=u, echo_t=0.5), session=3, seq=1, t=1.0, counter=2)
+    assert len(raw) <= MAX_FRAME
+    msg = decode(raw).msg
+    assert msg.q == q and msg.u == u
+    with pytest.raises(ValueError, match="at most 24"):
+        encode(Feedback(state=1, f_e=(0.0, 0.0, 0.0), force_source=0, p_tip=(0.0, 0.0, 0.0),
+                        q=q + (0.0,), u=u, echo_t=0.0), session=3, seq=2, t=1.0, counter=3)

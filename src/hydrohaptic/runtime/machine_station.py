@@ -42,6 +42,7 @@ from hydrohaptic.machine import Machine
 from hydrohaptic.runtime.link import Address, DatagramLink, UdpLink
 from hydrohaptic.runtime.loop import LoopStats, MultiRateLoop, Task, compute_n_ticks, run_ticks
 from hydrohaptic.runtime.protocol import (
+    MAX_AXES,
     Feedback,
     Heartbeat,
     HelloAck,
@@ -209,6 +210,10 @@ class MachineStation:
         self.ctl = CoordinatedController(self.machine, valves, rows=config.rows or (0, 1, 2),
                                          v_tip_max=config.v_tip_max)
         names = self.device.valve_names
+        if self.machine.n > MAX_AXES or len(names) > MAX_AXES:
+            raise ValueError(f"machine {self.machine.name!r}: {self.machine.n} joints and "
+                             f"{len(names)} valves; a feedback frame carries at most "
+                             f"{MAX_AXES} of each")
         # the same controller compiled (tables of the moment arms; equal to the reference to
         # 1e-6 m/rad, tests/teleop): a 100 Hz tick of tens of microseconds, not 0.3-0.7 ms
         from hydrohaptic.estimation.endpoint import Actuators
@@ -410,7 +415,7 @@ class MachineStation:
         p0, p1, p2 = self.p_tip_C.tolist()
         self._send(Feedback(state=self.safety.state_flags(), f_e=(f0, f1, f2),
                             force_source=self.force_source.code, p_tip=(p0, p1, p2),
-                            q=tuple(ql[:8]), u=tuple(self.u[:8].tolist()),
+                            q=tuple(ql), u=tuple(self.u.tolist()),
                             echo_t=self.last_cmd_t))
         if self.log is not None:
             self.log.write("/machine/joint_state", t, q=q, qd=[0.0] * q.size)

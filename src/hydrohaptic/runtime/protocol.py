@@ -49,7 +49,7 @@ T_HEARTBEAT = 5
 
 HEADER = struct.Struct("<2sBBIIdBH")
 CRC = struct.Struct("<I")
-MAX_AXES = 8
+MAX_AXES = 24
 """Largest joint/valve count a feedback frame carries."""
 MAX_FRAME = 512
 """Largest frame accepted, bytes."""
