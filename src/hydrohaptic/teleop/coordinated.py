@@ -12,7 +12,8 @@ and maps it to the joints with the inverse Jacobian. The chain of one machine-si
    (from the machine description) and no valve needs more than full stroke: the whole
    motion slows down along the commanded direction instead of bending it;
 4. cylinder rates dl/dt = (dl/dq) qd (:meth:`Machine.cylinder_rates`);
-5. valve commands by the inverse flow model :func:`hydrohaptic.teleop.flow.valve_command`.
+5. valve commands by the inverse flow model :func:`hydrohaptic.valve_flow.valve_command`
+   (re-exported by :mod:`hydrohaptic.teleop.flow`).
 
 A joint without a cylinder (the swing, driven by a hydraulic motor) gets a command
 proportional to its rate, u = qd / qd_max, until the hydraulics model gives the motor
@@ -23,7 +24,10 @@ This step uses numpy through the kinematics module (about 0.1-0.4 ms here): it i
 machine-side controller (100-1000 Hz), not the 1 kHz master-side step.
 :class:`FastCoordinated` is the same step compiled (numba, through
 ``hydrohaptic.hydraulics._jit``; plain Python where numba is missing) with tabulated moment
-arms, writing the valve commands into an array: a few microseconds a call.
+arms, writing the valve commands into an array: a few microseconds a call; its inverse
+flow model is the compiled one of :mod:`hydrohaptic.valve_flow`
+(:data:`~hydrohaptic.valve_flow.flow_ratio_kernel`,
+:data:`~hydrohaptic.valve_flow.valve_command_kernel`).
 
 Example
 -------
@@ -47,12 +51,14 @@ from numpy.typing import NDArray
 from hydrohaptic.hydraulics import _jit
 from hydrohaptic.kinematics import chain_arrays
 from hydrohaptic.kinematics_fast import damped_rates, interp, pose_jacobian
-from hydrohaptic.teleop.flow import (
+from hydrohaptic.valve_flow import (
     ValveParams,
     default_valves,
     flow_ratio,
+    flow_ratio_kernel,
     joint_velocity_limits,
     valve_command,
+    valve_command_kernel,
 )
 
 if TYPE_CHECKING:
@@ -300,11 +306,9 @@ def _coordinated_into(
         j = cyl_joint[c]
         v_cyl[c] = interp(q[j], q_grid[c], arm_grid[c]) * qd[j]
     for c in range(n_c):
-        vc = v_cyl[c]
-        if math.isfinite(vc):
-            need = (area_head[c] if vc > 0.0 else area_rod[c]) * abs(vc) / q_full[c] * scale
-            if need > 1.0:
-                scale /= need
+        need = flow_ratio_kernel(v_cyl[c], area_head[c], area_rod[c], q_full[c]) * scale
+        if need > 1.0:
+            scale /= need
     for j in range(n):
         qd[j] = qd[j] * scale
     for c in range(n_c):
@@ -314,14 +318,8 @@ def _coordinated_into(
         kind = slot_kind[s]
         r = slot_ref[s]
         if kind == 0:
-            vc = v_cyl[r]
-            if not math.isfinite(vc) or vc == 0.0:
-                u[s] = 0.0
-            else:
-                x = (area_head[r] if vc > 0.0 else area_rod[r]) * abs(vc) / q_full[r]
-                x = min(x, 1.0)
-                x = u_db[r] + (1.0 - u_db[r]) * x
-                u[s] = x if vc > 0.0 else -x
+            u[s] = valve_command_kernel(v_cyl[r], area_head[r], area_rod[r], q_full[r],
+                                        u_db[r], 0.0)
         elif kind == 1:
             x = qd[r] / qd_max[r]
             u[s] = max(-1.0, min(1.0, x))
@@ -388,9 +386,8 @@ class FastCoordinated:
         vp = [controller.valves[name] for name in self.cyl_names]
         self.area_head = np.array([g.area_head for g in geo], dtype=float)
         self.area_rod = np.array([g.area_rod for g in geo], dtype=float)
-        # the same product as flow.valve_command / flow_ratio at dp = dp_nominal
-        self.q_full = np.array([v.C_d * v.w * v.x_max * math.sqrt(2.0 * v.dp_nominal / v.rho)
-                                for v in vp], dtype=float)
+        # Q_full at dp = dp_nominal, as valve_command / flow_ratio
+        self.q_full = np.array([v.full_flow() for v in vp], dtype=float)
         self.u_db = np.array([v.u_deadband for v in vp], dtype=float)
         kind, ref = [], []
         for name in self.valve_names:
