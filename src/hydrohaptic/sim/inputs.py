@@ -20,6 +20,7 @@ import numpy as np
 from hydrohaptic.chain import FloatArray
 from hydrohaptic.hydraulics import A_A, A_B, K_V, KIND, KIND_MOTOR
 from hydrohaptic.sim.plant import Measurement, Plant
+from hydrohaptic.valve_flow import valve_command_at_load_kernel, valve_command_kernel
 
 INPUTS = ("steps", "sine", "press", "excite")
 
@@ -41,52 +42,48 @@ def joint_rate_to_valve(plant: Plant, q: FloatArray, qd_des: FloatArray,
                         p_rod: FloatArray | None = None) -> FloatArray:
     """Inverse flow model: valve commands (-1..1) for desired joint rates (rad/s).
 
-    The actuator speed ``v = (dl/dq) qd`` needs the flow ``A v`` through a land with about
-    the rated pressure drop, so ``u = A v / Q_rated`` (clipped), with the head area when
-    extending and the rod annulus when retracting.
+    The model of :mod:`hydrohaptic.valve_flow` (its compiled kernels) on the plant's own
+    valves: the actuator speed ``v = (dl/dq) qd`` (a motor: ``qd``, its displacement as
+    the area) needs the flow ``A v`` through a land with the rated pressure drop, so the
+    opening is ``A v / Q_rated`` with ``Q_rated = K_v sqrt(dp_rated)``, the head area when
+    extending and the rod annulus when retracting
+    (:data:`~hydrohaptic.valve_flow.valve_command_kernel`).
 
     With the measured chamber pressures ``p_head``, ``p_rod`` (Pa, per valve) a cylinder's
     command instead inverts the steady flow through both lands of the critical-centre
-    spool at the present load ``F = p_head A_head - p_rod A_rod``: metering in from the
-    supply ``p_s`` and out to the tank ``p_t`` at one opening ``k``, ``A_in v = k
-    sqrt(dp_in)``, ``A_out v = k sqrt(dp_out)`` and the force balance give ``(v / k)^2 =
-    (A_A p_s - A_B p_t - F) / (A_A^3 + A_B^3)`` extending and ``(F - A_A p_t + A_B p_s) /
-    (A_A^3 + A_B^3)`` retracting, so ``u = k / K_v`` (a lowering load needs far less
-    opening than the rated drop suggests).
+    spool at the present load ``F = p_head A_head - p_rod A_rod``, metering in from the
+    supply ``p_s`` and out to the tank ``p_t``
+    (:data:`~hydrohaptic.valve_flow.valve_command_at_load_kernel`, the reference
+    :func:`~hydrohaptic.valve_flow.valve_command_at_load`): a lowering load needs far
+    less opening than the rated drop suggests; with no drive left the valve opens fully.
 
     ``overlap``: also invert the closed-centre spool overlap ``x_ov`` (the land opens by
-    ``(|x| - x_ov) / (1 - x_ov)``): ``u = (1 - x_ov) u_lin + x_ov tanh(u_lin / eps)`` with
-    ``eps`` = :data:`OVERLAP_EPS`, so small rates are not lost in the overlap.
+    ``(|x| - x_ov) / (1 - x_ov)``) smoothly: ``|u| = min((1 - x_ov) a + x_ov tanh(a /
+    eps), 1)`` for the opening ``a``, with ``eps`` = :data:`OVERLAP_EPS`, so small rates
+    are not lost in the overlap (:func:`~hydrohaptic.valve_flow.spool_stroke`). A
+    non-finite rate or pressure gives 0 (the valve closed).
     """
     u = np.zeros(plant.n_valves)
     hyd = plant.machine.spec.hydraulics
     dp_rated = hyd.pressure_drop_rated
     ov = float(hyd.spool_overlap) if overlap else 0.0
+    eps = OVERLAP_EPS if overlap else 0.0
     p_s = float(plant.machine.spec.supply.p_working)
     p_t = float(plant.machine.spec.supply.p_tank)
     for i, name in enumerate(plant.valve_names):
         j = int(plant.hyd.joint_index[i])
         P = plant.hyd.P[i]
-        q_rated = P[K_V] * math.sqrt(dp_rated)
+        k_v = float(P[K_V])
+        aa, ab = float(P[A_A]), float(P[A_B])
         if P[KIND] == KIND_MOTOR:
             v = float(qd_des[j])
         else:
             v = plant.machine.cylinders[name].moment_arm(float(q[j])) * float(qd_des[j])
-        area = P[A_A] if v >= 0.0 else P[A_B]
-        ul = area * v / q_rated
         if p_head is not None and p_rod is not None and P[KIND] != KIND_MOTOR:
-            aa, ab = float(P[A_A]), float(P[A_B])
-            force = float(p_head[i]) * aa - float(p_rod[i]) * ab
-            if v >= 0.0:
-                drive = aa * p_s - ab * p_t - force
-            else:
-                drive = force - aa * p_t + ab * p_s
-            # v / k from the lands' flows; no drive left: fully open
-            ul = (v * math.sqrt((aa**3 + ab**3) / drive) / float(P[K_V]) if drive > 0.0
-                  else math.copysign(1.0, v) if v != 0.0 else 0.0)
-        if ov > 0.0:
-            ul = (1.0 - ov) * ul + ov * math.tanh(ul / OVERLAP_EPS)
-        u[i] = max(-1.0, min(1.0, ul))
+            u[i] = valve_command_at_load_kernel(v, aa, ab, k_v, float(p_head[i]),
+                                                float(p_rod[i]), p_s, p_t, ov, eps)
+        else:
+            u[i] = valve_command_kernel(v, aa, ab, k_v * math.sqrt(dp_rated), ov, eps)
     return u
 
 
