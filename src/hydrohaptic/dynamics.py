@@ -22,7 +22,11 @@ Three layers, each checked against pinocchio in the tests:
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from functools import cached_property
+from typing import Any
 
 import numpy as np
 import scipy.linalg
@@ -417,6 +421,8 @@ def gravity_regressor_planar(
 ) -> FloatArray:
     """Gravity regressor Y_G(q) of a planar arm with k links (seed 001 eq. 14).
 
+    The rows of the ``gravity`` entry of :data:`PLANAR_MODELS` (:func:`planar_regressor`).
+
     Parameters
     ----------
     q : (k,) or (N, k) array
@@ -432,19 +438,13 @@ def gravity_regressor_planar(
     -------
     (k, 2k) or (N, k, 2k) array, m/s^2
     """
-    Q = np.atleast_2d(np.asarray(q, dtype=float))
-    N, k = Q.shape
-    theta = np.cumsum(Q, axis=1)
-    D = np.zeros((N, k, 2 * k))
-    for i in range(k):
-        D[:, i, 2 * i] = g * np.cos(theta[:, i])
-        D[:, i, 2 * i + 1] = -g * np.sin(theta[:, i])
-    if form == "difference":
-        Y = D
-    elif form == "torque":
-        Y = np.flip(np.cumsum(np.flip(D, axis=1), axis=1), axis=1)
-    else:
+    if form not in ("torque", "difference"):
         raise ValueError(f"form must be 'torque' or 'difference', got {form!r}")
+    Y = planar_regressor("gravity", np.atleast_2d(np.asarray(q, dtype=float)), g=g)
+    if form == "difference":
+        # a link's columns are pure moments, the same in every row up to its joint: the
+        # differences are exact
+        Y[:, :-1] = Y[:, :-1] - Y[:, 1:]
     return Y[0] if np.ndim(q) == 1 else Y
 
 
@@ -466,15 +466,10 @@ def seed000_gravity_regressor(q: FloatArray) -> FloatArray:
     """Seed 000 eq. 4.22: [tau_2, tau_3] = [[s23, c23, s2, c2], [s23, c23, 0, 0]] [a b c d].
 
     ``q = (theta_2, theta_3)``: boom elevation and stick angle relative to the boom, rad;
-    (2, 4) or batched (N, 2, 4), dimensionless.
+    (2, 4) or batched (N, 2, 4), dimensionless. The rows of the ``seed000`` entry of
+    :data:`PLANAR_MODELS` (:func:`planar_regressor`).
     """
-    Q = np.atleast_2d(np.asarray(q, dtype=float))
-    t2 = Q[:, 0]
-    t23 = Q[:, 0] + Q[:, 1]
-    Y = np.zeros((Q.shape[0], 2, 4))
-    Y[:, 0] = np.stack([np.sin(t23), np.cos(t23), np.sin(t2), np.cos(t2)], axis=1)
-    Y[:, 1, 0] = np.sin(t23)
-    Y[:, 1, 1] = np.cos(t23)
+    Y = planar_regressor("seed000", np.atleast_2d(np.asarray(q, dtype=float)))
     return Y[0] if np.ndim(q) == 1 else Y
 
 
@@ -504,3 +499,239 @@ def planar_links_for_rho_G(
         if r[i] <= 0.0:
             raise ValueError(f"link {i}: rho gives a zero first moment")
     return r, alpha
+
+
+# --------------------------------------------------------------------------- planar regressors
+#
+# The one definition of the planar models' regressors, ``tau = Y(q, qd, qdd) theta``: each
+# model is a list of columns (:class:`PlanarColumn`), one per parameter, each the wrench that
+# a unit of the parameter needs on its link, written in plain arithmetic (``+ - * /``) on
+# the quantities of :class:`PlanarState`; the rows follow by one rule (:func:`planar_rows`).
+# Run on (N,) numpy arrays it is the batched regressor (:func:`planar_regressor`); run on
+# traced symbols it writes the per-sample evaluator in Python floats
+# (:func:`hydrohaptic.estimation.regressors.sample_model_torque`).
+
+#: A quantity of the definitions: a float, an (N,) array, or a traced symbol.
+Scalar = Any
+
+
+class PlanarState:
+    """Kinematics of the planar arm at the samples, in the scalars of the evaluator.
+
+    Plane coordinates (x, z), origin at the first planar joint; ``theta_i = q_1 + ... +
+    q_i``. ``c``, ``s``: cos, sin of ``theta_i``; ``w``, ``al``: ``theta_i'``,
+    ``theta_i''``; ``origins``: joint origins ``O_i``; ``accel``: their accelerations plus
+    ``g e_z`` (gravity as an upward acceleration of the base). The rates and what depends
+    on them are computed when a model first asks for them.
+    """
+
+    def __init__(self, q: Sequence[Scalar], qd: Sequence[Scalar] | None,
+                 qdd: Sequence[Scalar] | None, l: Sequence[float] | FloatArray, g: float,
+                 cos: Callable[[Scalar], Scalar], sin: Callable[[Scalar], Scalar]) -> None:
+        self.k = len(q)
+        self.l = [float(x) for x in l]
+        self.g = float(g)
+        th = _partial_sums(q)
+        self.c = [cos(t) for t in th]
+        self.s = [sin(t) for t in th]
+        self._qd = qd
+        self._qdd = qdd
+
+    @cached_property
+    def w(self) -> list[Scalar]:
+        if self._qd is None:
+            raise ValueError("this model needs the joint rates qd")
+        return _partial_sums(self._qd)
+
+    @cached_property
+    def al(self) -> list[Scalar]:
+        if self._qdd is None:
+            raise ValueError("this model needs the joint accelerations qdd")
+        return _partial_sums(self._qdd)
+
+    @cached_property
+    def w2(self) -> list[Scalar]:
+        return [w * w for w in self.w]
+
+    @cached_property
+    def origins(self) -> tuple[list[Scalar], list[Scalar]]:
+        Ox: list[Scalar] = [0.0]
+        Oz: list[Scalar] = [0.0]
+        for i in range(1, self.k):
+            L = self.l[i - 1]
+            Ox.append(Ox[i - 1] + L * self.c[i - 1])
+            Oz.append(Oz[i - 1] + L * self.s[i - 1])
+        return Ox, Oz
+
+    @cached_property
+    def accel(self) -> tuple[list[Scalar], list[Scalar]]:
+        c, s, al, w2 = self.c, self.s, self.al, self.w2
+        ax: list[Scalar] = [0.0]
+        az: list[Scalar] = [self.g]
+        for i in range(1, self.k):
+            L = self.l[i - 1]
+            ax.append(ax[i - 1] + L * (-al[i - 1] * s[i - 1] - w2[i - 1] * c[i - 1]))
+            az.append(az[i - 1] + L * (al[i - 1] * c[i - 1] - w2[i - 1] * s[i - 1]))
+        return ax, az
+
+
+def _partial_sums(x: Sequence[Scalar]) -> list[Scalar]:
+    out = [x[0]]
+    for v in x[1:]:
+        out.append(out[-1] + v)
+    return out
+
+
+@dataclass
+class PlanarColumn:
+    """One parameter of a planar model: the wrench a unit of it needs on link ``link``.
+
+    ``M`` is the moment about the first planar joint (the plane origin), ``fx``, ``fz``
+    the force (None: a pure moment, the same about every joint). ``name``: the parameter's
+    name, ``{joint}`` standing for the link's joint name.
+    """
+
+    link: int
+    name: str
+    M: Scalar
+    fx: Scalar = None
+    fz: Scalar = None
+
+
+def planar_rows(columns: Sequence[PlanarColumn], x: PlanarState
+                ) -> list[list[tuple[int, Scalar]]]:
+    """The regressor's rows from a model's columns: for planar joint j, ``(c, Y[j, c])``
+    for every column c on a link at or beyond j, ``Y[j, c] = M_c - O_j x f_c`` (the
+    moment of the column's wrench about joint j); the other entries are zero."""
+    rows: list[list[tuple[int, Scalar]]] = []
+    for j in range(x.k):
+        row: list[tuple[int, Scalar]] = []
+        for c, col in enumerate(columns):
+            if col.link < j:
+                continue
+            if j == 0 or col.fx is None:
+                row.append((c, col.M))
+            else:
+                Ox, Oz = x.origins
+                row.append((c, col.M - (Ox[j] * col.fz - Oz[j] * col.fx)))
+        rows.append(row)
+    return rows
+
+
+def _gravity_columns(x: PlanarState) -> list[PlanarColumn]:
+    """Seed 001 eq. 14-15: per link ``rho_x``, ``rho_z`` (kg m) with moments
+    ``g cos theta_i``, ``-g sin theta_i``."""
+    cols = []
+    for i in range(x.k):
+        cols += [PlanarColumn(i, "{joint}.rho_x", x.g * x.c[i]),
+                 PlanarColumn(i, "{joint}.rho_z", -x.g * x.s[i])]
+    return cols
+
+
+def _seed000_columns(x: PlanarState) -> list[PlanarColumn]:
+    """Seed 000 eq. 4.22 (N m): ``a``, ``b`` moments ``s23``, ``c23`` of the stick (its
+    absolute angle), ``c``, ``d`` moments ``s2``, ``c2`` of the boom."""
+    return [PlanarColumn(1, "a", x.s[1]), PlanarColumn(1, "b", x.c[1]),
+            PlanarColumn(0, "c", x.s[0]), PlanarColumn(0, "d", x.c[0])]
+
+
+def _dynamic_columns(x: PlanarState) -> list[PlanarColumn]:
+    """The rigid-body model on its base parameters, per link ``ZZ_R`` (kg m^2), ``MX_R``,
+    ``MZ_R`` (kg m); masses regroup onto the inboard link's ``MX_R`` and ``ZZ_R``.
+
+    ``ZZ_R``: the moment ``theta_i''``. A first moment along a unit vector u of link i
+    (``e_x = (c, s)``, ``e_z = (-s, c)``; ``perp(v) = (-v_z, v_x)``, ``a x b = a_x b_z -
+    a_z b_x``): the force ``theta_i'' perp(u) - theta_i'^2 u`` at ``O_i`` and the moment
+    ``u x (a_i + g e_z)`` about ``O_i``, ``a_i`` the acceleration of ``O_i``.
+    """
+    Ox, Oz = x.origins
+    ax, az = x.accel
+    cols = []
+    for i in range(x.k):
+        c, s, al, w2 = x.c[i], x.s[i], x.al[i], x.w2[i]
+        cols.append(PlanarColumn(i, "{joint}.ZZ_R", al))
+        for name, ux, uz in (("MX_R", c, s), ("MZ_R", -s, c)):
+            fx = -al * uz - w2 * ux
+            fz = al * ux - w2 * uz
+            M = Ox[i] * fz - Oz[i] * fx + (ux * az[i] - uz * ax[i])
+            cols.append(PlanarColumn(i, "{joint}." + name, M, fx, fz))
+    return cols
+
+
+def dynamic_base_parameters(arm: PlanarArm) -> FloatArray:
+    """Values of the ``dynamic`` model's base parameters (kg m^2, kg m, kg m per link):
+    ``ZZ_R = I_i + m_i r_i^2 + l_i^2 M_out``, ``MX_R = m_i r_i cos alpha_i + l_i M_out``,
+    ``MZ_R = m_i r_i sin alpha_i``, ``M_out`` the mass outboard of link i."""
+    k = len(arm.m)
+    beta = np.zeros(3 * k)
+    for i in range(k):
+        m_out = float(arm.m[i + 1 :].sum())
+        L = float(arm.l[i])
+        beta[3 * i] = arm.I[i] + arm.m[i] * arm.r[i] ** 2 + L**2 * m_out
+        beta[3 * i + 1] = arm.m[i] * arm.r[i] * np.cos(arm.alpha[i]) + L * m_out
+        beta[3 * i + 2] = arm.m[i] * arm.r[i] * np.sin(arm.alpha[i])
+    return beta
+
+
+@dataclass(frozen=True)
+class PlanarModel:
+    """A planar model: its columns (the definition of its regressor), the description's
+    values of its parameters, and the number of planar links it needs (None: any)."""
+
+    columns: Callable[[PlanarState], list[PlanarColumn]]
+    values: Callable[[PlanarArm], FloatArray]
+    links: int | None = None
+
+
+#: The planar models by name. A model or a term is one edit here; the batched and the
+#: per-sample evaluators follow.
+PLANAR_MODELS: dict[str, PlanarModel] = {
+    "gravity": PlanarModel(_gravity_columns, rho_G),
+    "seed000": PlanarModel(_seed000_columns, seed000_gravity_parameters, links=2),
+    "dynamic": PlanarModel(_dynamic_columns, dynamic_base_parameters),
+}
+
+
+def planar_columns(model: str, x: PlanarState) -> list[PlanarColumn]:
+    """The columns of ``model`` (a key of :data:`PLANAR_MODELS`) at the state ``x``."""
+    spec = PLANAR_MODELS[model]
+    if spec.links is not None and x.k != spec.links:
+        raise ValueError(f"model {model!r} needs {spec.links} planar links, got {x.k}")
+    return spec.columns(x)
+
+
+def planar_layout(model: str, k: int) -> list[tuple[int, str]]:
+    """``(link, name)`` of each column of ``model`` on k links, parameter order."""
+    z = [0.0] * k
+    x = PlanarState(z, z, z, z, 0.0, math.cos, math.sin)
+    return [(col.link, col.name) for col in planar_columns(model, x)]
+
+
+def planar_regressor_T(model: str, q: FloatArray, qd: FloatArray | None = None,
+                       qdd: FloatArray | None = None, l: FloatArray | None = None,
+                       g: float = 0.0) -> FloatArray:
+    """:func:`planar_regressor` laid out (k, p, N): every entry a contiguous row."""
+    def rows(a: FloatArray) -> list[FloatArray]:
+        return list(np.ascontiguousarray(np.atleast_2d(np.asarray(a, dtype=float)).T))
+
+    Q = rows(q)
+    k, N = len(Q), len(Q[0])
+    x = PlanarState(Q, None if qd is None else rows(qd), None if qdd is None else rows(qdd),
+                    np.zeros(k) if l is None else l, g, np.cos, np.sin)
+    cols = planar_columns(model, x)
+    Y = np.zeros((k, len(cols), N))
+    for j, row in enumerate(planar_rows(cols, x)):
+        for c, y in row:
+            Y[j, c] = y
+    return Y
+
+
+def planar_regressor(model: str, q: FloatArray, qd: FloatArray | None = None,
+                     qdd: FloatArray | None = None, l: FloatArray | None = None,
+                     g: float = 0.0) -> FloatArray:
+    """Regressor of a planar model of :data:`PLANAR_MODELS`, batched: (N, k, p) for (N, k)
+    angles (rad; first an elevation, the rest relative), rates (rad/s) and accelerations
+    (rad/s^2), ``l`` (k,) joint-to-next-joint lengths (m), gravity ``g`` (m/s^2); (k, p)
+    for (k,). The static models need no rates and the gravity-free ones no ``g``."""
+    Y = planar_regressor_T(model, q, qd, qdd, l, g).transpose(2, 0, 1)
+    return Y[0] if np.ndim(q) == 1 else np.ascontiguousarray(Y)

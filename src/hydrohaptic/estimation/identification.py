@@ -51,6 +51,7 @@ from hydrohaptic.estimation.regressors import (
     STATIC_MODELS,
     V_EPS,
     JointBlock,
+    actuator_parameter_groups,
     data_base_columns,
     gram_base_columns,
     model_blocks,
@@ -142,10 +143,8 @@ class Identification:
 
     def rigid_count(self) -> int:
         """Number of rigid-body parameters (the leading ones)."""
-        n_act = len(self.actuator_names)
-        extra = (2 * n_act if self.model == "dynamic+friction" else 0)
-        extra += n_act if self.offsets else 0
-        return len(self.params) - extra
+        groups = actuator_parameter_groups(self.model, self.offsets)
+        return len(self.params) - len(groups) * len(self.actuator_names)
 
     def torque(self, machine: Machine, q: FloatArray, qd: FloatArray, qdd: FloatArray,
                actuators: Actuators | None = None, with_offsets: bool = True) -> FloatArray:
@@ -178,7 +177,8 @@ def identify_torques(machine: Machine, model: str, q: FloatArray, qd: FloatArray
     see :func:`wls`. ``extra`` records ``se_clusters`` and ``se_block_s``.
     """
     act = actuators
-    if act is None and (model == "dynamic+friction" or offsets):
+    groups = actuator_parameter_groups(model, offsets)
+    if act is None and groups:
         act = Actuators.from_machine(machine)
     act_names = act.names if act is not None else actuator_names(machine)
     n_act = len(act_names)
@@ -220,7 +220,7 @@ def identify_torques(machine: Machine, model: str, q: FloatArray, qd: FloatArray
 
             clus = auto_blocks
     names = parameter_names(machine, model, act, offsets)
-    n_rigid = p - (2 * n_act if model == "dynamic+friction" else 0) - (n_act if offsets else 0)
+    n_rigid = p - len(groups) * n_act
     nm = block_normals(blocks, p, TAU, keep)
     # joints without a nonzero (kept) entry, e.g. an actuator the data never move, carry
     # no rows
