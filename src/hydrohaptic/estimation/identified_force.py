@@ -190,6 +190,7 @@ class IdentifiedForce:
         from hydrohaptic.estimation.filters import CausalDifferentiator, CausalLowpass, causal_lag
         from hydrohaptic.estimation.identification import V_EPS
         from hydrohaptic.estimation.pipeline import end_stop_tables, friction_band
+        from hydrohaptic.estimation.regressors import sample_model_torque
         from hydrohaptic.kinematics_fast import FastPose
 
         names = tuple(valve_names)
@@ -220,7 +221,6 @@ class IdentifiedForce:
         self.weights = weights
         self.compiled = bool(compiled)
         self.on_event = on_event
-        self._v_eps = float(V_EPS)
         self._pose = FastPose(machine)
         n = machine.n
         self._n = n
@@ -240,11 +240,15 @@ class IdentifiedForce:
                                par[f"{a}.b"] if friction else 0.0,
                                par.get(f"{a}.F_0", 0.0) if ident.offsets else 0.0))
         self._band = friction_band(machine, act, ident).tolist()
-        self._beta = np.asarray(ident.params, dtype=float)[: ident.rigid_count()].tolist()
-        self._planar = [int(j) for j in machine.planar_index]
-        self._l = [float(x) for x in machine.planar_arm.l]
-        self._g = float(machine.spec.gravity)
-        self._model = ident.model
+        # the model torque: the per-sample evaluator generated from the regressor's one
+        # definition, with the parameters as identified and with the offsets zeroed
+        self._torque = sample_model_torque(machine, ident.model, act, ident.offsets, V_EPS)
+        theta = np.asarray(ident.params, dtype=float)
+        self._theta = theta.tolist()
+        if ident.offsets:
+            theta = theta.copy()
+            theta[-act.n:] = 0.0
+        self._theta_tare = theta.tolist()
         self._stops = end_stop_tables(machine)
         self._end_margin = float(end_margin)
         #: Per-actuator force removed (N, N m for a motor), actuator order: the tare once
@@ -280,7 +284,8 @@ class IdentifiedForce:
 
     def model_torque(self, q: Sequence[float], qd: Sequence[float], qdd: Sequence[float],
                      arms: Sequence[float], with_offsets: bool) -> list[float]:
-        """Model joint torques (n,), N m, at one sample: ``Identification.torque``.
+        """Model joint torques (n,), N m, at one sample: ``Identification.torque``, by
+        :func:`~hydrohaptic.estimation.regressors.sample_model_torque`.
 
         Parameters
         ----------
@@ -291,21 +296,7 @@ class IdentifiedForce:
         with_offsets : bool
             Add the identified ``F_0``.
         """
-        tau = [0.0] * self._n
-        idx = self._planar
-        rigid = _rigid_torque(self._model, self._beta, [q[j] for j in idx],
-                              [qd[j] for j in idx], [qdd[j] for j in idx], self._l, self._g)
-        for r, j in enumerate(idx):
-            tau[j] = rigid[r]
-        v_eps = self._v_eps
-        for i, (j, _, _, _, _, F_c, b, F_0) in enumerate(self._acts):
-            arm = arms[i]
-            v = arm * qd[j]
-            extra = F_c * math.tanh(v / v_eps) + b * v
-            if with_offsets:
-                extra += F_0
-            tau[j] += arm * extra
-        return tau
+        return self._torque(q, qd, qdd, arms, self._theta if with_offsets else self._theta_tare)
 
     # ------------------------------------------------------------------ the estimate
 
@@ -500,65 +491,3 @@ class IdentifiedForce:
                 "end_stop_events": self.end_stop_events,
                 "invalid_calls": self.invalid_calls, "lag_qd_s": self.lag_qd,
                 "lag_qdd_s": self.lag_qdd, "matched": self.matched, "lag_s": self.lag}
-
-
-def _rigid_torque(model: str, beta: list[float], q: list[float], qd: list[float],
-                  qdd: list[float], l: list[float], g: float) -> list[float]:
-    """Rigid-body model torques of the planar joints (k,), N m, at one sample, in Python
-    floats: ``Y(q, qd, qdd) beta`` of :func:`~hydrohaptic.estimation.identification.model_blocks`
-    (gravity: seed 001 eq. 14; seed000: eq. 4.22; dynamic: the base-parameter regressor of
-    :func:`~hydrohaptic.estimation.identification.planar_dynamic_regressor`, summed per
-    link before the moments about each joint are taken)."""
-    k = len(q)
-    if model == "seed000":
-        s23, c23 = math.sin(q[0] + q[1]), math.cos(q[0] + q[1])
-        a, b, c, d = beta
-        t1 = a * s23 + b * c23
-        return [t1 + c * math.sin(q[0]) + d * math.cos(q[0]), t1]
-    th = 0.0
-    cs: list[float] = []
-    sn: list[float] = []
-    if model == "gravity":
-        terms = []
-        for i in range(k):
-            th += q[i]
-            terms.append(beta[2 * i] * (g * math.cos(th)) + beta[2 * i + 1] * (-g * math.sin(th)))
-        tau = [0.0] * k
-        acc = 0.0
-        for i in range(k - 1, -1, -1):
-            acc += terms[i]
-            tau[i] = acc
-        return tau
-    w = a_ = 0.0
-    w2: list[float] = []
-    al: list[float] = []
-    for i in range(k):
-        th += q[i]
-        w += qd[i]
-        a_ += qdd[i]
-        cs.append(math.cos(th))
-        sn.append(math.sin(th))
-        w2.append(w * w)
-        al.append(a_)
-    Ox = [0.0] * k
-    Oz = [0.0] * k
-    ax = [0.0] * k
-    az = [g] * k
-    for i in range(1, k):
-        L = l[i - 1]
-        Ox[i] = Ox[i - 1] + L * cs[i - 1]
-        Oz[i] = Oz[i - 1] + L * sn[i - 1]
-        ax[i] = ax[i - 1] + L * (-al[i - 1] * sn[i - 1] - w2[i - 1] * cs[i - 1])
-        az[i] = az[i - 1] + L * (al[i - 1] * cs[i - 1] - w2[i - 1] * sn[i - 1])
-    tau = [0.0] * k
-    for i in range(k):
-        zz, mx, mz = beta[3 * i], beta[3 * i + 1], beta[3 * i + 2]
-        c, s, a2, v2 = cs[i], sn[i], al[i], w2[i]
-        # first moments along u1 = e_x (c, s) and u2 = e_z (-s, c) of link i
-        Fx = mx * (-a2 * s - v2 * c) + mz * (-a2 * c + v2 * s)
-        Fz = mx * (a2 * c - v2 * s) + mz * (-a2 * s - v2 * c)
-        M = mx * (c * az[i] - s * ax[i]) + mz * (-s * az[i] - c * ax[i])
-        base = Ox[i] * Fz - Oz[i] * Fx + M + zz * a2
-        for j in range(i + 1):
-            tau[j] += base - (Ox[j] * Fz - Oz[j] * Fx)
-    return tau
