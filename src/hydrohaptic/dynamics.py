@@ -18,6 +18,11 @@ Three layers, each checked against pinocchio in the tests:
    - seed 001 eq. 14-15, the gravity regressor ``Y_G`` and its six ``rho_G``; the printed
      eq. 14 repeats ``g c12`` in row 2 where ``-g s12`` belongs;
    - Parker et al. (seed 000) eq. 4.21-4.23, the two-joint gravity form with ``a, b, c, d``.
+
+   The regressors of the planar models (seed 001's gravity form, seed 000's, the dynamic
+   base-parameter form) are defined once, in :data:`PLANAR_MODELS`; the batched regressors
+   here and in :mod:`hydrohaptic.estimation.regressors` and the live estimator's
+   per-sample evaluator are all evaluations of that definition.
 """
 
 from __future__ import annotations
