@@ -8,6 +8,8 @@ from typing import Any
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 import hydrohaptic as hh
 from hydrohaptic.machines import MachineError, machine_path
@@ -187,3 +189,119 @@ def test_arm_and_lift_joints_come_from_the_description() -> None:
         m = hh.load_machine(name)
         assert m.arm_index == arm
         assert m.joint_names[m.lift_index] == "boom"
+
+
+# ----------------------------------------------------------------- hardened inputs (issue 15)
+
+
+@pytest.mark.parametrize(
+    ("path", "value", "expect"),
+    [
+        (["links", 1, "mass"], 1e300, ["links[1].mass", "less than or equal to 1000000",
+                                       "1e+300"]),
+        (["links", 1, "mass"], float("inf"), ["links[1].mass", "finite number", "inf"]),
+        (["links", 1, "mass"], float("nan"), ["links[1].mass", "finite number", "nan"]),
+        (["supply", "p_relief"], 1.2e303, ["supply.p_relief", "less than or equal to 100000000"]),
+        (["links", 2, "com"], [1e300, 0.0, 0.0], ["links[2].com[0]", "less than or equal"]),
+        (["links", 3, "inertia"], [1e300, 230.0, 260.0, 0.0, 0.0, 0.0],
+         ["links[3].inertia[0]", "less than or equal"]),
+        (["cylinders", 0, "bore"], 1e-300, ["cylinders[0].bore", "greater than or equal"]),
+        (["cylinders", 0, "stroke"], float("inf"), ["cylinders[0].stroke", "finite"]),
+        (["hydraulics", "bulk_modulus"], 1e300, ["hydraulics.bulk_modulus"]),
+        (["sensors", "pressure_range"], -1.0, ["sensors.pressure_range"]),
+        (["links", 0, "joint", "effort"], float("inf"), ["links[0].joint.effort", "finite"]),
+        (["links", 1, "joint", "upper"], 1e9, ["links[1].joint.upper"]),
+        (["gravity"], 1e300, ["gravity"]),
+        (["operating_mass"], 10**400, ["operating_mass", "characters)"]),
+    ],
+)
+def test_numbers_must_be_finite_and_within_physical_bounds(
+    tmp_path: Path, excavator_data: dict[str, Any], path: list[Any], value: Any,
+    expect: list[str],
+) -> None:
+    p = _write(tmp_path, _mutated(excavator_data, path, value))
+    with pytest.raises(MachineError) as err:
+        hh.load_machine(p)
+    msg = str(err.value)
+    assert msg.startswith(str(p)) and "\n" not in msg, msg
+    for e in expect:
+        assert e in msg, msg
+
+
+def test_bundled_machines_are_within_the_bounds() -> None:
+    from hydrohaptic.machines.schema import MAX_MASS, MAX_PRESSURE
+
+    for name in hh.available_machines():
+        spec = hh.load_machine(name).spec
+        assert 0.0 < spec.operating_mass <= MAX_MASS
+        assert spec.supply.p_relief <= MAX_PRESSURE
+
+
+def test_not_utf8_too_deep_and_not_a_name(tmp_path: Path) -> None:
+    latin1 = tmp_path / "latin1.toml"
+    latin1.write_bytes(b'name = "caf\xe9"\n')
+    with pytest.raises(MachineError, match=r"latin1\.toml: not UTF-8 text \(byte 11"):
+        hh.load_machine(latin1)
+    deep = tmp_path / "deep.toml"
+    deep.write_text("a = " + "[" * 5000 + "]" * 5000 + "\n")
+    with pytest.raises(MachineError, match="deep.toml: not valid TOML"):
+        hh.load_machine(deep)
+    for name in ("nul\x00byte", "x" * 5000, "x" * 5000 + ".toml"):
+        with pytest.raises(MachineError):
+            hh.load_machine(name)
+
+
+def _leaves(d: Any, path: tuple[Any, ...] = ()) -> list[tuple[Any, ...]]:
+    if isinstance(d, dict):
+        return [p for k, v in d.items() for p in _leaves(v, (*path, k))]
+    if isinstance(d, list):
+        return [p for i, v in enumerate(d) for p in _leaves(v, (*path, i))]
+    return [path]
+
+
+_EXCAVATOR = tomllib.loads(machine_path("excavator-20t").read_text())
+_LEAVES = _leaves(_EXCAVATOR)
+_ANY_VALUE = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True), st.integers(min_value=-10**500,
+                                                                max_value=10**500),
+    st.booleans(), st.text(max_size=12), st.lists(st.floats(), max_size=7),
+    st.dictionaries(st.text(max_size=5), st.integers(), max_size=2), st.none())
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(st.tuples(st.sampled_from(_LEAVES), _ANY_VALUE, st.floats(0.01, 100.0)),
+                min_size=1, max_size=3))
+def test_loader_raises_only_machine_error_on_any_value(edits) -> None:
+    """Any leaf of a good description replaced by anything (or scaled): the machine loads or
+    MachineError says why; nothing else is raised."""
+    import copy
+    import warnings
+
+    from hydrohaptic.machine import machine_from_spec
+
+    d = copy.deepcopy(_EXCAVATOR)
+    for path, value, scale in edits:
+        target = d
+        for key in path[:-1]:
+            target = target[key]
+        old = target[path[-1]]
+        if isinstance(old, float) and isinstance(value, bool):
+            value = old * scale  # a plausible number, not only junk
+        target[path[-1]] = value
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        try:
+            machine_from_spec(d)
+        except MachineError as exc:
+            assert str(exc)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.one_of(st.binary(max_size=400), st.text(max_size=400).map(str.encode)))
+def test_loader_raises_only_machine_error_on_any_file(tmp_path_factory, data: bytes) -> None:
+    p = tmp_path_factory.mktemp("fuzz") / "machine.toml"
+    p.write_bytes(data)
+    try:
+        hh.load_machine(p)
+    except MachineError as exc:
+        assert str(p) in str(exc)

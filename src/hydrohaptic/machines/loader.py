@@ -36,9 +36,15 @@ def machine_path(name_or_path: str | Path) -> Path:
         If neither a bundled name nor an existing file.
     """
     p = Path(name_or_path)
-    if p.suffix == ".toml" or p.exists():
-        if not p.is_file():
+    try:
+        is_path = p.suffix == ".toml" or p.exists()
+        if is_path and not p.is_file():
             raise MachineError(f"{p}: no such machine description file")
+    except (OSError, ValueError) as exc:  # a name too long, a NUL byte
+        if isinstance(exc, MachineError):
+            raise
+        raise MachineError(f"{str(p)[:80]!r}: not a machine name or file: {exc}") from None
+    if is_path:
         return p
     name = str(name_or_path)
     if name in available_machines():
@@ -59,6 +65,12 @@ def _field_path(loc: tuple[Any, ...]) -> str:
     return out or "(top level)"
 
 
+#: Longest value shown in an error message, characters.
+_MAX_SHOWN = 60
+#: Largest description file read, bytes (the bundled ones are under 10 kB).
+MAX_FILE_BYTES = 1 << 20
+
+
 def format_validation_error(source: str, err: ValidationError) -> str:
     """One line per problem: ``file: field: message (value: ...)``."""
     lines = []
@@ -69,7 +81,10 @@ def format_validation_error(source: str, err: ValidationError) -> str:
         if e["type"] == "extra_forbidden":
             msg = "unknown key"
         value = e.get("input")
-        shown = "" if e["type"] == "missing" else f" (value: {value!r})"
+        text = repr(value)
+        if len(text) > _MAX_SHOWN:  # a 400-digit number stays on one readable line
+            text = text[:_MAX_SHOWN] + f"... ({len(text)} characters)"
+        shown = "" if e["type"] == "missing" else f" (value: {text})"
         if isinstance(value, dict) and e["type"] != "extra_forbidden":
             shown = ""
         lines.append(f"{source}: {field}: {msg}{shown}")
@@ -95,9 +110,19 @@ def load_spec(name_or_path: str | Path) -> tuple[MachineSpec, Path]:
     """
     path = machine_path(name_or_path)
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
+        raw = path.read_bytes()
+        if len(raw) > MAX_FILE_BYTES:
+            raise MachineError(f"{path}: {len(raw)} bytes is too large for a machine "
+                               f"description (at most {MAX_FILE_BYTES})")
+        data = tomllib.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise MachineError(f"{path}: not UTF-8 text (byte {exc.start}: "
+                           f"{raw[exc.start:exc.start + 1]!r}); save the file as UTF-8"
+                           ) from None
     except tomllib.TOMLDecodeError as exc:
         raise MachineError(f"{path}: not valid TOML: {exc}") from None
+    except RecursionError:
+        raise MachineError(f"{path}: not valid TOML: nested too deeply") from None
     except OSError as exc:
         raise MachineError(f"{path}: cannot read: {exc}") from None
     try:
