@@ -93,3 +93,48 @@ def test_without_flush_interval_small_writes_stay_in_memory(tmp_path: Path) -> N
     data = read_log(snapshot)
     assert data.truncated and data.messages == {}
     log.close()
+
+
+def test_truncated_log_says_what_was_recovered(tmp_path: Path) -> None:
+    p = tmp_path / "cut.mcap"
+    with LogWriter(p, {"machine": "excavator-20t"}, chunk_size=2048) as log:
+        for k in range(400):
+            log.write("/machine/valve_cmd", k * 0.01, u=[0.0, 0.1, -0.1, 0.0])
+    whole = read_log(p)
+    assert not whole.truncated and whole.size == p.stat().st_size
+    assert whole.recovered() == {"messages": 400, "topics": {"/machine/valve_cmd": 400},
+                                 "t_last_s": pytest.approx(3.99),
+                                 "file_bytes": p.stat().st_size}
+    raw = p.read_bytes()
+    p.write_bytes(raw[: len(raw) // 2])
+    cut = read_log(p)
+    r = cut.recovered()
+    assert cut.truncated and r["file_bytes"] == len(raw) // 2
+    assert 0 < r["messages"] < 400 and r["t_last_s"] < 3.99
+    assert cut.recovered_text().startswith(f"recovered {r['messages']} messages on 1 topic(s)")
+    p.write_bytes(raw[:200])  # the header and metadata only
+    assert read_log(p).recovered_text() == "no message recovered of its 200 bytes"
+
+
+@pytest.mark.parametrize(("rows", "match"), [
+    ([[10**400, 0.0]], "valve_cmd.u: not an array of numbers"),
+    ([[0.0, 0.0], [0.0]], "valve_cmd.u: not an array of numbers"),
+    ([["a", "b"]], "valve_cmd.u: not an array of numbers"),
+    ([[{"x": 1}, 0.0]], "valve_cmd.u: not an array of numbers"),
+])
+def test_topic_refuses_what_is_no_array_of_numbers(tmp_path: Path, rows, match) -> None:
+    p = tmp_path / "odd.mcap"
+    with LogWriter(p, {}) as log:
+        for k, u in enumerate(rows):
+            log.write("/machine/valve_cmd", k * 0.01, u=u)
+    with pytest.raises(LogError, match=match):
+        read_log(p).topic("/machine/valve_cmd")
+
+
+def test_topic_refuses_messages_without_the_fields(tmp_path: Path) -> None:
+    p = tmp_path / "odd.mcap"
+    with LogWriter(p, {}) as log:
+        log.write("/machine/valve_cmd", 0.0, u=[0.0])
+        log.write("/machine/valve_cmd", 0.01)
+    with pytest.raises(LogError, match="a message lacks field 'u'"):
+        read_log(p).topic("/machine/valve_cmd")

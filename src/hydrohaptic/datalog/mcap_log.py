@@ -15,6 +15,7 @@ cylinder), ``/machine/valve_cmd`` {u}, ``/master/state`` {x, xd, f_cmd, stiffnes
 from __future__ import annotations
 
 import json
+import math
 import time
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
@@ -211,14 +212,38 @@ class LogData:
     messages : dict
         Per topic, the messages (dicts) in log-time order.
     truncated : bool
-        The file ended without its MCAP footer (its writer was killed or crashed): the
-        messages are those of every complete chunk, the rest of the file is dropped.
+        The file ended without its MCAP footer (its writer was killed or crashed, or the
+        file was cut): the messages are those of every complete chunk, the rest of the file
+        is dropped (:meth:`recovered` says what was kept).
+    size : int
+        Bytes of the file.
     """
 
     path: Path
     metadata: dict[str, Any]
     messages: dict[str, list[dict[str, Any]]] = field(default_factory=dict)
     truncated: bool = False
+    size: int = 0
+
+    def recovered(self) -> dict[str, Any]:
+        """What the log holds: messages per topic, their total, the last message time (s,
+        None without any) and the file's size in bytes (JSON-ready)."""
+        last = [m[-1].get("t") for m in self.messages.values()
+                if m and isinstance(m[-1], dict)]
+        times = [float(t) for t in last if isinstance(t, int | float)
+                 and not isinstance(t, bool) and math.isfinite(t)]
+        return {"messages": sum(len(m) for m in self.messages.values()),
+                "topics": {k: len(v) for k, v in sorted(self.messages.items())},
+                "t_last_s": max(times) if times else None, "file_bytes": self.size}
+
+    def recovered_text(self) -> str:
+        """:meth:`recovered` in words, for warnings and errors."""
+        r = self.recovered()
+        if not r["messages"]:
+            return f"no message recovered of its {r['file_bytes']} bytes"
+        t = "" if r["t_last_s"] is None else f" up to t = {r['t_last_s']:.3f} s"
+        return (f"recovered {r['messages']} messages on {len(r['topics'])} topic(s){t} "
+                f"of its {r['file_bytes']} bytes")
 
     @property
     def topics(self) -> list[str]:
@@ -231,17 +256,28 @@ class LogData:
         Raises
         ------
         LogError
-            If the topic is not in the log.
+            If the topic is not in the log, a message is not an object with the first
+            one's fields, or a numeric field does not make an array of numbers (ragged,
+            strings, numbers out of float range).
         """
         msgs = self.messages.get(name)
         if not msgs:
             raise LogError(f"{self.path}: no messages on {name!r}; topics: {self.topics}")
         out: dict[str, NDArray[np.float64]] = {}
+        if not all(isinstance(m, dict) for m in msgs):
+            raise LogError(f"{self.path}: {name}: a message is not a JSON object")
         for key in msgs[0]:
-            values = [m[key] for m in msgs]
+            try:
+                values = [m[key] for m in msgs]
+            except KeyError:
+                raise LogError(f"{self.path}: {name}: a message lacks field {key!r}") from None
             if isinstance(values[0], str):
                 continue
-            out[key] = np.asarray(values, dtype=float)
+            try:
+                out[key] = np.asarray(values, dtype=float)
+            except (TypeError, ValueError, OverflowError) as exc:
+                raise LogError(f"{self.path}: {name}.{key}: not an array of numbers "
+                               f"({str(exc)[:80]})") from None
         return out
 
     def events(self) -> list[dict[str, Any]]:
@@ -269,18 +305,21 @@ def read_log(path: str | Path, topics: Sequence[str] | None = None) -> LogData:
     try:
         with open(p, "rb") as fh:
             complete = _has_footer(fh)
+            size = p.stat().st_size
             if complete:
                 reader = make_reader(fh)
                 meta: dict[str, Any] = {}
                 for record in reader.iter_metadata():
                     if record.name == "hydrohaptic":
                         meta = {k: json.loads(v) for k, v in record.metadata.items()}
-                data = LogData(p, meta)
+                data = LogData(p, meta, size=size)
                 for _schema, channel, message in reader.iter_messages(topics=topics):
                     data.messages.setdefault(channel.topic, []).append(
                         json.loads(message.data))
                 return data
-            return _read_truncated(p, fh, topics)
+            data = _read_truncated(p, fh, topics)
+            data.size = size
+            return data
     except LogError:
         raise
     except Exception as exc:  # mcap raises several types for corrupt files
