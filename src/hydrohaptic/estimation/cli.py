@@ -28,6 +28,34 @@ def _fail(message: str) -> None:
     raise typer.Exit(code=2)
 
 
+def _warn(message: str) -> None:
+    sys.stderr.write(f"warning: {message}\n")
+
+
+def _recovered(samples: Any) -> str:
+    r = samples.recovered or {}
+    t = r.get("t_last_s")
+    return (f"{r.get('messages')} messages up to t = "
+            f"{'?' if t is None else format(t, '.3f')} s recovered of {r.get('file_bytes')} "
+            "bytes")
+
+
+def _log_checks(log: Path, samples: Any, doc: dict[str, Any]) -> None:
+    """Warn (stderr) of a truncated log and of left-out samples; record both in ``doc``."""
+    from hydrohaptic.estimation.pipeline import rejected_text
+
+    doc["truncated"] = bool(samples.truncated)
+    if samples.truncated:
+        doc["recovered"] = samples.recovered
+        _warn(f"{log}: truncated log (no MCAP footer: its writer was killed or the file was "
+              f"cut); using the {len(samples.t)} samples of its complete chunks "
+              f"({_recovered(samples)})")
+    doc["rejected_samples"] = {k: v for k, v in samples.rejected.items() if k != "first"}
+    text = rejected_text(samples)
+    if text is not None:
+        _warn(f"{log}: {text}")
+
+
 def _write_atomic(path: Path, data: str | bytes) -> None:
     tmp = path.with_name(path.name + ".part")
     if isinstance(data, str):
@@ -61,8 +89,10 @@ def identify(
         _fail(f"--noise-draws must be 0 or >= 2; got {noise_draws}")
     if not out.parent.is_dir():
         _fail(f"--out {out}: folder {out.parent} does not exist")
+    checks: dict[str, Any] = {}
     try:
         samples = load_samples(log)
+        _log_checks(log, samples, checks)
         v_moving = 0.005 if model == "dynamic+friction" else 0.0
         ident = identify_samples(samples, model, v_moving=v_moving, qd_static=0.03,
                                  qdd_static=0.1)
@@ -76,6 +106,7 @@ def identify(
     _write_atomic(out, params_toml(ident))
     doc = ident.as_dict()
     doc["out"] = str(out)
+    doc.update(checks)
     if as_json:
         sys.stdout.write(json.dumps(doc, indent=2) + "\n")
         return
@@ -91,17 +122,29 @@ def estimate(
     = Path("PARAMS.toml"),
     out: Annotated[Path, typer.Option(help="Write the estimate log (MCAP) here.")]
     = Path("EST.mcap"),
+    allow_truncated: Annotated[bool, typer.Option(
+        "--allow-truncated", help="Estimate from what a truncated log (no MCAP footer) "
+        "holds instead of refusing it.")] = False,
     as_json: JsonOpt = False,
 ) -> None:
-    """Estimate the endpoint force of a run from its pressures; compare with truth."""
+    """Estimate the endpoint force of a run from its pressures; compare with truth.
+
+    A truncated log (its writer killed, the file cut) is refused unless
+    ``--allow-truncated``; samples with non-physical values are left out and counted."""
     from hydrohaptic.datalog import LogWriter
     from hydrohaptic.estimation.pipeline import error_summary, estimate_samples, load_samples
 
     if not out.parent.is_dir():
         _fail(f"--out {out}: folder {out.parent} does not exist")
+    checks: dict[str, Any] = {}
     try:
         ident = read_params(params)
         samples = load_samples(log)
+        if samples.truncated and not allow_truncated:
+            _fail(f"{log}: truncated log (no MCAP footer: its writer was killed or the file "
+                  f"was cut; {_recovered(samples)}); --allow-truncated estimates from what "
+                  "was recovered")
+        _log_checks(log, samples, checks)
         est = estimate_samples(samples, ident)
     except (LogError, ValueError) as exc:
         _fail(str(exc))
@@ -113,15 +156,17 @@ def estimate(
     try:
         with LogWriter(tmp, meta) as w:
             stopped = False
+            ends = np.asarray(est.at_end_stop if est.at_end_stop is not None
+                              else np.isnan(est.F_end_B).any(axis=1), dtype=bool)
             for k in range(len(est.t)):
-                at_end = bool(np.isnan(est.F_end_B[k]).any())
+                at_end = bool(ends[k])
                 if at_end != stopped:  # no estimate while a joint sits at its end stop
                     w.write("/runtime/events", float(est.t[k]),
                             kind="end_stop" if at_end else "end_stop_cleared",
                             detail="a joint is at a limit: no endpoint estimate" if at_end
                             else "joints clear of their limits")
                     stopped = at_end
-                if not at_end:
+                if not at_end and np.isfinite(est.F_end_B[k]).all():
                     w.write("/estimate/endpoint_force", float(est.t[k]), f=est.F_end_B[k])
                 if samples.F_true_B is not None:
                     w.write("/truth/endpoint_force", float(est.t[k]), f=samples.F_true_B[k])
@@ -130,7 +175,8 @@ def estimate(
         tmp.unlink(missing_ok=True)
     doc: dict[str, Any] = {"log": str(log), "params": str(params), "out": str(out),
                            "model": ident.model, "samples": int(len(est.t)),
-                           "tare_force_N": est.force_offset.tolist(), "truth": False}
+                           "tare_force_N": est.force_offset.tolist(), "truth": False,
+                           **checks}
     if samples.F_true_B is not None:
         doc["truth"] = True
         doc.update(error_summary(est, samples.F_true_B))

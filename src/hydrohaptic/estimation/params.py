@@ -29,6 +29,14 @@ from typing import Any
 import numpy as np
 
 from hydrohaptic.estimation.identification import MODELS, Identification
+from hydrohaptic.machines.schema import (
+    MAX_FORCE,
+    MAX_GRAVITY,
+    MAX_LENGTH,
+    MAX_MASS,
+    MAX_TORQUE,
+    MAX_VISCOUS,
+)
 
 
 def _toml_value(v: Any) -> str:
@@ -65,34 +73,157 @@ def params_toml(ident: Identification) -> str:
     return "\n".join(lines) + "\n"
 
 
+#: Largest PARAMS.toml read, bytes (a five-joint model's file is about 3 kB).
+MAX_FILE_BYTES = 1 << 20
+#: Most parameters in a file (a five-joint dynamic+friction model with offsets has 30).
+MAX_PARAMS = 1000
+#: Most samples a file may claim (``model.n_samples``): a year at 1 kHz.
+MAX_SAMPLES = 10**12
+
+# Physical bound |x| on a parameter by its name's suffix (``"boom.ZZ_R"`` -> ``ZZ_R``; seed
+# 000's ``a``..``d`` have no link): what the largest machine a description may hold could
+# give (:mod:`hydrohaptic.machines.schema`: 1000 t, 100 m, 30 m/s^2, 1e8 N, 1e9 N m), so no
+# real identification comes near them, while 1e308 or inf is refused before it reaches a
+# station's tare (issue 15).
+_FIRST_MOMENT = (MAX_MASS * MAX_LENGTH, "kg m")
+_PARAM_BOUNDS: dict[str, tuple[float, str]] = {
+    "rho_x": _FIRST_MOMENT, "rho_z": _FIRST_MOMENT, "MX_R": _FIRST_MOMENT,
+    "MZ_R": _FIRST_MOMENT,
+    "ZZ_R": (MAX_MASS * MAX_LENGTH**2, "kg m^2"),
+    "F_c": (max(MAX_FORCE, MAX_TORQUE), "N (N m for a motor)"),
+    "F_0": (max(MAX_FORCE, MAX_TORQUE), "N (N m for a motor)"),
+    "b": (MAX_VISCOUS, "N s/m (N m s/rad for a motor)"),
+}
+_TORQUE = (MAX_MASS * MAX_GRAVITY * MAX_LENGTH, "N m")  # seed 000's a..d: gravity torques
+#: Bound of a name the table does not know (SI units), and of the residuals (N m).
+_ANY = (MAX_MASS * MAX_LENGTH**2, "SI units")
+
+
+def param_bound(name: str) -> tuple[float, str]:
+    """Physical bound ``|x| <=`` of the parameter ``name`` and its unit (see
+    :func:`read_params`)."""
+    if "." not in name:
+        return _TORQUE if name in ("a", "b", "c", "d") else _ANY
+    return _PARAM_BOUNDS.get(name.rsplit(".", 1)[1], _ANY)
+
+
+def _number(where: str, v: Any, bound: float, unit: str, *, nan_ok: bool = False,
+            nonneg: bool = False) -> float:
+    """A TOML number (int or float, not a bool) that is finite (NaN where ``nan_ok``), of
+    magnitude at most ``bound`` and, with ``nonneg``, not negative; else ValueError naming
+    ``where``."""
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        raise ValueError(f"{where}: must be a number, got {type(v).__name__} {v!r:.40}")
+    try:
+        x = float(v)
+    except OverflowError:
+        raise ValueError(f"{where}: {str(v)[:20]}... ({len(str(v))} digits) is beyond the "
+                         f"physical bound {bound:.3g} {unit}") from None
+    if math.isnan(x):
+        if nan_ok:
+            return x
+        raise ValueError(f"{where}: must be finite, got nan")
+    if math.isinf(x):
+        raise ValueError(f"{where}: must be finite, got {x!r}")
+    if nonneg and x < 0.0:
+        raise ValueError(f"{where}: must be >= 0, got {x!r}")
+    if abs(x) > bound:
+        raise ValueError(f"{where}: {x!r} is beyond the physical bound |x| <= {bound:.3g} "
+                         f"{unit}")
+    return x
+
+
+def _table(doc: dict[str, Any], key: str, required: bool = True) -> dict[str, Any]:
+    if key not in doc:
+        if required:
+            raise KeyError(key)
+        return {}
+    v = doc[key]
+    if not isinstance(v, dict):
+        raise ValueError(f"{key}: must be a table, got {type(v).__name__}")
+    return v
+
+
 def read_params(path: Path) -> Identification:
-    """Read PARAMS.toml. Raises ValueError naming the file and the field."""
+    """Read PARAMS.toml.
+
+    Every value is checked: ``model.model`` one of ``MODELS``, ``model.machine`` a string,
+    ``model.offsets`` a boolean, ``model.actuators`` a list of strings, ``model.n_samples``
+    an integer in 0..1e12, ``model.cond`` a number >= 1 (or NaN); each ``params`` value a
+    finite number within the physical bound of its kind (:func:`param_bound`: 1e8 kg m for
+    first moments, 1e10 kg m^2, 1e9 N or N m, 1e9 N s/m, seed 000's a..d 3e9 N m), each
+    ``std`` the same or NaN (not known) and not negative, each ``residual_rms_Nm`` finite,
+    not negative and at most 1e10 N m.
+
+    Raises
+    ------
+    ValueError
+        One line naming the file and the field: no such file, not UTF-8, not TOML, a
+        missing field, a value of the wrong type, non-finite or beyond its bound.
+    """
     if not path.is_file():
         raise ValueError(f"{path}: no such parameter file")
     try:
-        doc = tomllib.loads(path.read_text())
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raw = path.read_bytes()
+        if len(raw) > MAX_FILE_BYTES:
+            raise ValueError(f"{path}: {len(raw)} bytes is too large for a parameter file "
+                             f"(at most {MAX_FILE_BYTES})")
+        doc = tomllib.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{path}: not UTF-8 text (byte {exc.start}: "
+                         f"{raw[exc.start:exc.start + 1]!r})") from None
+    except tomllib.TOMLDecodeError as exc:
         raise ValueError(f"{path}: not valid TOML: {exc}") from None
+    except RecursionError:
+        raise ValueError(f"{path}: not valid TOML: nested too deeply") from None
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot read: {exc}") from None
     try:
-        head = doc["model"]
-        model = head["model"]
-        if model not in MODELS:
-            raise ValueError(f"{path}: model.model must be one of {', '.join(MODELS)}, "
-                             f"got {model!r}")
-        params = doc["params"]
-        std = doc.get("std", {})
-        names = tuple(params)
-        return Identification(
-            machine=str(head["machine"]), model=model, names=names,
-            params=np.array([float(params[n]) for n in names]),
-            std=np.array([float(std.get(n, float("nan"))) for n in names]),
-            cond=float(head.get("cond", float("nan"))),
-            residual_rms={k: float(v) for k, v in doc.get("residual_rms_Nm", {}).items()},
-            n_samples=int(head.get("n_samples", 0)), offsets=bool(head.get("offsets", False)),
-            actuator_names=tuple(head.get("actuators", ())))
+        return _identification(doc)
     except KeyError as exc:
         raise ValueError(f"{path}: missing field {exc.args[0]!r}") from None
     except (TypeError, ValueError) as exc:
-        if str(exc).startswith(str(path)):
-            raise
-        raise ValueError(f"{path}: bad value: {exc}") from None
+        raise ValueError(f"{path}: {exc}") from None
+
+
+def _identification(doc: dict[str, Any]) -> Identification:
+    head = _table(doc, "model")
+    model = head["model"]
+    if not isinstance(model, str) or model not in MODELS:
+        raise ValueError(f"model.model: must be one of {', '.join(MODELS)}, got {model!r:.60}")
+    machine = head["machine"]
+    if not isinstance(machine, str) or not machine:
+        raise ValueError(f"model.machine: must be a machine name, got {machine!r:.60}")
+    offsets = head.get("offsets", False)
+    if not isinstance(offsets, bool):
+        raise ValueError(f"model.offsets: must be true or false, got {offsets!r:.40}")
+    actuators = head.get("actuators", [])
+    if not isinstance(actuators, list) or not all(isinstance(a, str) for a in actuators):
+        raise ValueError(f"model.actuators: must be a list of names, got {actuators!r:.60}")
+    n_samples = head.get("n_samples", 0)
+    if isinstance(n_samples, bool) or not isinstance(n_samples, int) \
+            or not 0 <= n_samples <= MAX_SAMPLES:
+        raise ValueError(f"model.n_samples: must be an integer in 0..{MAX_SAMPLES}, got "
+                         f"{n_samples!r:.40}")
+    cond = _number("model.cond", head.get("cond", math.nan), 1e300, "", nan_ok=True)
+    if cond < 1.0:
+        raise ValueError(f"model.cond: a condition number is >= 1, got {cond!r}")
+    params = _table(doc, "params")
+    if not params:
+        raise ValueError("params: no parameters")
+    if len(params) > MAX_PARAMS:
+        raise ValueError(f"params: {len(params)} parameters (at most {MAX_PARAMS})")
+    std = _table(doc, "std", required=False)
+    names = tuple(params)
+    values, errors = [], []
+    for n in names:
+        bound, unit = param_bound(n)
+        values.append(_number(f"params.{n}", params[n], bound, unit))
+        errors.append(_number(f"std.{n}", std.get(n, math.nan), bound, unit, nan_ok=True,
+                              nonneg=True))
+    resid = {str(k): _number(f"residual_rms_Nm.{k}", v, _ANY[0], "N m", nonneg=True)
+             for k, v in _table(doc, "residual_rms_Nm", required=False).items()}
+    return Identification(
+        machine=machine, model=model, names=names, params=np.array(values),
+        std=np.array(errors), cond=cond, residual_rms=resid, n_samples=n_samples,
+        offsets=offsets, actuator_names=tuple(actuators))

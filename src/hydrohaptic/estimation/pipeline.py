@@ -17,7 +17,7 @@ calibration offsets of this run) is removed for the rest of it; then
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -45,6 +45,12 @@ from hydrohaptic.estimation.identification import (
 from hydrohaptic.machine import Machine
 
 REQUIRED_TOPICS = ("/machine/joint_state", "/machine/pressures")
+#: Fewest samples of a run, and the least fraction of them that must be physical
+#: (:func:`physical_samples`), for :func:`load_samples` to go on.
+MIN_SAMPLES = 20
+MIN_VALID_FRACTION = 0.5
+#: How far past its limits a logged joint angle may be, rad (soft limits, encoder noise).
+JOINT_LIMIT_MARGIN = 0.2
 #: Fewest holds for the dynamic fits to cluster their robust covariance by move-hold cycle
 #: (:func:`~hydrohaptic.estimation.identification.cycle_clusters`); fewer: time blocks.
 MIN_CYCLES = 4
@@ -68,6 +74,14 @@ class Samples:
     F_true_B : (N, 3) array or None
         ``/truth/endpoint_force`` (N), simulated runs only.
     metadata : dict
+    truncated : bool
+        The log had no MCAP footer (its writer was killed or the file was cut): these are
+        the samples of its complete chunks (``recovered`` says what was read).
+    recovered : dict or None
+        :meth:`~hydrohaptic.datalog.LogData.recovered` of a truncated log.
+    rejected : dict
+        Samples left out as non-physical (:func:`physical_samples`), by reason (``total``,
+        ``pressure``, ``joint_angle``, ``truth``) and the first one (``first``).
     """
 
     machine: Machine
@@ -80,6 +94,9 @@ class Samples:
     qdd: FloatArray
     F_true_B: FloatArray | None
     metadata: dict[str, Any]
+    truncated: bool = False
+    recovered: dict[str, Any] | None = None
+    rejected: dict[str, Any] = field(default_factory=dict)
 
     @property
     def dt(self) -> float:
@@ -123,47 +140,160 @@ def _align(t_ref: FloatArray, t: FloatArray, x: FloatArray) -> FloatArray:
     return np.stack([np.interp(t_ref, t, x[:, k]) for k in range(x.shape[1])], axis=1)
 
 
+def _times(p: Path, topic: str, t: FloatArray) -> None:
+    if not (np.all(np.isfinite(t)) and np.all(np.diff(t) >= 0.0)):
+        bad = np.flatnonzero(~np.isfinite(t))
+        k = int(bad[0]) if bad.size else int(np.flatnonzero(np.diff(t) < 0.0)[0]) + 1
+        raise LogError(f"{p}: {topic}: time stamps must be finite and not decrease; message "
+                       f"{k} has t = {t[k]!r} s" + (f" after {t[k - 1]!r} s" if k else ""))
+
+
+def physical_samples(machine: Machine, q: FloatArray, p_head: FloatArray, p_rod: FloatArray,
+                     F_true: FloatArray | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+    """Which samples are physical, and a count of the others by reason.
+
+    A sample is left out when a pressure is not finite, below zero absolute or above the
+    transducers' full scale (``sensors.pressure_range``) by more than their error budget
+    (``pressure_accuracy`` plus four standard deviations of ``pressure_noise``, of full
+    scale: 280 kPa on the bundled machines); when a joint angle is not finite or more than
+    ``JOINT_LIMIT_MARGIN`` rad past its limits; or when the simulation's truth force is not
+    finite. Transducers cannot read outside their range (the simulated ones clip to it), so
+    such a value is a corrupt or forged log, not a measurement.
+
+    Returns
+    -------
+    keep : (N,) bool array
+    rejected : dict
+        ``total``, ``pressure``, ``joint_angle``, ``truth`` (counts) and ``first``: the first
+        left-out sample and why, in words (None when none is).
+    """
+    sens = machine.spec.sensors
+    fs = float(sens.pressure_range)
+    tol = (float(sens.pressure_accuracy) + 4.0 * float(sens.pressure_noise)) * fs
+    with np.errstate(invalid="ignore"):
+        p_all = np.concatenate([p_head, p_rod], axis=1)
+        p_bad = ~np.all(np.isfinite(p_all) & (p_all >= -tol) & (p_all <= fs + tol), axis=1)
+        lo = machine.lower - JOINT_LIMIT_MARGIN
+        hi = machine.upper + JOINT_LIMIT_MARGIN
+        q_bad = ~np.all(np.isfinite(q) & (q >= lo) & (q <= hi), axis=1)
+        f_bad = (np.zeros(len(q), dtype=bool) if F_true is None
+                 else ~np.all(np.isfinite(F_true), axis=1))
+    keep = ~(p_bad | q_bad | f_bad)
+    first = None
+    if not keep.all():
+        k = int(np.flatnonzero(~keep)[0])
+        if p_bad[k]:
+            n_a = p_head.shape[1]
+            bad = ~(np.isfinite(p_all[k]) & (p_all[k] >= -tol) & (p_all[k] <= fs + tol))
+            i = int(np.flatnonzero(bad)[0])
+            side = "p_head" if i < n_a else "p_rod"
+            first = (f"{side}[{i % n_a}] = {p_all[k, i]:.6g} Pa (transducers read 0..{fs:.4g} "
+                     f"Pa absolute, +-{tol:.3g} Pa)")
+        elif q_bad[k]:
+            bad = ~(np.isfinite(q[k]) & (q[k] >= lo) & (q[k] <= hi))
+            j = int(np.flatnonzero(bad)[0])
+            first = (f"q[{j}] ({machine.joint_names[j]}) = {q[k, j]:.6g} rad (limits "
+                     f"{machine.lower[j]:.4g}..{machine.upper[j]:.4g} rad)")
+        else:
+            first = "/truth/endpoint_force is not finite"
+        first = f"sample {k}, {first}"
+    return keep, {"total": int((~keep).sum()), "pressure": int(p_bad.sum()),
+                  "joint_angle": int(q_bad.sum()), "truth": int(f_bad.sum()), "first": first}
+
+
 def load_samples(path: str | Path, f_c: float = 5.0) -> Samples:
     """Read a run log (see :mod:`hydrohaptic.datalog`).
+
+    A truncated log (no MCAP footer) gives the samples of its complete chunks, marked
+    ``truncated`` (with ``recovered``: what was read); the caller says whether that will
+    do (``hydrohaptic estimate`` refuses it without ``--allow-truncated``). Samples that are
+    not physical (:func:`physical_samples`) are left out and counted in ``rejected``; the
+    rates and accelerations are derived from the samples kept.
 
     Raises
     ------
     LogError
         If the file is missing or unreadable, lacks ``/machine/joint_state`` or
-        ``/machine/pressures``, has too few samples, or names no valid machine.
+        ``/machine/pressures`` (a truncated log: nothing of them recovered), has fewer than
+        ``MIN_SAMPLES`` samples, time stamps that are not finite or decrease, fewer than
+        ``MIN_VALID_FRACTION`` of them physical, or names no valid machine.
     """
     p = Path(path)
     log = read_log(p)
     missing = [tp for tp in REQUIRED_TOPICS if tp not in log.messages]
     if missing:
+        if log.truncated:
+            raise LogError(f"{p}: truncated log (no MCAP footer: its writer was killed or "
+                           f"the file was cut), nothing of {', '.join(missing)} in its "
+                           f"complete chunks ({log.recovered_text()})")
         raise LogError(f"{p}: log lacks topic(s) {', '.join(missing)} "
                        f"(has: {', '.join(log.topics) or 'none'})")
     machine = machine_of_log(log.metadata, p)
     js = log.topic("/machine/joint_state")
     pr = log.topic("/machine/pressures")
+    for topic, fields, arr in (("/machine/joint_state", ("t", "q"), js),
+                               ("/machine/pressures", ("t", "p_head", "p_rod"), pr)):
+        lacking = [f for f in fields if f not in arr]
+        if lacking:
+            raise LogError(f"{p}: {topic} lacks field(s) {', '.join(lacking)}")
     t = js["t"]
-    if len(t) < 20:
-        raise LogError(f"{p}: only {len(t)} samples on /machine/joint_state (need >= 20)")
+    if len(t) < MIN_SAMPLES:
+        raise LogError(f"{p}: only {len(t)} samples on /machine/joint_state (need >= "
+                       f"{MIN_SAMPLES})")
     q = js["q"]
-    if q.ndim != 2 or q.shape[1] != machine.n:
+    if q.ndim != 2 or q.shape[1] != machine.n or t.ndim != 1:
         raise LogError(f"{p}: /machine/joint_state q has shape {q.shape}, expected "
                        f"(N, {machine.n}) for {machine.name}")
     act = Actuators.from_machine(machine)
     names = log.metadata.get("valve_names")
-    if names is not None and tuple(names) != act.names:
+    if names is not None and (not isinstance(names, list) or tuple(names) != act.names):
         raise LogError(f"{p}: valve order {names} differs from the machine's {list(act.names)}")
+    for key in ("p_head", "p_rod"):
+        if pr[key].ndim != 2 or pr[key].shape[1] != act.n or pr["t"].ndim != 1:
+            raise LogError(f"{p}: /machine/pressures has {key} of shape {pr[key].shape}, "
+                           f"expected (N, {act.n}) for the actuators {list(act.names)}")
+    _times(p, "/machine/joint_state", t)
+    _times(p, "/machine/pressures", pr["t"])
     p_head = _align(t, pr["t"], pr["p_head"])
     p_rod = _align(t, pr["t"], pr["p_rod"])
-    if p_head.shape[1] != act.n:
-        raise LogError(f"{p}: /machine/pressures has {p_head.shape[1]} actuators, expected "
-                       f"{act.n}")
     F_true = None
     if "/truth/endpoint_force" in log.messages:
         tf = log.topic("/truth/endpoint_force")
+        if "f" not in tf or tf["f"].ndim != 2 or tf["f"].shape[1] != 3:
+            raise LogError(f"{p}: /truth/endpoint_force f must be (N, 3)")
+        _times(p, "/truth/endpoint_force", tf["t"])
         F_true = _align(t, tf["t"], tf["f"])
+    keep, rejected = physical_samples(machine, q, p_head, p_rod, F_true)
+    need = max(MIN_SAMPLES, math.ceil(MIN_VALID_FRACTION * len(t)))
+    if int(keep.sum()) < need:
+        raise LogError(f"{p}: {rejected['total']} of {len(t)} samples are not physical "
+                       f"({_reasons(rejected)}; the first: {rejected['first']}); too few "
+                       f"remain ({int(keep.sum())}, need {need})")
+    if not keep.all():
+        t, q, p_head, p_rod = t[keep], q[keep], p_head[keep], p_rod[keep]
+        F_true = None if F_true is None else F_true[keep]
     dt = float(np.median(np.diff(t)))
+    if not dt > 0.0:
+        raise LogError(f"{p}: /machine/joint_state: the median sample period is {dt!r} s")
     qd, qdd = zero_phase_derivatives(q, dt, f_c=min(f_c, 0.45 / dt))
-    return Samples(machine, act, t, q, p_head, p_rod, qd, qdd, F_true, log.metadata)
+    return Samples(machine, act, t, q, p_head, p_rod, qd, qdd, F_true, log.metadata,
+                   truncated=log.truncated,
+                   recovered=log.recovered() if log.truncated else None, rejected=rejected)
+
+
+def _reasons(rejected: dict[str, Any]) -> str:
+    """The counts of :func:`physical_samples` in words."""
+    words = {"pressure": "pressure", "joint_angle": "joint angle", "truth": "truth force"}
+    return ", ".join(f"{rejected[k]} {w}" for k, w in words.items() if rejected.get(k))
+
+
+def rejected_text(s: Samples) -> str | None:
+    """A warning for the samples :func:`load_samples` left out (None when none was)."""
+    r = s.rejected
+    if not r.get("total"):
+        return None
+    return (f"{r['total']} non-physical samples left out ({_reasons(r)}; the first: "
+            f"{r['first']})")
 
 
 # --------------------------------------------------------------------------- identification
@@ -541,6 +671,9 @@ def estimate_samples(s: Samples, ident: Identification, *, tare_s: float = 0.2,
     if tuple(ident.actuator_names) and tuple(ident.actuator_names) != s.actuators.names:
         raise ValueError(f"parameters are for actuators {list(ident.actuator_names)}, the log "
                          f"has {list(s.actuators.names)}")
+    from hydrohaptic.estimation.identified_force import check_identification
+
+    check_identification(s.machine, ident)  # names of the model on this machine, finite
     act = s.actuators
     arm = act.moment_arms(s.q)
     F_act = s.actuator_forces()
