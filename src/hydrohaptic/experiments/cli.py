@@ -11,6 +11,8 @@ import typer
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
+from hydrohaptic.cliutil import PlainProgress, check_duration
+
 err = Console(stderr=True, soft_wrap=True)
 
 
@@ -37,7 +39,8 @@ def sweep(
     gains: Annotated[str, typer.Option(help="Feedback-gain multipliers.")] = "0.25,0.5,1,2,4",
     delays: Annotated[str, typer.Option(help="Machine transport delays, s.")] = "0,0.1,0.2,0.4",
     subjects: Annotated[str, typer.Option(help="Simulated subjects.")] = "novice,trained,expert",
-    duration: Annotated[float, typer.Option(help="Simulated time per cell, s.")] = 10.0,
+    duration: Annotated[float, typer.Option(
+        help="Simulated time per cell, s (at most 86400: a day).")] = 10.0,
     scheduler: Annotated[str | None, typer.Option(
         help="Address of a running Dask scheduler (default: a local cluster).")] = None,
     workers: Annotated[int | None, typer.Option(
@@ -48,6 +51,7 @@ def sweep(
     from hydrohaptic.experiments.sweep import grid, heatmaps, read_results, run_sweep
 
     try:
+        check_duration(duration)
         cells = grid([s.strip() for s in schemes.split(",") if s.strip()],
                      _floats(gains, "--gains"), _floats(delays, "--delays"),
                      [s.strip() for s in subjects.split(",") if s.strip()], duration)
@@ -60,11 +64,18 @@ def sweep(
     progress = Progress(TextColumn("[bold]sweep"), BarColumn(), MofNCompleteColumn(),
                         TimeRemainingColumn(), console=err,
                         disable=as_json or not err.is_terminal)
+    plain = PlainProgress("sweep", len(cells), "cells",
+                          enabled=not as_json and not err.is_terminal)
+
+    def tick(done: int, total: int) -> None:
+        progress.update(task, completed=done)
+        plain.update(done)
+
     with progress:
         task = progress.add_task("cells", total=len(cells))
         try:
             summary = run_sweep(cells, csv_path, scheduler=scheduler, n_workers=workers,
-                                progress=lambda d, n: progress.update(task, completed=d))
+                                progress=tick)
         except OSError as exc:
             _fail(f"cannot reach the Dask scheduler {scheduler!r}: {exc}")
     keys = {c.key for c in cells}
@@ -117,6 +128,10 @@ def trials(
     if reps < 1 or workers < 1 or not trial_time > 1.0:
         _fail(f"need --reps >= 1, --workers >= 1, --trial-time > 1 s; got {reps}, {workers}, "
               f"{trial_time}")
+    try:
+        check_duration(trial_time, "--trial-time")
+    except ValueError as exc:
+        _fail(str(exc))
     out.mkdir(parents=True, exist_ok=True)
     logs = out / "logs"
     logs.mkdir(exist_ok=True)
@@ -128,8 +143,13 @@ def trials(
                             disable=as_json or not err.is_terminal)
         with progress:
             task = progress.add_task("subjects", total=len(subj))
-            def tick(done: int, total: int, bar: Progress = progress, tid: object = task) -> None:
+            plain = PlainProgress(f"trials {scheme}", len(subj), "subjects",
+                                  enabled=not as_json and not err.is_terminal)
+
+            def tick(done: int, total: int, bar: Progress = progress, tid: object = task,
+                     line: PlainProgress = plain) -> None:
                 bar.update(tid, completed=done)  # type: ignore[arg-type]
+                line.update(done)
 
             try:
                 rows = run_trials(machine, scheme, subj, target_list, reps, delay=delay,

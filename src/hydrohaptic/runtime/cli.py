@@ -14,6 +14,7 @@ from typing import Annotated, Any
 
 import typer
 
+from hydrohaptic.cliutil import check_duration
 from hydrohaptic.runtime.link import parse_address
 
 PlantOpt = Annotated[str, typer.Option("--plant", help="Machine backend: sim or can.")]
@@ -23,7 +24,8 @@ ConnectOpt = Annotated[str, typer.Option("--connect", help="Machine station HOST
 DeviceOpt = Annotated[str, typer.Option(
     "--device", help="Handle: virtual, keyboard, gamepad or sim-operator.")]
 SchemeOpt = Annotated[str, typer.Option("--scheme", help="Teleoperation scheme.")]
-DurationOpt = Annotated[float | None, typer.Option("--duration", help="Run time, s.")]
+DurationOpt = Annotated[float | None, typer.Option(
+    "--duration", help="Run time, s (at most 86400: a day; default until a signal).")]
 LogOpt = Annotated[Path | None, typer.Option("--log", help="MCAP log file.")]
 ParamsOpt = Annotated[Path | None, typer.Option(
     "--params", help="PARAMS.toml of 'hydrohaptic identify': feed back the identified "
@@ -74,8 +76,8 @@ def machine_station(
         addr = parse_address(listen)
         cfg = MachineStationConfig(machine=machine, plant=plant, listen=addr, params=params)
         cfg.validate()  # reads and checks --params against the machine
-        if duration is not None and not duration > 0.0:
-            raise ValueError(f"--duration must be > 0, got {duration}")
+        if duration is not None:
+            check_duration(duration)
     except ValueError as exc:
         _fail(str(exc))
     writer = _open_log(log, {"station": "machine", "machine": machine, "plant": plant,
@@ -128,8 +130,8 @@ def operator_station(
         if device not in available_devices("handle"):
             raise ValueError(f"--device must be one of {available_devices('handle')}, "
                              f"got {device!r}")
-        if duration is not None and not duration > 0.0:
-            raise ValueError(f"--duration must be > 0, got {duration}")
+        if duration is not None:
+            check_duration(duration)
     except ValueError as exc:
         _fail(str(exc))
     writer = _open_log(log, {"station": "operator", "device": device, "scheme": scheme,

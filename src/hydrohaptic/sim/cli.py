@@ -11,6 +11,7 @@ import typer
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
+from hydrohaptic.cliutil import PlainProgress, check_duration
 from hydrohaptic.machines import MachineError
 from hydrohaptic.sim.environments import ENVIRONMENTS
 from hydrohaptic.sim.inputs import INPUTS
@@ -25,7 +26,8 @@ def _fail(message: str) -> None:
 
 def simulate(
     machine: Annotated[str, typer.Argument(help="Bundled machine name or TOML file.")],
-    duration: Annotated[float, typer.Option(help="Simulated time, s.")] = 10.0,
+    duration: Annotated[float, typer.Option(
+        help="Simulated time, s (at most 86400: a day).")] = 10.0,
     env: Annotated[str, typer.Option(help=f"Environment: {', '.join(ENVIRONMENTS)}.")] = "none",
     input_name: Annotated[str, typer.Option(
         "--input", help=f"Open-loop valve input: {', '.join(INPUTS)}.")] = "steps",
@@ -57,8 +59,10 @@ def simulate(
         _fail(f"--env must be one of {', '.join(ENVIRONMENTS)}, got {env!r}")
     if scheme is None and input_name not in INPUTS:
         _fail(f"--input must be one of {', '.join(INPUTS)}, got {input_name!r}")
-    if not duration > 0.0:
-        _fail(f"--duration must be > 0 s, got {duration}")
+    try:
+        check_duration(duration)
+    except ValueError as exc:
+        _fail(str(exc))
     if log is not None and not log.parent.exists():
         _fail(f"--log folder {log.parent} does not exist")
     if link not in ("memory", "udp"):
@@ -71,11 +75,15 @@ def simulate(
     progress = Progress(TextColumn("[bold]simulating"), BarColumn(),
                         TextColumn("{task.percentage:>3.0f}%"), TimeRemainingColumn(),
                         console=err, disable=as_json or not err.is_terminal)
+    # not a terminal (a pipe, a file): a plain line every 10 % once a run takes a few s
+    plain = PlainProgress("simulating", duration, "s simulated",
+                          enabled=not as_json and not err.is_terminal)
     with progress:
         task = progress.add_task("sim", total=duration)
 
         def tick(t: float) -> None:
             progress.update(task, completed=t)
+            plain.update(t)
 
         try:
             if scheme is not None:

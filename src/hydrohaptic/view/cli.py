@@ -19,7 +19,9 @@ def view(
     delay: Annotated[float, typer.Option("--delay", help="One-way link delay, s.")] = 0.0,
     rate: Annotated[float, typer.Option("--rate", help="State frames to the page, Hz.")] = 30.0,
     log: Annotated[Path | None, typer.Option("--log", help="MCAP log file.")] = None,
-    duration: Annotated[float | None, typer.Option("--duration", help="Run time, s.")] = None,
+    duration: Annotated[float | None, typer.Option(
+        "--duration", help="Run time, s (at most 86400: a day; default until Ctrl-C).")
+    ] = None,
     open_browser: Annotated[bool, typer.Option("--open/--no-open",
                                                help="Open the default browser.")] = False,
 ) -> None:

@@ -11,6 +11,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from hydrohaptic.cliutil import check_duration
 from hydrohaptic.view.server import ViewServer
 from hydrohaptic.view.session import LiveSession, SessionConfig
 
@@ -69,8 +70,8 @@ def run_live_session(
     OSError
         The port cannot be bound.
     """
-    if duration is not None and not duration > 0.0:
-        raise ValueError(f"duration must be > 0 s, got {duration!r}")
+    if duration is not None:
+        check_duration(duration)
     cfg = SessionConfig(machine=machine, env=env, scheme=scheme, delay=delay)
     cfg.validate()
     session = LiveSession(cfg, log_path=log)

@@ -1,0 +1,105 @@
+"""Helpers of the command-line modules: the bound on ``--duration`` and plain progress.
+
+Imports nothing of hydrohaptic, so that every command module can use it.
+
+>>> check_duration(10.0)
+10.0
+>>> check_duration(1e9)
+Traceback (most recent call last):
+...
+ValueError: --duration must be > 0 s and at most 86400 s (1 day), got 1e+09
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from typing import TextIO
+
+#: Longest ``--duration`` a command takes, s: one day (of simulated time for ``simulate``
+#: and ``sweep``, of run time for the stations and the view). A run that long at the 1 kHz
+#: plant rate is 86.4 million steps; beyond it, a typo (``1e9``) is the likelier reason.
+MAX_DURATION = 86400.0
+
+
+def check_duration(value: float, option: str = "--duration") -> float:
+    """``value`` if it is in (0, ``MAX_DURATION``] s, else ValueError naming ``option`` and
+    the bound."""
+    if not (math.isfinite(value) and 0.0 < value <= MAX_DURATION):
+        raise ValueError(f"{option} must be > 0 s and at most {MAX_DURATION:.0f} s (1 day), "
+                         f"got {value:g}")
+    return float(value)
+
+
+class PlainProgress:
+    """Progress as plain lines, for output that is not a terminal (where rich's bar is off).
+
+    A line ``LABEL: 40 % (4 of 10 s, 12 s elapsed)`` goes to ``stream`` each time another
+    ``step`` of the total is done, once the run has taken ``min_wall`` s of wall time (a
+    short run prints nothing), the last one at 100 %.
+
+    Parameters
+    ----------
+    label : str
+    total : float
+        What :meth:`update` counts up to (> 0).
+    unit : str
+        Of the total (``"s"``, ``"cells"``); appended to the counts.
+    enabled : bool
+        False: prints nothing (``--json`` output, a terminal with rich's bar).
+    step : float
+        Fraction of the total between lines.
+    min_wall : float
+        Wall time before the first line, s.
+    stream : text stream, optional
+        Default ``sys.stderr``.
+    clock : callable, optional
+        Wall clock, s (tests).
+
+    Example
+    -------
+    >>> import io
+    >>> out = io.StringIO()
+    >>> now = iter([0.0, 5.0, 6.0, 7.0]).__next__
+    >>> p = PlainProgress("simulating", 10.0, "s", stream=out, clock=now)
+    >>> p.update(5.0); p.update(10.0)
+    >>> print(out.getvalue(), end="")
+    simulating: 50 % (5 of 10 s, 5 s elapsed)
+    simulating: 100 % (10 of 10 s, 6 s elapsed)
+    """
+
+    def __init__(self, label: str, total: float, unit: str = "", *, enabled: bool = True,
+                 step: float = 0.1, min_wall: float = 3.0, stream: TextIO | None = None,
+                 clock: object = None) -> None:
+        self.label = label
+        self.total = float(total)
+        self.unit = unit
+        self.enabled = bool(enabled) and self.total > 0.0
+        self.step = float(step)
+        self.min_wall = float(min_wall)
+        self.stream = stream
+        self._clock = clock if callable(clock) else time.monotonic
+        self._t0 = float(self._clock())
+        self._next = self.step
+        self.lines = 0
+
+    def update(self, done: float) -> None:
+        """``done`` of the total is done."""
+        if not self.enabled:
+            return
+        frac = done / self.total
+        if frac < self._next - 1e-12 and frac < 1.0:
+            return
+        elapsed = float(self._clock()) - self._t0
+        self._next = (math.floor(frac / self.step + 1e-9) + 1) * self.step
+        if elapsed < self.min_wall:
+            return
+        unit = f" {self.unit}" if self.unit else ""
+        stream = self.stream if self.stream is not None else sys.stderr
+        stream.write(f"{self.label}: {min(frac, 1.0) * 100:.0f} % ({done:g} of "
+                     f"{self.total:g}{unit}, {elapsed:.0f} s elapsed)\n")
+        stream.flush()
+        self.lines += 1
+        if frac >= 1.0:
+            self.enabled = False
