@@ -56,10 +56,10 @@ def phase(session: LiveSession, server: ViewServer, seconds: float) -> dict[str,
             "stream_hz": (server.frames_sent - f0) / wall / max(1, server.clients)}
 
 
-def ws_reader(port: int, stop: threading.Event) -> None:
+def ws_reader(server: ViewServer, stop: threading.Event) -> None:
     from websockets.sync.client import connect
 
-    with connect(f"ws://127.0.0.1:{port}/ws") as ws:
+    with connect(server.ws_url, origin=server.origin) as ws:  # the page's token and origin
         while not stop.is_set():
             ws.recv(timeout=5)
 
@@ -88,7 +88,7 @@ def main() -> None:
     out["no_page"] = phase(session, server, args.seconds)
     # the same stream to a plain WebSocket reader: the server's share alone
     stop_r = threading.Event()
-    threading.Thread(target=ws_reader, args=(server.port, stop_r), daemon=True).start()
+    threading.Thread(target=ws_reader, args=(server, stop_r), daemon=True).start()
     time.sleep(1.0)
     out["stream_reader"] = phase(session, server, args.seconds)
     stop_r.set()
@@ -110,7 +110,7 @@ def main() -> None:
                                     preexec_fn=to_browser_cpu)  # noqa: PLW1509
         else:
             client = "websocket reader (chromium absent)"
-            threading.Thread(target=ws_reader, args=(server.port, stop), daemon=True).start()
+            threading.Thread(target=ws_reader, args=(server, stop), daemon=True).start()
         t_end = time.monotonic() + 30.0
         while server.clients == 0 and time.monotonic() < t_end:
             time.sleep(0.05)

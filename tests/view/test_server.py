@@ -1,5 +1,5 @@
-"""Page server: command validation, static files, origin check, stream, commands reach the
-loop's safety state machine."""
+"""Page server: command validation, static files, origin, host and token checks, stream,
+commands reach the loop's safety state machine, no message raises."""
 
 from __future__ import annotations
 
@@ -71,19 +71,29 @@ def _get(url: str) -> tuple[int, bytes, str]:
         return exc.code, exc.read(), ""
 
 
+def _page(server, path: str = "") -> str:
+    """The address of ``path`` on the server, with its token."""
+    return f"{server.base_url}{path}?token={server.token}"
+
+
+def _ws(server):
+    """A WebSocket opened as the page opens it (token and origin)."""
+    return connect(server.ws_url, origin=server.origin)
+
+
 def test_static_files_scene_and_404(served):
     _, server = served
-    code, body, ctype = _get(server.url)
+    code, body, ctype = _get(_page(server))
     assert code == 200 and b"<canvas id=\"view3d\"" in body and ctype.startswith("text/html")
-    code, body, ctype = _get(server.url + "app.js")
+    code, body, ctype = _get(_page(server, "app.js"))
     assert code == 200 and b"function fk(" in body and "javascript" in ctype
     assert b"http://" not in body and b"https://" not in body  # nothing from a CDN
-    code, body, _ = _get(server.url + "scene.json")
+    code, body, _ = _get(_page(server, "scene.json"))
     scene = json.loads(body)
     assert [j["name"] for j in scene["joints"]] == ["swing", "boom", "stick", "bucket"]
     assert {g["name"] for g in scene["env"]} >= {"ground", "block"}
     for path in ("../pyproject.toml", "static/app.js", "nope", "%2e%2e/cli.py"):
-        assert _get(server.url + path)[0] == 404
+        assert _get(_page(server, path))[0] == 404
 
 
 def test_other_origins_cannot_open_the_socket(served):
@@ -105,7 +115,7 @@ def _states(ws, n: int, timeout: float = 10.0) -> list[dict]:
 
 def test_stream_rate_and_bad_commands_rejected_and_counted(served):
     session, server = served
-    with connect(f"ws://127.0.0.1:{server.port}/ws") as ws:
+    with _ws(server) as ws:
         first = json.loads(ws.recv(timeout=5))
         assert first["type"] == "scene"
         states = _states(ws, 3)
@@ -125,7 +135,7 @@ def test_stream_rate_and_bad_commands_rejected_and_counted(served):
 
 def test_page_drives_the_safety_state_machine(served):
     session, server = served
-    with connect(f"ws://127.0.0.1:{server.port}/ws") as ws:
+    with _ws(server) as ws:
         _states(ws, 2)
 
         def hold(x, enable, seconds):
@@ -164,8 +174,7 @@ def test_page_drives_the_safety_state_machine(served):
 
 def test_a_client_that_never_reads_does_not_hold_up_another(served):
     session, server = served
-    with connect(f"ws://127.0.0.1:{server.port}/ws") as lazy, \
-            connect(f"ws://127.0.0.1:{server.port}/ws") as ws:
+    with _ws(server) as lazy, _ws(server) as ws:
         assert lazy is not None
         ticks0 = session.n_ticks
         t0 = time.monotonic()
@@ -174,3 +183,179 @@ def test_a_client_that_never_reads_does_not_hold_up_another(served):
         assert len(states) == 25
     # the loop kept stepping (ticks plus the overrun-skipped ones cover the wall time)
     assert session.n_ticks - ticks0 > 0.3 * elapsed / session.cfg.base_period
+
+
+# ----------------------------------------------------------------- who may connect (issue 15)
+
+
+def _ws_status(server, path: str, **kw) -> int | str:
+    """HTTP status of a refused WebSocket handshake, or "open"."""
+    from websockets.exceptions import InvalidStatus
+
+    try:
+        with connect(f"ws://127.0.0.1:{server.port}{path}", open_timeout=5, **kw) as ws:
+            json.loads(ws.recv(timeout=5))
+            return "open"
+    except InvalidStatus as exc:
+        return exc.response.status_code
+
+
+def test_socket_needs_origin_token_and_host(served):
+    _, server = served
+    tok = f"?token={server.token}"
+    mine = server.origin
+    assert _ws_status(server, "/ws" + tok) == 403                       # no Origin: a script
+    assert _ws_status(server, "/ws", origin=mine) == 403                # no token
+    assert _ws_status(server, "/ws?token=" + "x" * 43, origin=mine) == 403
+    assert _ws_status(server, "/ws" + tok, origin=mine,
+                      additional_headers={"Host": "evil.example:80"}) == 403  # rebinding
+    assert _ws_status(server, "/ws" + tok, origin=f"http://localhost:{server.port}") == "open"
+    assert _ws_status(server, "/ws" + tok, origin=mine) == "open"
+    c = server.counts
+    assert c["rejected:origin"] == 1 and c["rejected:token"] == 2 and c["rejected:host"] == 1
+    assert c["connections"] == 2
+
+
+def test_page_requests_need_the_token_and_get_a_cookie(served):
+    _, server = served
+    assert server.url == f"http://127.0.0.1:{server.port}/?token={server.token}"
+    assert len(server.token) >= 32
+    for path in ("", "app.js", "style.css", "scene.json", "nope"):
+        assert _get(server.base_url + path)[0] == 403
+        assert _get(server.base_url + path + "?token=wrong")[0] == 403
+    with urllib.request.urlopen(server.url, timeout=5) as r:
+        cookie = r.headers["Set-Cookie"]
+    assert cookie.startswith(f"{server.cookie_name}={server.token};")
+    assert "HttpOnly" in cookie and "SameSite=Strict" in cookie
+    req = urllib.request.Request(server.base_url + "app.js",
+                                 headers={"Cookie": f"{server.cookie_name}={server.token}"})
+    with urllib.request.urlopen(req, timeout=5) as r:
+        assert r.status == 200  # what the page's own requests carry
+    other = urllib.request.Request(server.base_url + "app.js",
+                                   headers={"Cookie": f"hydrohaptic_view_1={server.token}"})
+    assert _get_req(other) == 403  # another port's cookie name
+    bad = urllib.request.Request(_page(server), headers={"Host": "evil.example"})
+    assert _get_req(bad) == 403
+    assert server.counts["rejected:host"] == 1
+
+
+def _get_req(req) -> int:
+    try:
+        with urllib.request.urlopen(req, timeout=5) as r:
+            return r.status
+    except urllib.error.HTTPError as exc:
+        return exc.code
+
+
+def test_two_servers_have_their_own_tokens():
+    from hydrohaptic.view.server import ViewServer
+
+    class Stub:
+        scene: dict = {}
+        commands: list = []
+
+    a, b = ViewServer(Stub(), port=0), ViewServer(Stub(), port=0)  # type: ignore[arg-type]
+    assert a.token != b.token
+    with pytest.raises(ValueError, match="token"):
+        ViewServer(Stub(), port=0, token="short")  # type: ignore[arg-type]
+
+
+# ----------------------------------------------------------------- any JSON
+
+
+@pytest.mark.parametrize(("text", "reason"), [
+    ('{"type": "ping", "t": ' + "9" * 400 + "}", "out_of_range"),
+    ('{"type": "input", "x": [' + "1" * 400 + ', 0, 0], "enable": true}', "out_of_range"),
+    ('{"type": "ping", "t": 1e400}', "not_finite"),
+    ('{"type": "ping", "t": -Infinity}', "not_finite"),
+    ('{"type": "ping", "t": "now"}', "not_a_number"),
+    ('{"type": ["estop"]}', "unknown_type"),
+    ('{"type": {"a": 1}}', "unknown_type"),
+    ('{"type": "scheme", "name": ["rate-force"]}', "unknown_scheme"),
+    ('{"type": "scheme", "name": {"x": 1}}', "unknown_scheme"),
+    ('{"type": "estop", "a": ' + "[" * 9 + "]" * 9 + "}", "too_deep"),
+    ("[" * 500 + "]" * 500, "too_deep"),
+    ("9" * 400, "not_an_object"),
+    (b"\xff\xfe\x00junk", "not_json"),
+])
+def test_parse_rejects_any_json_with_a_reason(text, reason):
+    with pytest.raises(CommandError) as exc:
+        parse_command(text)
+    assert exc.value.reason == reason
+
+
+_JSON = st.recursive(
+    st.one_of(st.none(), st.booleans(), st.floats(allow_nan=True, allow_infinity=True),
+              st.integers(min_value=-10**420, max_value=10**420), st.text(max_size=10),
+              st.sampled_from(["input", "estop", "reset", "scheme", "ping", "rate-force",
+                               "keyboard", "test"])),
+    lambda children: st.one_of(
+        st.lists(children, max_size=4),
+        st.dictionaries(st.sampled_from(["type", "x", "enable", "source", "name", "t",
+                                         "pad"]) | st.text(max_size=4), children,
+                        max_size=5)),
+    max_leaves=24)
+
+
+class _Session:
+    """What the server's message handler touches of a session: commands queued."""
+
+    scene: dict = {}
+
+    def __init__(self) -> None:
+        self.commands: list = []
+
+    def submit(self, cmd: dict) -> None:
+        from hydrohaptic.view.session import LiveSession
+
+        LiveSession.submit(self, cmd)  # type: ignore[arg-type]  # its checks, this queue
+
+
+@settings(max_examples=400, deadline=None)
+@given(st.one_of(_JSON.map(lambda v: json.dumps(v, allow_nan=True)),
+                 st.text(max_size=200), st.binary(max_size=200),
+                 st.integers(0, 12).map(lambda d: '{"type": "estop", "p": '
+                                        + "[" * d * 10 + "]" * d * 10 + "}")))
+def test_message_handler_never_raises_on_any_json(text):
+    from hydrohaptic.view.server import ViewServer
+
+    server = ViewServer(_Session(), port=0)  # type: ignore[arg-type]
+    reply = server.handle_message(text)
+    if reply is not None:
+        doc = json.loads(reply)
+        assert doc["type"] in ("rejected", "pong")
+        if doc["type"] == "rejected":
+            assert server.counts["rejected:" + doc["reason"]] == 1
+            assert "rejected:internal" not in server.counts
+    for cmd in server.session.commands:
+        if cmd["type"] == "input":
+            assert all(math.isfinite(v) and abs(v) <= 1.0 for v in cmd["x"])
+
+
+def test_a_400_digit_number_on_the_socket_is_answered_and_counted(served):
+    session, server = served
+    with _ws(server) as ws:
+        ws.send('{"type": "ping", "t": ' + "9" * 400 + "}")
+        ws.send('{"type": "ping", "t": 1.5}')
+        replies = []
+        while len(replies) < 2:
+            m = json.loads(ws.recv(timeout=5))
+            if m["type"] in ("rejected", "pong"):
+                replies.append(m)
+        assert replies == [{"type": "rejected", "reason": "out_of_range"},
+                           {"type": "pong", "t": 1.5}]  # the connection lives on
+    assert server.counts["rejected:out_of_range"] == 1
+    assert "connection_errors" not in server.counts
+
+
+def test_session_refuses_and_survives_bad_commands(served):
+    session, _ = served
+    for bad in ({"type": "input", "x": [float("nan"), 0, 0], "enable": True}, [1],
+                {"type": "warp"}, {"type": "input", "x": [0, 0, 0]}):
+        with pytest.raises(ValueError):
+            session.submit(bad)  # type: ignore[arg-type]
+    session.commands.append({"type": "input"})  # past submit's checks: the loop drops it
+    session.commands.append({"type": "scheme", "name": "warp-drive"})
+    time.sleep(0.3)
+    assert session.running and session.counts["command_errors"] == 2
+    assert any(e["kind"] == "command_error" for e in session.events)

@@ -10,17 +10,26 @@ One :mod:`websockets` (asyncio) server on 127.0.0.1, in a thread of its own:
   its frames are skipped (the newest is sent when it can take one), the 1 kHz loop never
   waits and other pages are not held up.
 * Commands from the page (JSON objects, see :func:`parse_command`) are validated like any
-  network input: malformed JSON, unknown types, non-finite or out-of-range numbers and
-  oversized messages are rejected, counted (``counts["rejected:<reason>"]``) and answered
-  with ``{"type": "rejected", "reason": ...}``; the page's input rate is bounded.
-  WebSocket connections from another origin than this server are refused (a page on
-  another site cannot drive the machine).
+  network input: malformed JSON, unknown types, wrong types, non-finite or out-of-range
+  numbers (a 400-digit integer included), nesting deeper than ``MAX_DEPTH`` and oversized
+  messages are rejected, counted (``counts["rejected:<reason>"]``) and answered with
+  ``{"type": "rejected", "reason": ...}``; nothing a client sends raises
+  (:meth:`ViewServer.handle_message`); the page's input rate is bounded.
+
+Who may connect: every request must name this server in its ``Host`` header
+(``127.0.0.1:PORT`` or ``localhost:PORT``: a DNS-rebound name is refused) and carry the
+server's **token**, a random secret made at start-up and printed in the page's URL
+(:attr:`ViewServer.url`, ``/?token=...``), as the ``token`` query parameter or the cookie
+the page sets (``hydrohaptic_view_PORT``, HttpOnly, SameSite=Strict); the WebSocket must
+also send a matching ``Origin`` (a browser always does; a page on another site, or a
+script that sends none, cannot open it). Refusals are HTTP 403, counted as
+``rejected:host``, ``rejected:origin`` and ``rejected:token``.
 
 Example
 -------
 >>> from hydrohaptic.view.session import LiveSession, SessionConfig
 >>> srv = ViewServer(LiveSession(SessionConfig(env="none")), port=0)
->>> srv.start(); srv.port > 0
+>>> srv.start(); srv.port > 0 and srv.url.startswith(srv.base_url + "?token=")
 True
 >>> srv.stop(); srv.session.stop()
 """
@@ -29,12 +38,16 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
+import hmac
 import json
 import math
+import secrets
 import threading
 import time
+from http.cookies import CookieError, SimpleCookie
 from importlib import resources
 from typing import Any
+from urllib.parse import parse_qs, urlsplit
 
 from hydrohaptic.view.session import LiveSession
 
@@ -51,6 +64,8 @@ MAX_MESSAGE = 1024
 MAX_PENDING = 64
 #: Input sources the page may name.
 SOURCES = ("keyboard", "gamepad", "test")
+#: Deepest nesting of arrays and objects in a command (the page's are 2 deep).
+MAX_DEPTH = 8
 
 
 class CommandError(ValueError):
@@ -64,10 +79,28 @@ class CommandError(ValueError):
 def _number(v: Any) -> float:
     if isinstance(v, bool) or not isinstance(v, int | float):
         raise CommandError("not_a_number", repr(v)[:40])
-    f = float(v)
+    try:
+        f = float(v)
+    except OverflowError:  # an integer beyond float range (a 400-digit number)
+        raise CommandError("out_of_range", f"{len(str(v))}-digit integer") from None
     if not math.isfinite(f):
         raise CommandError("not_finite", repr(v)[:40])
     return f
+
+
+def _depth(obj: Any) -> int:
+    """Nesting depth of a parsed JSON value (a scalar is 0), without recursion."""
+    deepest = 0
+    stack = [(obj, 0)]
+    while stack:
+        v, d = stack.pop()
+        if isinstance(v, dict | list):
+            d += 1
+            deepest = max(deepest, d)
+            if deepest > MAX_DEPTH:
+                break
+            stack.extend((x, d) for x in (v.values() if isinstance(v, dict) else v))
+    return deepest
 
 
 def parse_command(text: str | bytes) -> dict[str, Any]:
@@ -87,9 +120,9 @@ def parse_command(text: str | bytes) -> dict[str, Any]:
     Raises
     ------
     CommandError
-        With the reason: ``too_long``, ``not_json``, ``not_an_object``, ``unknown_type``,
-        ``bad_axes``, ``not_a_number``, ``not_finite``, ``out_of_range``, ``bad_enable``,
-        ``bad_source``, ``unknown_scheme``.
+        With the reason: ``too_long``, ``not_json``, ``too_deep``, ``not_an_object``,
+        ``unknown_type``, ``bad_axes``, ``not_a_number``, ``not_finite``, ``out_of_range``,
+        ``bad_enable``, ``bad_source``, ``unknown_scheme``. Nothing else, whatever the text.
 
     Examples
     --------
@@ -102,15 +135,23 @@ def parse_command(text: str | bytes) -> dict[str, Any]:
     """
     from hydrohaptic.teleop import available_schemes
 
+    if not isinstance(text, str | bytes):
+        raise CommandError("not_json", type(text).__name__)
     if len(text) > MAX_MESSAGE:
         raise CommandError("too_long", f"{len(text)} bytes")
     try:
         obj = json.loads(text)
     except (ValueError, UnicodeDecodeError) as exc:
         raise CommandError("not_json", str(exc)[:60]) from None
+    except RecursionError:
+        raise CommandError("too_deep", "nesting beyond the parser's limit") from None
+    if _depth(obj) > MAX_DEPTH:
+        raise CommandError("too_deep", f"more than {MAX_DEPTH} levels")
     if not isinstance(obj, dict):
         raise CommandError("not_an_object", type(obj).__name__)
     kind = obj.get("type")
+    if not isinstance(kind, str):
+        raise CommandError("unknown_type", repr(kind)[:40])
     if kind == "input":
         x = obj.get("x")
         if not isinstance(x, list) or len(x) != 3:
@@ -129,7 +170,7 @@ def parse_command(text: str | bytes) -> dict[str, Any]:
         return {"type": kind}
     if kind == "scheme":
         name = obj.get("name")
-        if name not in available_schemes():
+        if not isinstance(name, str) or name not in available_schemes():
             raise CommandError("unknown_scheme", repr(name)[:40])
         return {"type": "scheme", "name": name}
     if kind == "ping":
@@ -147,13 +188,21 @@ class ViewServer:
         TCP port on 127.0.0.1; 0 picks a free one (see :attr:`port` after :meth:`start`).
     rate : float
         State frames per second to each page, Hz (1..120).
+    token : str, optional
+        The secret every request must carry (see the module docstring); default a new
+        random one (:func:`secrets.token_urlsafe`, 32 bytes), in :attr:`url`.
     """
 
-    def __init__(self, session: LiveSession, port: int = 8765, rate: float = 30.0) -> None:
+    def __init__(self, session: LiveSession, port: int = 8765, rate: float = 30.0,
+                 token: str | None = None) -> None:
         if not (math.isfinite(rate) and 1.0 <= rate <= 120.0):
             raise ValueError(f"rate must be in [1, 120] Hz, got {rate!r}")
         if not 0 <= port <= 65535:
             raise ValueError(f"port must be in 0..65535, got {port!r}")
+        if token is not None and not (isinstance(token, str) and len(token) >= 16
+                                      and token.isascii() and token.isprintable()):
+            raise ValueError("token must be at least 16 printable ASCII characters")
+        self.token = token if token is not None else secrets.token_urlsafe(32)
         self.session = session
         self.requested_port = port
         self.port = 0
@@ -175,24 +224,92 @@ class ViewServer:
         self.counts[key] = self.counts.get(key, 0) + 1
 
     @property
-    def url(self) -> str:
-        """The page's address."""
+    def base_url(self) -> str:
+        """The server's address, without the token."""
         return f"http://127.0.0.1:{self.port}/"
+
+    @property
+    def url(self) -> str:
+        """The page's address, token included (what ``hydrohaptic view`` prints)."""
+        return f"{self.base_url}?token={self.token}"
+
+    @property
+    def ws_url(self) -> str:
+        """The WebSocket's address, token included."""
+        return f"ws://127.0.0.1:{self.port}/ws?token={self.token}"
+
+    @property
+    def origin(self) -> str:
+        """The ``Origin`` a page of this server sends."""
+        return f"http://127.0.0.1:{self.port}"
+
+    @property
+    def cookie_name(self) -> str:
+        """Name of the page's token cookie (one per port: cookies ignore ports)."""
+        return f"hydrohaptic_view_{self.port}"
 
     # ------------------------------------------------------------------ HTTP
 
+    def _one_header(self, request: Any, name: str) -> str | None:
+        """The header's value if the request has it exactly once, else None."""
+        values = request.headers.get_all(name)
+        return values[0] if len(values) == 1 else None
+
+    def _host_ok(self, host: str | None) -> bool:
+        return host in (f"127.0.0.1:{self.port}", f"localhost:{self.port}")
+
     def _origin_ok(self, origin: str | None) -> bool:
-        if origin is None:
-            return True  # not a browser (tests, tools on this host)
+        # no Origin: not a browser page; a local script must not drive the machine either
         return origin in (f"http://127.0.0.1:{self.port}", f"http://localhost:{self.port}")
 
+    def _secret_ok(self, candidate: str | None) -> bool:
+        if candidate is None:
+            return False
+        return hmac.compare_digest(candidate.encode("utf-8", "replace"),
+                                   self.token.encode("ascii"))
+
+    def _token_ok(self, request: Any) -> tuple[bool, bool]:
+        """(the request carries the token, it came in the query)."""
+        query = parse_qs(urlsplit(request.path).query, max_num_fields=8)
+        given = query.get("token", [])
+        if len(given) == 1 and self._secret_ok(given[0]):
+            return True, True
+        for raw in request.headers.get_all("Cookie"):
+            jar: SimpleCookie = SimpleCookie()
+            try:
+                jar.load(raw)
+            except CookieError:
+                continue
+            morsel = jar.get(self.cookie_name)
+            if morsel is not None and self._secret_ok(morsel.value):
+                return True, False
+        return False, False
+
+    def _refuse(self, connection: Any, reason: str, text: str) -> Any:
+        self._count("rejected:" + reason)
+        return connection.respond(403, text + "\n")
+
     def _process_request(self, connection: Any, request: Any) -> Any:
-        path = request.path.split("?", 1)[0]
+        try:
+            return self._route(connection, request)
+        except Exception:  # noqa: BLE001 - a malformed request ends only itself
+            self._count("http_errors")
+            return connection.respond(400, "bad request\n")
+
+    def _route(self, connection: Any, request: Any) -> Any:
+        if not self._host_ok(self._one_header(request, "Host")):
+            return self._refuse(connection, "host", "host not allowed")
+        path = urlsplit(request.path).path
         if path == "/ws":
-            if not self._origin_ok(request.headers.get("Origin")):
-                self._count("rejected:origin")
-                return connection.respond(403, "origin not allowed\n")
+            if not self._origin_ok(self._one_header(request, "Origin")):
+                return self._refuse(connection, "origin", "origin not allowed")
+            if not self._token_ok(request)[0]:
+                return self._refuse(connection, "token", "token missing or wrong")
             return None
+        ok, in_query = self._token_ok(request)
+        if not ok:
+            return self._refuse(connection, "token", "token missing or wrong: open the "
+                                "address hydrohaptic view printed")
         if path == "/scene.json":
             return self._response(connection, self._scene_text.encode(),
                                   "application/json")
@@ -201,7 +318,12 @@ class ViewServer:
             self._count("http_404")
             return connection.respond(404, "not found\n")
         body = (self._static / entry[0]).read_bytes()
-        return self._response(connection, body, entry[1])
+        r = self._response(connection, body, entry[1])
+        if in_query and entry[0] == "index.html":
+            # the page's own requests (app.js, style.css) then carry the token
+            r.headers["Set-Cookie"] = (f"{self.cookie_name}={self.token}; Path=/; HttpOnly; "
+                                       "SameSite=Strict")
+        return r
 
     @staticmethod
     def _response(connection: Any, body: bytes, content_type: str) -> Any:
@@ -230,24 +352,39 @@ class ViewServer:
             self.clients -= 1
 
     def _on_message(self, ws: Any, message: str | bytes) -> None:
+        reply = self.handle_message(message)
+        if reply is not None:
+            asyncio.ensure_future(self._safe_send(ws, reply))
+
+    def handle_message(self, message: Any) -> str | None:
+        """Validate one message from a page and pass it on; the reply to send (JSON text)
+        or None. Never raises: a rejected message is counted (``rejected`` and
+        ``rejected:<reason>``) and answered ``{"type": "rejected", "reason": ...}``."""
         try:
             cmd = parse_command(message)
         except CommandError as exc:
-            self._count("rejected")
-            self._count("rejected:" + exc.reason)
-            asyncio.ensure_future(self._safe_send(ws, json.dumps(
-                {"type": "rejected", "reason": exc.reason})))
-            return
+            reason = exc.reason
+        except Exception:  # noqa: BLE001 - nothing a client sends may end the server
+            reason = "internal"
+        else:
+            try:
+                return self._apply(cmd)
+            except Exception:  # noqa: BLE001 - counted; the connection lives on
+                reason = "internal"
+        self._count("rejected")
+        self._count("rejected:" + reason)
+        return json.dumps({"type": "rejected", "reason": reason})
+
+    def _apply(self, cmd: dict[str, Any]) -> str | None:
         kind = cmd["type"]
         self._count("cmd:" + kind)
         if kind == "ping":
-            asyncio.ensure_future(self._safe_send(ws, json.dumps(
-                {"type": "pong", "t": cmd["t"]})))
-            return
+            return json.dumps({"type": "pong", "t": cmd["t"]})
         if kind == "input" and len(self.session.commands) >= MAX_PENDING:
             self._count("dropped:flood")
-            return
+            return None
         self.session.submit(cmd)
+        return None
 
     async def _safe_send(self, ws: Any, text: str) -> None:
         try:

@@ -293,27 +293,47 @@ class LiveSession:
 
         Commands: ``{"type": "input", "x": [3 floats in -1..1], "enable": bool,
         "source": str}``, ``{"type": "estop"}``, ``{"type": "reset"}``,
-        ``{"type": "scheme", "name": str}``.
+        ``{"type": "scheme", "name": str}`` (as :func:`hydrohaptic.view.server.parse_command`
+        returns them). Anything else is refused here (ValueError), before it reaches the
+        loop; the loop drops and counts (``command_errors``) whatever still fails there.
         """
+        if not isinstance(command, dict) or command.get("type") not in (
+                "input", "estop", "reset", "scheme"):
+            raise ValueError(f"not a page command: {command!r:.60}")
+        if command["type"] == "input":
+            x = command.get("x")
+            if not (isinstance(x, list | tuple) and len(x) == 3
+                    and all(isinstance(v, float | int) and not isinstance(v, bool)
+                            and math.isfinite(v) and abs(v) <= 1.0 for v in x)
+                    and isinstance(command.get("enable"), bool)):
+                raise ValueError(f"input needs x: 3 finite numbers in [-1, 1] and enable: "
+                                 f"bool, got {command!r:.80}")
         self.commands.append(command)
 
     def _apply_commands(self, t: float) -> None:
         cmds = self.commands
         while cmds:
             c = cmds.popleft()
-            kind = c.get("type")
-            if kind == "input":
-                self.handle.set_input(t, c["x"], c["enable"], c.get("source", "page"))
-            elif kind == "estop":
-                self.handle.press_estop(t)
-                # the station's own latch, at once (the handle's flag follows on the link)
-                self.ms.safety.estop(t, "e-stop pressed on the view page")
-                self._count("estop")
-            elif kind == "reset":
-                self.handle.press_reset(t)
-                self._count("reset")
-            elif kind == "scheme":
-                self._switch_scheme(t, str(c["name"]))
+            try:
+                self._apply_command(t, c)
+            except Exception as exc:  # noqa: BLE001 - a bad command must not stop the loop
+                self._count("command_errors")
+                self._event(t, "command_error", f"{type(exc).__name__}: {exc}"[:120])
+
+    def _apply_command(self, t: float, c: dict[str, Any]) -> None:
+        kind = c.get("type")
+        if kind == "input":
+            self.handle.set_input(t, c["x"], c["enable"], str(c.get("source", "page")))
+        elif kind == "estop":
+            self.handle.press_estop(t)
+            # the station's own latch, at once (the handle's flag follows on the link)
+            self.ms.safety.estop(t, "e-stop pressed on the view page")
+            self._count("estop")
+        elif kind == "reset":
+            self.handle.press_reset(t)
+            self._count("reset")
+        elif kind == "scheme":
+            self._switch_scheme(t, str(c["name"]))
 
     def _switch_scheme(self, t: float, name: str) -> None:
         from hydrohaptic.teleop import make_scheme

@@ -520,7 +520,8 @@ function sendInput(now, pad) {
 
 // ------------------------------------------------------------------ connection
 function connect() {
-  const ws = new WebSocket(`ws://${location.host}/ws`);
+  // the page's token (in the address hydrohaptic view printed) opens the socket
+  const ws = new WebSocket(`ws://${location.host}/ws${location.search}`);
   hh.ws = ws;
   ws.onopen = () => { hh.connected = true; setPill("pill-conn", "connected", "on"); };
   ws.onclose = () => {
