@@ -193,6 +193,7 @@ def bench(
 from hydrohaptic.estimation.cli import estimate, identify; app.command()(estimate); app.command()(identify)  # noqa: E402, E501, E702, I001
 from hydrohaptic.runtime.cli import machine_station; app.command("machine-station")(machine_station)  # noqa: E402, E501, E702, I001
 from hydrohaptic.runtime.cli import operator_station; app.command("operator-station")(operator_station)  # noqa: E402, E501, E702, I001
+from hydrohaptic.runtime.cli import keygen; app.command()(keygen)  # noqa: E402, E702, I001
 from hydrohaptic.analysis.cli import stability; app.command()(stability)  # noqa: E402, E702, I001
 from hydrohaptic.sim.cli import simulate; app.command()(simulate)  # noqa: E402, E702, I001
 from hydrohaptic.experiments.cli import sweep; app.command()(sweep)  # noqa: E402, E702, I001

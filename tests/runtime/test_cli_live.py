@@ -28,9 +28,18 @@ def _cli(*args: str) -> list[str]:
     return [sys.executable, "-c", "from hydrohaptic.cli import main; main()", *args]
 
 
+def _key(tmp_path) -> str:
+    """A station secret written by ``hydrohaptic keygen`` (both stations use it)."""
+    path = tmp_path / "station.key"
+    r = subprocess.run(_cli("keygen", "--out", str(path)), capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode == 0, r.stderr
+    return str(path)
+
+
 def test_invalid_config_exits_before_any_bus(tmp_path):
-    for args in (["machine-station", "--plant", "warp"],
-                 ["operator-station", "--scheme", "nonsense"]):
+    for args in (["machine-station", "--plant", "warp", "--insecure"],
+                 ["operator-station", "--scheme", "nonsense", "--insecure"]):
         r = subprocess.run(_cli(*args, "--duration", "1"), capture_output=True, text=True,
                            timeout=60)
         assert r.returncode == 2, (args, r.stderr)
@@ -59,14 +68,16 @@ def _wait_for(lines: list[str], text: str, timeout: float) -> None:
 def test_operator_sigstop_then_stops_machine_log_shows_watchdog(tmp_path):
     port = _port()
     mlog = tmp_path / "machine.mcap"
+    key = _key(tmp_path)
     m = subprocess.Popen(_cli("machine-station", "--listen", f"127.0.0.1:{port}",
-                              "--duration", "20", "--log", str(mlog)),
+                              "--duration", "20", "--log", str(mlog), "--key", key),
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     lines: list[str] = []
     _reader(m, lines)
     _wait_for(lines, "station_start", 30)
     o = subprocess.Popen(_cli("operator-station", "--connect", f"127.0.0.1:{port}",
-                              "--duration", "4", "--log", str(tmp_path / "op.mcap")),
+                              "--duration", "4", "--log", str(tmp_path / "op.mcap"),
+                              "--key", key),
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     _wait_for(lines, "armed", 30)
     time.sleep(1.0)
@@ -122,14 +133,15 @@ def test_operator_stops_after_3s_then_sigkilled_machine_log_is_readable(tmp_path
     port = _port()
     mlog = tmp_path / "machine.mcap"
     m = subprocess.Popen(_cli("machine-station", "--listen", f"127.0.0.1:{port}",
-                              "--duration", "30", "--log", str(mlog)),
+                              "--duration", "30", "--log", str(mlog), "--insecure"),
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         lines: list[tuple[float, str]] = []
         _stamped_reader(m, lines)
         _wait_stamped(lines, "station_start", 30)
         o = subprocess.run(_cli("operator-station", "--connect", f"127.0.0.1:{port}",
-                                "--duration", "3"), capture_output=True, text=True, timeout=60)
+                                "--duration", "3", "--insecure"), capture_output=True,
+                           text=True, timeout=60)
         assert o.returncode == 0, o.stderr
         seen, line = _wait_stamped(lines, "] watchdog:", 10)
         time.sleep(1.5)
@@ -158,3 +170,28 @@ def test_operator_stops_after_3s_then_sigkilled_machine_log_is_readable(tmp_path
     for topic in ("/machine/valve_cmd", "/machine/joint_state", "/runtime/events"):
         assert log.topic(topic)["t"].size > 0
     assert u["t"][-1] >= t_kill - 1.0, (u["t"][-1], t_kill)  # at most the last second lost
+
+
+def test_stations_need_a_key_or_insecure_on_loopback(tmp_path):
+    """Without --key the stations refuse to start unless --insecure is given and both
+    ends are on loopback; a key file open to others, or missing, is refused naming it;
+    keygen never overwrites a key."""
+    key = _key(tmp_path)
+    assert (os.stat(key).st_mode & 0o777) == 0o600
+    r = subprocess.run(_cli("keygen", "--out", key), capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "never overwritten" in r.stderr
+    loose = tmp_path / "loose.key"
+    loose.write_text(open(key).read())
+    os.chmod(loose, 0o644)
+    cases = ((["machine-station"], "give --key FILE"),
+             (["machine-station", "--listen", "0.0.0.0:0", "--insecure"], "loopback only"),
+             (["operator-station", "--connect", "10.1.2.3:47800", "--insecure"],
+              "loopback only"),
+             (["machine-station", "--key", str(loose)], "open to other users"),
+             (["operator-station", "--key", str(tmp_path / "none.key")], "no such key file"),
+             (["machine-station", "--key", key, "--insecure"], "exclude each other"))
+    for args, text in cases:
+        r = subprocess.run(_cli(*args, "--duration", "1"), capture_output=True, text=True,
+                           timeout=60)
+        assert r.returncode == 2 and text in r.stderr, (args, r.stderr)
+        assert len(r.stderr.strip().splitlines()) == 1, r.stderr  # one error line

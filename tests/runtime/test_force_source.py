@@ -437,11 +437,12 @@ def test_cli_params(runs, tmp_path):
              (loader, "model.machine: the parameters are for machine 'log-loader-215'"))
     for path, text in cases:  # refused before any socket, bus or log: in-process is safe
         r = CliRunner().invoke(app, ["machine-station", "--params", str(path), "--duration",
-                                     "1", "--log", str(tmp_path / "never.mcap")])
+                                     "1", "--log", str(tmp_path / "never.mcap"), "--insecure"])
         assert r.exit_code == 2, r.output
         assert "error" in r.stderr and text in r.stderr and str(path) in r.stderr
         assert not (tmp_path / "never.mcap").exists()
-    r = subprocess.run(_cli("machine-station", "--params", str(runs["params"]), "--listen",
+    r = subprocess.run(_cli("machine-station", "--insecure", "--params", str(runs["params"]),
+                            "--listen",
                             "127.0.0.1:0", "--duration", "0.5"),
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr

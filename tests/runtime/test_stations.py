@@ -9,7 +9,7 @@ import numpy as np
 from hydrohaptic.devices.base import HandleReading
 from hydrohaptic.devices.virtual import VirtualHandle
 from hydrohaptic.runtime.link import Impairment
-from hydrohaptic.runtime.protocol import Command, encode
+from hydrohaptic.runtime.protocol import Command, HelloAck, encode
 
 
 def test_valves_move_then_watchdog_neutral_within_one_period(pair_factory):
@@ -105,22 +105,26 @@ def test_nan_replayed_reordered_frames_rejected_and_never_reach_plant(pair_facto
     for i, cmd in enumerate(bad):
         assert i >= 0
         p.operator.seq += 1
-        raw = encode(cmd, session=sess, seq=p.operator.seq, t=p.k * 0.001,
-                     counter=ms.safety.last_counter + 1)
+        raw = p.operator.channel.seal(cmd, session=sess, seq=p.operator.seq, t=p.k * 0.001,
+                                      counter=ms.safety.last_counter + 1)  # genuine frames
         sock.send(raw, ms.link.address)
         ms.base_tick(p.k * 0.001)
         assert ms.safety.counts["rejected"] == before.get("rejected", 0) + i + 1
         assert ms.safety.command is None  # neutral at once, not clamped
         assert np.all(ms.u == 0.0)
-    # replay the last frame and send an old sequence number
+    # replay the last frame, send an old sequence number, an unsealed frame and garbage
     sock.send(raw, ms.link.address)
-    old = encode(Command(enable=True), session=sess, seq=1, t=p.k * 0.001, counter=7)
+    old = p.operator.channel.seal(Command(enable=True), session=sess, seq=1, t=p.k * 0.001,
+                                  counter=7)
     sock.send(old, ms.link.address)
+    plain = encode(Command(enable=True), session=sess, seq=p.operator.seq + 5, t=p.k * 0.001,
+                   counter=ms.safety.last_counter + 1)
+    sock.send(plain, ms.link.address)
     sock.send(b"\x00garbage", ms.link.address)
     ms.base_tick(p.k * 0.001)
     c = ms.safety.counts
-    assert c.get("rejected:duplicate", 0) - before.get("rejected:duplicate", 0) >= 1
-    assert c.get("rejected:reordered", 0) - before.get("rejected:reordered", 0) >= 1
+    assert c.get("rejected:replayed", 0) - before.get("rejected:replayed", 0) == 2
+    assert c.get("rejected:not_authenticated", 0) == 1
     assert c.get("rejected:too_short", 0) - before.get("rejected:too_short", 0) == 1
     p.run(0.5)
     assert all(np.all(np.isfinite(u)) and np.all(np.abs(u) <= 1.0) for _, u in p.device.applied)
@@ -164,11 +168,22 @@ def test_wrong_session_rejected(pair_factory):
     p = pair_factory()
     p.run(0.5)
     ms = p.machine
-    raw = encode(Command(v=(0.5, 0, 0), enable=True), session=p.operator.session ^ 0xFF,
-                 seq=10**6, t=0.5, counter=1)
-    p.operator.link.send(raw, ms.link.address)
+    cmd = Command(v=(0.5, 0, 0), enable=True)
+    plain = encode(cmd, session=p.operator.session, seq=10**6, t=0.5, counter=1)
+    from hydrohaptic.runtime.secure import SecureChannel, generate_key
+
+    stranger = SecureChannel(generate_key(), "operator")
+    stranger.start_pairing()
+    stranger.finish_pairing(HelloAck("x", 4, 100.0, stranger.nonce_o, b"m" * 16))
+    forged = stranger.seal(cmd, session=p.operator.session, seq=10**6, t=0.5, counter=1)
+    other = p.operator.channel.seal(cmd, session=p.operator.session ^ 0xFF,
+                                    seq=p.operator.seq + 1, t=0.5, counter=1)
+    for raw in (plain, forged, other):
+        p.operator.link.send(raw, ms.link.address)
     ms.base_tick(0.5)
-    assert ms.safety.counts["rejected:wrong_session"] == 1
+    c = ms.safety.counts
+    assert c["rejected:not_authenticated"] == 1 and c["rejected:bad_auth"] == 1
+    assert c["rejected:wrong_session"] == 1  # a key holder's frame of another session
 
 
 def test_no_motion_until_centred_and_enable_pressed(pair_factory):

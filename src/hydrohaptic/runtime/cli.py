@@ -27,6 +27,12 @@ SchemeOpt = Annotated[str, typer.Option("--scheme", help="Teleoperation scheme."
 DurationOpt = Annotated[float | None, typer.Option(
     "--duration", help="Run time, s (at most 86400: a day; default until a signal).")]
 LogOpt = Annotated[Path | None, typer.Option("--log", help="MCAP log file.")]
+KeyOpt = Annotated[Path | None, typer.Option(
+    "--key", help="Station secret (hydrohaptic keygen; the same file on both stations): only "
+    "its holder can pair and drive the machine.")]
+InsecureOpt = Annotated[bool, typer.Option(
+    "--insecure", help="Run without a key: frames unauthenticated (loopback only, for a "
+    "bench or a simulation).")]
 ParamsOpt = Annotated[Path | None, typer.Option(
     "--params", help="PARAMS.toml of 'hydrohaptic identify': feed back the identified "
     "model's endpoint force (IdentifiedForce) instead of the static pressure model.")]
@@ -57,6 +63,41 @@ def _on_signals(stop: Any) -> None:
     signal.signal(signal.SIGTERM, handler)
 
 
+def _station_key(key: Path | None, insecure: bool, host: str) -> bytes | None:
+    """The secret of ``--key``, or None with ``--insecure`` on loopback; ValueError else."""
+    from hydrohaptic.runtime.link import is_loopback
+    from hydrohaptic.runtime.secure import read_key
+
+    if key is not None and insecure:
+        raise ValueError("--key and --insecure exclude each other")
+    if key is not None:
+        return read_key(key)  # KeyFileError (a ValueError) names the file and the problem
+    if not insecure:
+        raise ValueError("give --key FILE (make one with 'hydrohaptic keygen --out FILE' and "
+                         "copy it to both stations), or --insecure on loopback")
+    if not is_loopback(host):
+        raise ValueError(f"--insecure is for loopback only; {host} is not: give --key FILE")
+    sys.stderr.write("warning: --insecure: frames are not authenticated; anyone on this "
+                     "host can drive the machine\n")
+    return None
+
+
+def keygen(
+    out: Annotated[Path, typer.Option("--out", help="File to write the new secret to.")],
+    force: Annotated[bool, typer.Option("--force", help="Overwrite an existing file.")] = False,
+) -> None:
+    """Write a new random station secret (32 bytes, hex, file mode 0600) for --key."""
+    from hydrohaptic.runtime.secure import write_key
+
+    try:
+        path = write_key(out, force=force)
+    except FileExistsError:
+        _fail(f"{out} exists; a key is never overwritten without --force")
+    except OSError as exc:
+        _fail(f"{out}: {exc.strerror or exc}")
+    sys.stdout.write(f"wrote {path} (mode 0600): copy it to both stations, pass --key {path}\n")
+
+
 def machine_station(
     plant: PlantOpt = "sim",
     machine: MachineOpt = "excavator-20t",
@@ -64,6 +105,8 @@ def machine_station(
     duration: DurationOpt = None,
     log: LogOpt = None,
     params: ParamsOpt = None,
+    key: KeyOpt = None,
+    insecure: InsecureOpt = False,
 ) -> None:
     """Run the machine station: UDP commands -> safety gate -> valves, feedback back.
 
@@ -74,7 +117,9 @@ def machine_station(
 
     try:
         addr = parse_address(listen)
-        cfg = MachineStationConfig(machine=machine, plant=plant, listen=addr, params=params)
+        secret = _station_key(key, insecure, addr[0])
+        cfg = MachineStationConfig(machine=machine, plant=plant, listen=addr, params=params,
+                                   key=secret)
         cfg.validate()  # reads and checks --params against the machine
         if duration is not None:
             check_duration(duration)
@@ -118,6 +163,8 @@ def operator_station(
     scheme: SchemeOpt = "rate-force",
     duration: DurationOpt = None,
     log: LogOpt = None,
+    key: KeyOpt = None,
+    insecure: InsecureOpt = False,
 ) -> None:
     """Run the operator station: handle -> scheme -> commands; feedback force rendered."""
     from hydrohaptic.devices import available_devices, make_device
@@ -125,7 +172,8 @@ def operator_station(
 
     try:
         addr = parse_address(connect)
-        cfg = OperatorStationConfig(connect=addr, scheme=scheme)
+        secret = _station_key(key, insecure, addr[0])
+        cfg = OperatorStationConfig(connect=addr, scheme=scheme, key=secret)
         cfg.validate()
         if device not in available_devices("handle"):
             raise ValueError(f"--device must be one of {available_devices('handle')}, "

@@ -33,6 +33,19 @@ Address = tuple[str, int]
 LOOPBACK = "127.0.0.1"
 
 
+def is_loopback(host: str) -> bool:
+    """Whether ``host`` names this machine only (127.0.0.0/8, ::1, localhost) or the
+    in-process memory network; ``0.0.0.0`` and every other address are not."""
+    import ipaddress
+
+    if host in ("localhost", MEMORY_HOST):
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
 def parse_address(text: str, default_host: str = LOOPBACK) -> Address:
     """``"HOST:PORT"`` or ``":PORT"`` or ``"PORT"`` -> (host, port).
 

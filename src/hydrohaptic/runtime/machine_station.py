@@ -39,7 +39,7 @@ from hydrohaptic.devices.base import MachineDevice, MachineReading
 from hydrohaptic.estimation.force import ForceEstimator, QuasiStaticForce
 from hydrohaptic.estimation.identified_force import IdentifiedForce
 from hydrohaptic.machine import Machine
-from hydrohaptic.runtime.link import Address, DatagramLink, UdpLink
+from hydrohaptic.runtime.link import Address, DatagramLink, UdpLink, is_loopback
 from hydrohaptic.runtime.loop import LoopStats, MultiRateLoop, Task, compute_n_ticks, run_ticks
 from hydrohaptic.runtime.protocol import (
     MAX_AXES,
@@ -47,9 +47,9 @@ from hydrohaptic.runtime.protocol import (
     Heartbeat,
     HelloAck,
     Message,
-    encode,
 )
 from hydrohaptic.runtime.safety import MachineSafety, SafetyConfig
+from hydrohaptic.runtime.secure import SecureChannel
 from hydrohaptic.teleop.coordinated import tip_servo
 
 
@@ -86,6 +86,10 @@ class MachineStationConfig:
         Low-pass cut-off of the quasi-static force estimate, Hz.
     tare : bool
         Zero the force estimate at the start (the arm in free air, at rest).
+    key : bytes, optional
+        The station secret (:func:`hydrohaptic.runtime.secure.read_key`): only its holder
+        can pair and drive. Without one frames are not authenticated, which is allowed
+        only on a loopback ``listen`` address.
     """
 
     machine: str = "excavator-20t"
@@ -103,9 +107,14 @@ class MachineStationConfig:
     rows: tuple[int, ...] | None = None
     estimator_cutoff: float = 20.0
     tare: bool = True
+    key: bytes | None = field(default=None, repr=False)
 
     def validate(self, machine: Machine | None = None) -> None:
         """Raise ValueError naming the first bad setting (before any bus is opened)."""
+        if self.key is None and not is_loopback(self.listen[0]):
+            raise ValueError(f"listening on {self.listen[0]} without a key: anyone who can "
+                             "reach it could drive the machine; give a key (hydrohaptic "
+                             "keygen, --key FILE) or listen on 127.0.0.1")
         import hydrohaptic as hh
 
         if self.plant not in ("sim", "can"):
@@ -202,7 +211,8 @@ class MachineStation:
         self._user_event = on_event
         self.echo = False
         self.events: deque[tuple[float, str, str]] = deque(maxlen=10000)
-        self.safety = MachineSafety(config.safety, self._event)
+        self.safety = MachineSafety(config.safety, self._event,
+                                    SecureChannel(config.key, "machine"))
         # the inverse flow model knows the valves' spool overlap (the machine's figure)
         overlap = float(self.machine.spec.hydraulics.spool_overlap)
         valves = {k: dataclasses.replace(v, u_deadband=overlap)
@@ -289,8 +299,9 @@ class MachineStation:
         if self.link is None or self.safety.peer is None or self.safety.session is None:
             return
         self.seq += 1
-        self.link.send(encode(msg, session=self.safety.session, seq=self.seq,
-                              t=self._now, counter=self.counter), self.safety.peer)
+        self.link.send(self.safety.channel.seal(msg, session=self.safety.session, seq=self.seq,
+                                                t=self._now, counter=self.counter),
+                       self.safety.peer)
 
     _now = 0.0
 
@@ -314,8 +325,10 @@ class MachineStation:
                 acc = self.safety.receive(raw, addr, t)
                 if acc is not None:
                     if acc.reply_hello:
+                        ch = self.safety.channel
                         self._send(HelloAck(self.cfg.machine, self.machine.n,
-                                            1.0 / self.cfg.control_period))
+                                            1.0 / self.cfg.control_period, ch.nonce_o,
+                                            ch.nonce_m))
                     if acc.frame.type == 3:
                         self.last_cmd_t = acc.frame.t
                         self._tare_request(t, acc.frame.msg)

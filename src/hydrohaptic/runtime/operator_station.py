@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from hydrohaptic.devices.base import HandleDevice, HandleReading
-from hydrohaptic.runtime.link import Address, DatagramLink, Impairment, UdpLink
+from hydrohaptic.runtime.link import Address, DatagramLink, Impairment, UdpLink, is_loopback
 from hydrohaptic.runtime.loop import LoopStats, MultiRateLoop, Task, compute_n_ticks, run_ticks
 from hydrohaptic.runtime.protocol import (
     S_ACTIVE,
@@ -38,10 +38,9 @@ from hydrohaptic.runtime.protocol import (
     HelloAck,
     Message,
     ProtocolError,
-    decode,
-    encode,
 )
 from hydrohaptic.runtime.safety import ForceGuard
+from hydrohaptic.runtime.secure import SecureChannel
 
 
 @dataclass
@@ -65,6 +64,10 @@ class OperatorStationConfig:
         Master half-range the handle fraction maps to, m.
     link_timeout : float
         No feedback for this long: link lost (force already ramped to zero), s.
+    key : bytes, optional
+        The station secret shared with the machine station
+        (:func:`hydrohaptic.runtime.secure.read_key`). Without one frames are not
+        authenticated, which is allowed only with a loopback machine address.
     """
 
     connect: Address = ("127.0.0.1", 47800)
@@ -77,6 +80,7 @@ class OperatorStationConfig:
     log_period: float = 0.01
     x_range: float = 0.005
     link_timeout: float = 0.1
+    key: bytes | None = field(default=None, repr=False)
 
     def validate(self) -> None:
         """Raise ValueError naming the first bad setting."""
@@ -93,6 +97,10 @@ class OperatorStationConfig:
         if not (math.isfinite(self.x_range) and self.x_range > 0.0):
             raise ValueError("x_range must be finite and > 0")
         host, port = self.connect
+        if self.key is None and not is_loopback(host):
+            raise ValueError(f"connecting to {host} without a key: frames would not be "
+                             "authenticated; give a key (hydrohaptic keygen, --key FILE) "
+                             "or run on loopback")
         if not host or not (1 <= port <= 65535):
             raise ValueError(f"bad machine address {self.connect}")
 
@@ -154,6 +162,8 @@ class OperatorStation:
         self._now = 0.0
         self.quit = False
         self._clutch = True
+        self.channel = SecureChannel(config.key, "operator")
+        self._nonce_o = self.channel.start_pairing()  # one N_o for this session's hellos
         n = self.scheme.n
         self._x_m = [0.0] * n
         self._xd_m = [0.0] * n
@@ -200,8 +210,13 @@ class OperatorStation:
         if self.link is None or not self.sending:
             return
         self.seq += 1
-        self.link.send(encode(msg, session=self.session, seq=self.seq, t=self._now,
-                              counter=self.counter), self.cfg.connect)
+        try:
+            raw = self.channel.seal(msg, session=self.session, seq=self.seq, t=self._now,
+                                    counter=self.counter)
+        except ProtocolError as exc:  # nothing but a hello before the handshake
+            self._reject(self._now, exc.reason)
+            return
+        self.link.send(raw, self.cfg.connect)
 
     def _reject(self, t: float, reason: str) -> None:
         self.counts["rejected"] = self.counts.get("rejected", 0) + 1
@@ -217,7 +232,7 @@ class OperatorStation:
             return
         for raw, addr in self.link.receive():
             try:
-                fr = decode(raw)
+                fr = self.channel.open(raw)
             except ProtocolError as exc:
                 self._reject(t, exc.reason)
                 continue
@@ -234,8 +249,15 @@ class OperatorStation:
             msg = fr.msg
             if fr.type == T_HELLO_ACK and isinstance(msg, HelloAck):
                 if self.paired is None:
+                    try:
+                        self.channel.finish_pairing(msg)  # the answer to this hello only
+                    except ProtocolError as exc:
+                        self._reject(t, exc.reason)
+                        continue
                     self._event(t, "paired", f"machine {msg.machine}, {msg.n_joints} joints, "
-                                f"control {msg.control_hz:g} Hz")
+                                f"control {msg.control_hz:g} Hz"
+                                + (", authenticated" if self.channel.authenticated else
+                                   ", NOT authenticated"))
                 self.paired = msg
             elif fr.type == T_FEEDBACK and isinstance(msg, Feedback):
                 if not all(math.isfinite(v) for v in (*msg.f_e, *msg.p_tip)):
@@ -319,7 +341,7 @@ class OperatorStation:
         self.counter = (self.counter + 1) & 0xFF
         if self.paired is None:
             if int(round(t / self.cfg.command_period)) % 10 == 0:
-                self._send(Hello("operator"))
+                self._send(Hello("operator", self._nonce_o))
             return
         r = self.reading
         hx = (max(-1.0, min(1.0, r.x[0])), max(-1.0, min(1.0, r.x[1])),

@@ -81,9 +81,18 @@ class ProtocolError(ValueError):
 
 @dataclass(frozen=True)
 class Hello:
-    """Operator -> machine: ask to pair (the session id is in the header)."""
+    """Operator -> machine: ask to pair (the session id is in the header).
+
+    Attributes
+    ----------
+    name : str
+    nonce : bytes
+        The operator's fresh handshake nonce ``N_o`` (16 bytes on an authenticated link,
+        empty without a key; :mod:`hydrohaptic.runtime.secure`).
+    """
 
     name: str = "operator"
+    nonce: bytes = b""
 
     _fmt = struct.Struct("<B")
 
@@ -99,11 +108,16 @@ class HelloAck:
     n_joints : int
     control_hz : float
         Rate of the machine-side controller, Hz.
+    nonce_o, nonce_m : bytes
+        The operator's handshake nonce echoed and the machine's own (16 bytes each on an
+        authenticated link, empty without a key).
     """
 
     machine: str
     n_joints: int
     control_hz: float
+    nonce_o: bytes = b""
+    nonce_m: bytes = b""
 
 
 @dataclass(frozen=True)
@@ -206,7 +220,8 @@ class Frame:
 _FB_HEAD = struct.Struct("<BB3d3dBBd")
 
 
-def _payload(msg: Message) -> tuple[int, bytes]:
+def encode_payload(msg: Message) -> tuple[int, bytes]:
+    """(type, payload bytes) of a message (the frame's body before sealing)."""
     if isinstance(msg, Command):
         flags = ((F_ENABLE if msg.enable else 0) | (F_ESTOP if msg.estop else 0)
                  | (F_RESET if msg.reset else 0) | (F_POSITION if msg.position else 0)
@@ -223,10 +238,11 @@ def _payload(msg: Message) -> tuple[int, bytes]:
         return T_HEARTBEAT, struct.pack("<BB", msg.role, msg.state)
     if isinstance(msg, HelloAck):
         name = msg.machine.encode()[:64]
-        return T_HELLO_ACK, struct.pack("<BBd", len(name), msg.n_joints, msg.control_hz) + name
+        return T_HELLO_ACK, (struct.pack("<BBd", len(name), msg.n_joints, msg.control_hz)
+                             + name + _bytes_field(msg.nonce_o) + _bytes_field(msg.nonce_m))
     if isinstance(msg, Hello):
         name = msg.name.encode()[:64]
-        return T_HELLO, struct.pack("<B", len(name)) + name
+        return T_HELLO, struct.pack("<B", len(name)) + name + _bytes_field(msg.nonce)
     raise TypeError(f"not a message: {msg!r}")
 
 
@@ -245,14 +261,31 @@ def encode(msg: Message, *, session: int, seq: int, t: float, counter: int) -> b
     counter : int
         Rolling counter, taken modulo 256.
     """
-    kind, payload = _payload(msg)
+    kind, payload = encode_payload(msg)
     head = HEADER.pack(MAGIC, VERSION, kind, session & 0xFFFFFFFF, seq & 0xFFFFFFFF,
                        float(t), counter & 0xFF, len(payload))
     body = head + payload
     return body + CRC.pack(zlib.crc32(body))
 
 
-def _decode_payload(kind: int, p: bytes) -> Message:
+def _bytes_field(b: bytes) -> bytes:
+    if len(b) > 32:
+        raise ValueError(f"a nonce is at most 32 bytes, got {len(b)}")
+    return struct.pack("<B", len(b)) + b
+
+
+def _take_bytes(p: bytes, at: int) -> tuple[bytes, int]:
+    """A length-prefixed field of ``p`` at ``at``: (bytes, next offset)."""
+    if at >= len(p):
+        raise ProtocolError("bad_length", "field missing")
+    n = p[at]
+    if n > 32 or at + 1 + n > len(p):
+        raise ProtocolError("bad_length", f"field of {n} bytes")
+    return bytes(p[at + 1: at + 1 + n]), at + 1 + n
+
+
+def decode_payload(kind: int, p: bytes) -> Message:
+    """The message of a frame's (opened) payload; ProtocolError for a malformed one."""
     try:
         if kind == T_COMMAND:
             if len(p) != Command._fmt.size:
@@ -278,14 +311,19 @@ def _decode_payload(kind: int, p: bytes) -> Message:
             return Heartbeat(role, state)
         if kind == T_HELLO_ACK:
             ln, nj, hz = struct.unpack_from("<BBd", p)
-            if len(p) != 10 + ln:
+            name = p[10: 10 + ln].decode()
+            nonce_o, at = _take_bytes(p, 10 + ln)
+            nonce_m, at = _take_bytes(p, at)
+            if at != len(p) or len(name.encode()) != ln:
                 raise ProtocolError("bad_length", f"hello-ack payload {len(p)} bytes")
-            return HelloAck(p[10:].decode(), nj, hz)
+            return HelloAck(name, nj, hz, nonce_o, nonce_m)
         if kind == T_HELLO:
             (ln,) = struct.unpack_from("<B", p)
-            if len(p) != 1 + ln:
+            name = p[1: 1 + ln].decode()
+            nonce, at = _take_bytes(p, 1 + ln)
+            if at != len(p) or len(name.encode()) != ln:
                 raise ProtocolError("bad_length", f"hello payload {len(p)} bytes")
-            return Hello(p[1:].decode())
+            return Hello(name, nonce)
     except (struct.error, UnicodeDecodeError) as exc:
         raise ProtocolError("bad_payload", str(exc)) from None
     raise ProtocolError("bad_type", f"type {kind}")
@@ -314,7 +352,7 @@ def decode(raw: bytes) -> Frame:
         raise ProtocolError("bad_crc")
     if version != VERSION:
         raise ProtocolError("bad_version", f"version {version}, this build speaks {VERSION}")
-    msg = _decode_payload(kind, raw[HEADER.size: HEADER.size + ln])
+    msg = decode_payload(kind, raw[HEADER.size: HEADER.size + ln])
     return Frame(kind, session, seq, t, counter, msg)
 
 

@@ -2,9 +2,13 @@
 
 Machine side (:class:`MachineSafety`):
 
-* **pairing** — the first operator that says hello owns the session; frames with another
-  session id or from another address are rejected. Another operator can pair only after
-  the link has been lost for ``unpair_after`` s and the machine is not moving.
+* **authentication** — with a station key (:mod:`hydrohaptic.runtime.secure`) only a key
+  holder can pair and every frame must open under the session's keys and be fresh; a
+  frame that does not is dropped and counted *before* any state below is touched.
+* **pairing** — the first operator (the first key holder) that says hello owns the
+  session; frames with another session id or from another address are rejected. Another
+  operator can pair only after the link has been lost for ``unpair_after`` s and the
+  machine is not moving.
 * **frame checks** — undecodable frames (length, magic, version, CRC, type), duplicated
   or reordered sequence numbers, stale frames (age above ``max_age`` relative to the
   smallest one-way delay seen), frozen or jumping rolling counters: rejected.
@@ -46,9 +50,10 @@ from hydrohaptic.runtime.protocol import (
     T_HELLO,
     Command,
     Frame,
+    Hello,
     ProtocolError,
-    decode,
 )
+from hydrohaptic.runtime.secure import SecureChannel
 
 EventSink = Callable[[float, str, str], None]
 
@@ -139,6 +144,7 @@ class MachineSafety:
 
     config: SafetyConfig = field(default_factory=SafetyConfig)
     on_event: EventSink = _no_event
+    channel: SecureChannel = field(default_factory=lambda: SecureChannel(None, "machine"))
 
     def __post_init__(self) -> None:
         self.counts: dict[str, int] = {}
@@ -256,7 +262,7 @@ class MachineSafety:
             None when the datagram was rejected (and counted).
         """
         try:
-            frame = decode(raw)
+            frame = self.channel.open(raw)
         except ProtocolError as exc:
             self.reject(t, exc.reason, str(exc))
             return None
@@ -304,6 +310,12 @@ class MachineSafety:
                 lost_for > self.config.unpair_after and not self.active):
             self.reject(t, "pairing_refused",
                         f"session {frame.session} from {addr}; paired {self.session}")
+            return None
+        assert isinstance(frame.msg, Hello)
+        try:
+            self.channel.pair(frame.msg.nonce)  # fresh session keys; a replayed hello fails
+        except ProtocolError as exc:
+            self.reject(t, exc.reason, str(exc))
             return None
         self.session = frame.session
         self.peer = addr

@@ -49,6 +49,7 @@ from hydrohaptic.runtime.link import (
 from hydrohaptic.runtime.loop import Task, compute_n_ticks
 from hydrohaptic.runtime.machine_station import MachineStation, MachineStationConfig
 from hydrohaptic.runtime.operator_station import OperatorStation, OperatorStationConfig
+from hydrohaptic.runtime.secure import generate_key
 
 #: Transports of a simulated session.
 LINKS: tuple[str, ...] = ("memory", "udp")
@@ -78,6 +79,10 @@ class SimulatedSession:
         Both stations write to it.
     force_source : ForceEstimator, optional
         The machine station's estimator (default from its config).
+    key : bytes or "ephemeral" or None
+        The stations' shared secret: by default a fresh random one for this session, so
+        that the simulation runs the authenticated link of the live stations (handshake,
+        sealed frames, replay window); None runs them unauthenticated (as ``--insecure``).
     """
 
     def __init__(self, device: MachineDevice, handle: HandleDevice, *, scheme: str,
@@ -86,7 +91,8 @@ class SimulatedSession:
                  machine_config: MachineStationConfig | None = None,
                  operator_config: OperatorStationConfig | None = None,
                  machine: Machine | None = None, log: Any | None = None,
-                 force_source: Any | None = None) -> None:
+                 force_source: Any | None = None, key: bytes | str | None = "ephemeral"
+                 ) -> None:
         if link not in LINKS:
             raise ValueError(f"link must be one of {', '.join(LINKS)}, got {link!r}")
         mcfg = machine_config if machine_config is not None else MachineStationConfig()
@@ -98,8 +104,13 @@ class SimulatedSession:
         self.k = 0
         self.link_kind = link
         m = machine if machine is not None else getattr(device, "machine", None)
-        mcfg = replace(mcfg, listen=(LOOPBACK, 0),
+        if key == "ephemeral":
+            key = generate_key()
+        if isinstance(key, str):
+            raise ValueError(f"key must be bytes, None or 'ephemeral', got {key!r}")
+        mcfg = replace(mcfg, listen=(LOOPBACK, 0), key=key,
                        machine=m.name if m is not None else mcfg.machine)
+        ocfg = replace(ocfg, key=key)
         self.device = device
         self.handle = handle
         self.machine = MachineStation(mcfg, device=device, log=log, machine=m,

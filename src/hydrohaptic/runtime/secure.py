@@ -1,0 +1,358 @@
+"""The authenticated link: a shared secret, a handshake with fresh nonces, sealed frames.
+
+Only a holder of the station's secret (``hydrohaptic keygen``) can pair with the machine
+or send it a frame that is accepted.
+
+Keys
+    A 32-byte secret ``K``, shared by the operator and machine stations
+    (:func:`write_key`, :func:`read_key`: a hex line in a file of mode 0600).
+
+Handshake (two frames)
+    The operator sends ``Hello`` with a fresh 16-byte nonce ``N_o``; the machine answers
+    ``HelloAck`` with ``N_o`` echoed and its own fresh ``N_m``. Both are sealed with the
+    *pairing key* ``K_p = HKDF-SHA256(K, info="hydrohaptic pairing v2")`` under a random
+    96-bit AEAD nonce carried in the frame: only a key holder can make either. Both ends
+    then derive the *session keys* of each direction,
+    ``K_om, K_mo = HKDF-SHA256(K, salt=N_o || N_m, info="hydrohaptic session v2 o->m" /
+    "m->o")``: fresh for every pairing, so frames of an old session never open in a new
+    one. The machine remembers every ``N_o`` it has paired with (a replayed hello pairs
+    nothing); the operator accepts only the answer to its own ``N_o``.
+
+Frames
+    Every later frame is sealed with ChaCha20-Poly1305 under the session key of its
+    direction, the header as associated data, the nonce made of the direction and the
+    frame's sequence number (a sender never repeats one). The receiver drops a frame
+    that does not authenticate (``bad_auth``) or that it has seen (a 64-frame sliding
+    window, ``replayed``) *before* any other state is touched: no sequence number, clock
+    offset, counter or pairing moves for a frame that is not genuine.
+
+Without a key (:class:`SecureChannel` with ``key=None``) frames carry the CRC-32 of
+protocol version 1 and nothing is authenticated; the stations allow that only on
+loopback (``--insecure``).
+
+Example
+-------
+>>> from hydrohaptic.runtime.protocol import Command, Hello, HelloAck
+>>> key = generate_key()
+>>> op, mach = SecureChannel(key, "operator"), SecureChannel(key, "machine")
+>>> hello = mach.open(op.seal(Hello("operator", op.start_pairing()), session=7, seq=1,
+...                           t=0.0, counter=0))
+>>> ack = mach.pair(hello.msg.nonce)
+>>> back = op.open(mach.seal(HelloAck("excavator-20t", 4, 100.0, hello.msg.nonce, ack),
+...                          session=7, seq=1, t=0.0, counter=0))
+>>> op.finish_pairing(back.msg)
+>>> mach.open(op.seal(Command(enable=True), session=7, seq=2, t=0.01, counter=1)).msg.enable
+True
+>>> SecureChannel(generate_key(), "machine").open(op.seal(Command(), session=7, seq=3,
+...     t=0.02, counter=2))  # doctest: +IGNORE_EXCEPTION_DETAIL
+Traceback (most recent call last):
+...
+hydrohaptic.runtime.protocol.ProtocolError: bad_auth
+"""
+
+from __future__ import annotations
+
+import binascii
+import os
+import secrets
+import stat
+import struct
+from pathlib import Path
+from typing import Any
+
+from hydrohaptic.runtime.protocol import (
+    HEADER,
+    MAGIC,
+    MAX_FRAME,
+    T_HELLO,
+    T_HELLO_ACK,
+    VERSION,
+    Frame,
+    HelloAck,
+    Message,
+    ProtocolError,
+    decode,
+    decode_payload,
+    encode,
+    encode_payload,
+)
+
+#: Bytes of a station secret.
+KEY_BYTES = 32
+#: Bytes of the handshake nonces N_o, N_m.
+NONCE_BYTES = 16
+#: Protocol version of sealed frames (version 1: CRC-32, unauthenticated).
+SEALED_VERSION = 2
+#: Bytes of the AEAD tag.
+TAG_BYTES = 16
+#: Frames of the replay window.
+REPLAY_WINDOW = 64
+
+_ROLES = ("operator", "machine")
+_AEAD_NONCE = struct.Struct("<B3xQ")  # direction, sequence number
+
+
+class KeyFileError(ValueError):
+    """A key file that cannot be used (missing, malformed, readable by others)."""
+
+
+def generate_key() -> bytes:
+    """A new random station secret (``secrets.token_bytes``), 32 bytes."""
+    return secrets.token_bytes(KEY_BYTES)
+
+
+def write_key(path: str | Path, key: bytes | None = None, *, force: bool = False) -> Path:
+    """Write ``key`` (default a new one) to ``path`` as one hex line, mode 0600.
+
+    Raises
+    ------
+    FileExistsError
+        When ``path`` exists and ``force`` is not set (a key is never overwritten by
+        accident).
+    """
+    p = Path(path)
+    k = generate_key() if key is None else key
+    if len(k) != KEY_BYTES:
+        raise ValueError(f"a station key is {KEY_BYTES} bytes, got {len(k)}")
+    flags = os.O_WRONLY | os.O_CREAT | (os.O_TRUNC if force else os.O_EXCL)
+    fd = os.open(p, flags, 0o600)
+    try:
+        os.fchmod(fd, 0o600)
+        os.write(fd, (k.hex() + "\n").encode())
+    finally:
+        os.close(fd)
+    return p
+
+
+def read_key(path: str | Path) -> bytes:
+    """The station secret in ``path`` (written by :func:`write_key`).
+
+    Raises
+    ------
+    KeyFileError
+        Naming the file: missing, readable or writable by group or others (the secret
+        would not be one), not 64 hex digits.
+    """
+    p = Path(path)
+    try:
+        mode = p.stat().st_mode
+        text = p.read_text(encoding="ascii").strip()
+    except FileNotFoundError:
+        raise KeyFileError(f"{p}: no such key file (make one with 'hydrohaptic keygen')") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise KeyFileError(f"{p}: cannot read the key file ({exc})") from None
+    if mode & (stat.S_IRWXG | stat.S_IRWXO):
+        raise KeyFileError(f"{p}: the key file is open to other users (mode "
+                        f"{stat.S_IMODE(mode):04o}); chmod 600 it")
+    try:
+        key = binascii.unhexlify(text)
+    except binascii.Error:
+        raise KeyFileError(f"{p}: not a key file ({KEY_BYTES * 2} hex digits expected)") from None
+    if len(key) != KEY_BYTES:
+        raise KeyFileError(f"{p}: a key is {KEY_BYTES * 2} hex digits, got {len(text)}")
+    return key
+
+
+def _hkdf(key: bytes, info: bytes, salt: bytes | None, length: int = KEY_BYTES) -> bytes:
+    from cryptography.hazmat.primitives import hashes
+    from cryptography.hazmat.primitives.kdf.hkdf import HKDF
+
+    return HKDF(algorithm=hashes.SHA256(), length=length, salt=salt, info=info).derive(key)
+
+
+class ReplayWindow:
+    """Sliding window of the sequence numbers accepted (RFC 4303's, 64 frames).
+
+    Example
+    -------
+    >>> w = ReplayWindow()
+    >>> [w.check_and_accept(s) for s in (5, 3, 5, 70, 5, 6)]
+    [True, True, False, True, False, False]
+    """
+
+    def __init__(self, size: int = REPLAY_WINDOW) -> None:
+        self.size = size
+        self.top = -1
+        self.bits = 0
+
+    def seen(self, seq: int) -> bool:
+        """Whether ``seq`` was accepted before or is older than the window."""
+        if seq > self.top:
+            return False
+        d = self.top - seq
+        return d >= self.size or bool(self.bits >> d & 1)
+
+    def accept(self, seq: int) -> None:
+        """Record ``seq`` (call only for a frame that authenticated)."""
+        if seq > self.top:
+            shift = seq - self.top
+            self.bits = 1 if shift >= self.size else (
+                ((self.bits << shift) | 1) & ((1 << self.size) - 1))
+            self.top = seq
+        else:
+            self.bits |= 1 << (self.top - seq)
+
+    def check_and_accept(self, seq: int) -> bool:
+        """:meth:`seen` then :meth:`accept`; True for a fresh ``seq``."""
+        if self.seen(seq):
+            return False
+        self.accept(seq)
+        return True
+
+
+class SecureChannel:
+    """One station's end of the authenticated link (see the module docstring).
+
+    Parameters
+    ----------
+    key : bytes or None
+        The 32-byte station secret; None: unauthenticated frames (CRC-32), loopback only.
+    role : {"operator", "machine"}
+    """
+
+    def __init__(self, key: bytes | None, role: str) -> None:
+        if role not in _ROLES:
+            raise ValueError(f"role must be one of {_ROLES}, got {role!r}")
+        if key is not None and len(key) != KEY_BYTES:
+            raise ValueError(f"a station key is {KEY_BYTES} bytes, got {len(key)}")
+        self.role = role
+        self.authenticated = key is not None
+        self._key = key
+        self._pairing: Any = None
+        self._send: Any = None
+        self._recv: Any = None
+        self._tx_dir = 0 if role == "operator" else 1
+        self.window = ReplayWindow()
+        self.nonce_o = b""
+        self.nonce_m = b""
+        self._seen_nonces: set[bytes] = set()
+        if key is not None:
+            from cryptography.hazmat.primitives.ciphers.aead import ChaCha20Poly1305
+
+            self._aead = ChaCha20Poly1305
+            self._pairing = ChaCha20Poly1305(_hkdf(key, b"hydrohaptic pairing v2", None))
+
+    @property
+    def session_ready(self) -> bool:
+        """Session keys are in place (after the handshake; always for no key)."""
+        return not self.authenticated or self._send is not None
+
+    # ------------------------------------------------------------------ handshake
+
+    def start_pairing(self) -> bytes:
+        """Operator: a fresh ``N_o`` for a ``Hello`` (b"" without a key)."""
+        self.nonce_o = secrets.token_bytes(NONCE_BYTES) if self.authenticated else b""
+        self._send = self._recv = None
+        return self.nonce_o
+
+    def pair(self, nonce_o: bytes) -> bytes:
+        """Machine: pair with the operator's ``N_o`` (a ``Hello`` that authenticated):
+        a fresh ``N_m`` and the session keys. Raises ProtocolError ``replayed`` for an
+        ``N_o`` already paired with (a replayed hello), ``bad_pairing`` for a malformed
+        one."""
+        if not self.authenticated:
+            return b""
+        if len(nonce_o) != NONCE_BYTES:
+            raise ProtocolError("bad_pairing", f"nonce of {len(nonce_o)} bytes")
+        if nonce_o in self._seen_nonces:
+            raise ProtocolError("replayed", "hello nonce seen before")
+        self._seen_nonces.add(nonce_o)
+        self.nonce_o, self.nonce_m = nonce_o, secrets.token_bytes(NONCE_BYTES)
+        self._derive()
+        return self.nonce_m
+
+    def finish_pairing(self, ack: HelloAck) -> None:
+        """Operator: the machine's answer; raises ProtocolError ``bad_pairing`` unless it
+        echoes this station's ``N_o``."""
+        if not self.authenticated:
+            return
+        if not self.nonce_o or ack.nonce_o != self.nonce_o or len(ack.nonce_m) != NONCE_BYTES:
+            raise ProtocolError("bad_pairing", "the answer is not to this station's hello")
+        self.nonce_m = ack.nonce_m
+        self._derive()
+
+    def _derive(self) -> None:
+        assert self._key is not None
+        salt = self.nonce_o + self.nonce_m
+        k_om = _hkdf(self._key, b"hydrohaptic session v2 o->m", salt)
+        k_mo = _hkdf(self._key, b"hydrohaptic session v2 m->o", salt)
+        tx, rx = (k_om, k_mo) if self.role == "operator" else (k_mo, k_om)
+        self._send, self._recv = self._aead(tx), self._aead(rx)
+        self.window = ReplayWindow()
+
+    # ------------------------------------------------------------------ frames
+
+    def seal(self, msg: Message, *, session: int, seq: int, t: float, counter: int) -> bytes:
+        """One frame: sealed (key) or with its CRC-32 (no key).
+
+        Raises
+        ------
+        ProtocolError
+            ``no_session``: a frame other than a hello or its answer before the handshake.
+        """
+        if not self.authenticated:
+            return encode(msg, session=session, seq=seq, t=t, counter=counter)
+        kind, payload = encode_payload(msg)
+        pairing = kind in (T_HELLO, T_HELLO_ACK)
+        aead = self._pairing if pairing else self._send
+        if aead is None:
+            raise ProtocolError("no_session", "no session keys yet: pair first")
+        extra = secrets.token_bytes(12) if pairing else b""
+        ln = len(extra) + len(payload) + TAG_BYTES
+        head = HEADER.pack(MAGIC, SEALED_VERSION, kind, session & 0xFFFFFFFF,
+                           seq & 0xFFFFFFFF, float(t), counter & 0xFF, ln)
+        nonce = extra if pairing else _AEAD_NONCE.pack(self._tx_dir, seq & 0xFFFFFFFF)
+        return head + extra + aead.encrypt(nonce, payload, head)
+
+    def open(self, raw: bytes) -> Frame:
+        """Check and open one frame; nothing of this channel changes unless it is genuine
+        and fresh.
+
+        Raises
+        ------
+        ProtocolError
+            The reasons of :func:`~hydrohaptic.runtime.protocol.decode`, and
+            ``not_authenticated`` (an unsealed frame to a keyed station), ``bad_auth``
+            (does not open under the key), ``no_session`` (a session frame before the
+            handshake), ``replayed`` (seen before).
+        """
+        if not self.authenticated:
+            return decode(raw)
+        if len(raw) < HEADER.size:
+            raise ProtocolError("too_short", f"{len(raw)} bytes")
+        if len(raw) > MAX_FRAME:
+            raise ProtocolError("too_long", f"{len(raw)} bytes")
+        magic, version, kind, session, seq, t, counter, ln = HEADER.unpack_from(raw)
+        if magic != MAGIC:
+            raise ProtocolError("bad_magic", repr(magic))
+        if version == VERSION:
+            raise ProtocolError("not_authenticated", "an unsealed frame to a keyed station")
+        if version != SEALED_VERSION:
+            raise ProtocolError("bad_version", f"version {version}")
+        if len(raw) < HEADER.size + TAG_BYTES:
+            raise ProtocolError("too_short", f"{len(raw)} bytes")
+        if len(raw) != HEADER.size + ln:
+            raise ProtocolError("bad_length", f"{len(raw)} bytes for payload {ln}")
+        head, body = raw[: HEADER.size], raw[HEADER.size:]
+        from cryptography.exceptions import InvalidTag
+
+        if kind in (T_HELLO, T_HELLO_ACK):
+            if len(body) < 12 + TAG_BYTES:
+                raise ProtocolError("bad_length", f"pairing payload {len(body)} bytes")
+            assert self._pairing is not None
+            try:
+                payload = self._pairing.decrypt(body[:12], body[12:], head)
+            except InvalidTag:
+                raise ProtocolError("bad_auth", "pairing frame") from None
+        else:
+            if self._recv is None:
+                raise ProtocolError("no_session", "a session frame before the handshake")
+            if self.window.seen(seq):
+                raise ProtocolError("replayed", f"seq {seq}")
+            try:
+                payload = self._recv.decrypt(_AEAD_NONCE.pack(1 - self._tx_dir, seq), body,
+                                             head)
+            except InvalidTag:
+                raise ProtocolError("bad_auth", f"seq {seq}") from None
+            self.window.accept(seq)
+        return Frame(kind, session, seq, t, counter, decode_payload(kind, payload))
