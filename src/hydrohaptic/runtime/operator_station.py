@@ -165,6 +165,9 @@ class OperatorStation:
         self.channel = SecureChannel(config.key, "operator")
         self._nonce_o = self.channel.start_pairing()  # one N_o for this session's hellos
         n = self.scheme.n
+        self._axes_range = range(n)
+        self._x_range = config.x_range
+        self._link_timeout = config.link_timeout
         self._x_m = [0.0] * n
         self._xd_m = [0.0] * n
         self._zero3 = [0.0, 0.0, 0.0]
@@ -317,14 +320,15 @@ class OperatorStation:
             self.quit = True
             self.stop()
         age = t - self.last_feedback
-        if age > self.cfg.link_timeout and not self.link_lost:
+        if age > self._link_timeout and not self.link_lost:
             self.link_lost = True
             self._event(t, "link_lost", f"no feedback for {age:.3f} s; force ramped to zero")
-        xr = self.cfg.x_range
+        xr = self._x_range
         x_m, xd_m = self._x_m, self._xd_m
-        for i in range(len(x_m)):
-            x_m[i] = r.x[i] * xr
-            xd_m[i] = r.xd[i] * xr
+        x, xd = r.x, r.xd
+        for i in self._axes_range:
+            x_m[i] = x[i] * xr
+            xd_m[i] = xd[i] * xr
         f_e = self.f_e_C if not self.link_lost else self._zero3
         if r.clutch != self._clutch:
             self._clutch = r.clutch
