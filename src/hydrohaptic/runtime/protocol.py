@@ -329,6 +329,20 @@ def decode_payload(kind: int, p: bytes) -> Message:
     raise ProtocolError("bad_type", f"type {kind}")
 
 
+def read_header(raw: bytes, trailer: int) -> tuple[bytes, int, int, int, int, float, int, int]:
+    """The header fields of a datagram of at least ``HEADER.size + trailer`` and at most
+    :data:`MAX_FRAME` bytes with the magic; ProtocolError (``too_short``, ``too_long``,
+    ``bad_magic``) otherwise."""
+    if len(raw) < HEADER.size + trailer:
+        raise ProtocolError("too_short", f"{len(raw)} bytes")
+    if len(raw) > MAX_FRAME:
+        raise ProtocolError("too_long", f"{len(raw)} bytes")
+    fields = HEADER.unpack_from(raw)
+    if fields[0] != MAGIC:
+        raise ProtocolError("bad_magic", repr(fields[0]))
+    return fields
+
+
 def decode(raw: bytes) -> Frame:
     """Decode and check one frame.
 
@@ -338,13 +352,7 @@ def decode(raw: bytes) -> Frame:
         With ``reason`` one of ``too_short``, ``too_long``, ``bad_magic``,
         ``bad_version``, ``bad_length``, ``bad_crc``, ``bad_type``, ``bad_payload``.
     """
-    if len(raw) < HEADER.size + CRC.size:
-        raise ProtocolError("too_short", f"{len(raw)} bytes")
-    if len(raw) > MAX_FRAME:
-        raise ProtocolError("too_long", f"{len(raw)} bytes")
-    magic, version, kind, session, seq, t, counter, ln = HEADER.unpack_from(raw)
-    if magic != MAGIC:
-        raise ProtocolError("bad_magic", repr(magic))
+    magic, version, kind, session, seq, t, counter, ln = read_header(raw, CRC.size)
     if len(raw) != HEADER.size + ln + CRC.size:
         raise ProtocolError("bad_length", f"{len(raw)} bytes for payload {ln}")
     (crc,) = CRC.unpack_from(raw, HEADER.size + ln)

@@ -63,7 +63,6 @@ from typing import Any
 from hydrohaptic.runtime.protocol import (
     HEADER,
     MAGIC,
-    MAX_FRAME,
     T_HELLO,
     T_HELLO_ACK,
     VERSION,
@@ -75,6 +74,7 @@ from hydrohaptic.runtime.protocol import (
     decode_payload,
     encode,
     encode_payload,
+    read_header,
 )
 
 #: Bytes of a station secret.
@@ -318,13 +318,7 @@ class SecureChannel:
         """
         if not self.authenticated:
             return decode(raw)
-        if len(raw) < HEADER.size:
-            raise ProtocolError("too_short", f"{len(raw)} bytes")
-        if len(raw) > MAX_FRAME:
-            raise ProtocolError("too_long", f"{len(raw)} bytes")
-        magic, version, kind, session, seq, t, counter, ln = HEADER.unpack_from(raw)
-        if magic != MAGIC:
-            raise ProtocolError("bad_magic", repr(magic))
+        _, version, kind, session, seq, t, counter, ln = read_header(raw, 0)
         if version == VERSION:
             raise ProtocolError("not_authenticated", "an unsealed frame to a keyed station")
         if version != SEALED_VERSION:
