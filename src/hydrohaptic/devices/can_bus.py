@@ -6,22 +6,27 @@ The DBC shipped with the package (``hydrohaptic_machine.dbc``) describes the bus
 * ``JOINTS_A/B`` (0x200/0x201): joint angles, rad; ``P_HEAD_A/B`` (0x210/0x211) and
   ``P_ROD_A/B`` (0x220/0x221): chamber pressures, Pa; ``ECU_STATUS`` (0x300).
 
-Every frame carries a 4-bit rolling ``COUNTER`` and a ``CHECKSUM``: CRC-8 SAE J1850
-(polynomial 0x1D, init 0xFF, final XOR 0xFF) over bytes 0-6 and the low byte of the frame
-id. Receivers reject a frame with an unknown id, wrong length, bad checksum, or a counter
-that did not advance (frozen) or jumped by more than ``COUNTER_MAX_STEP``.
+Every frame is secured (:mod:`hydrohaptic.devices.can_secoc`): a CAN FD frame of 24 bytes,
+the PDU, a 64-bit freshness value per id and a 64-bit truncated HMAC-SHA256 under a bus
+key derived from the station secret. Receivers reject (and count) a frame with an unknown
+id, wrong length, bad MAC, or a freshness value not ahead of the last accepted one; a
+rejected frame changes no state. Frames of the ids a receiver sends itself are ignored
+(``ignored``: a multicast bus echoes them).
 
 :class:`CanMachine` is the station's :class:`~hydrohaptic.devices.base.MachineDevice`.
-:class:`SimulatedEcu` is the machine end on python-can's virtual bus: it steps a
-:class:`~hydrohaptic.sim.Plant`, takes valve frames, puts its valves neutral when no valid
-valve frame came for ``watchdog`` s, and sends the sensor frames.
+:class:`SimulatedEcu` is the machine end: it steps a :class:`~hydrohaptic.sim.Plant`, takes
+authentic valve frames for valves that exist, puts its valves neutral when none came for
+``watchdog`` s (its own clock), and sends the sensor frames. ``CanMachine(simulate_ecu=True)``
+runs it in a process of its own (:mod:`hydrohaptic.devices.can_ecu`) on a multicast bus;
+``simulate_ecu="inline"`` steps it in the caller's process on the virtual bus.
 
 Example
 -------
 >>> import can
->>> ecu = SimulatedEcu("excavator-20t", can.Bus(interface="virtual", channel="doc"))
+>>> key = bytes(range(32))
+>>> ecu = SimulatedEcu("excavator-20t", can.Bus(interface="virtual", channel="doc"), key)
 >>> dev = CanMachine("excavator-20t", bus=can.Bus(interface="virtual", channel="doc"),
-...                  clock=lambda: ecu.plant.time)
+...                  clock=lambda: ecu.plant.time, key=key)
 >>> dev.open()
 >>> for _ in range(20):
 ...     dev.write_valves(np.zeros(4)); ecu.step()
@@ -32,120 +37,30 @@ Example
 
 from __future__ import annotations
 
+import secrets
 import time
 from collections.abc import Callable
-from importlib import resources
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from hydrohaptic.devices.base import DeviceError, MachineDevice, MachineReading, register_device
+from hydrohaptic.devices.can_secoc import (
+    SESSION_BYTES,
+    CanCodec,
+    CanFrameError,
+    load_dbc,
+)
 
-DBC_NAME = "hydrohaptic_machine.dbc"
-COUNTER_MAX_STEP = 3
+__all__ = ["CanCodec", "CanFrameError", "CanMachine", "SimulatedEcu", "load_dbc"]
+
 MAX_CHANNELS = 8
 SENSOR_GROUPS = (("JOINTS", "Q_"), ("P_HEAD", "PH_"), ("P_ROD", "PR_"))
-
-
-def _crc8_table() -> list[int]:
-    table = []
-    for byte in range(256):
-        c = byte
-        for _ in range(8):
-            c = ((c << 1) ^ 0x1D) & 0xFF if c & 0x80 else (c << 1) & 0xFF
-        table.append(c)
-    return table
-
-
-_CRC8 = _crc8_table()
-
-
-def crc8_j1850(data: bytes | bytearray, init: int = 0xFF) -> int:
-    """CRC-8 SAE J1850 (poly 0x1D, init 0xFF, xorout 0xFF).
-
-    >>> hex(crc8_j1850(b"123456789"))
-    '0x4b'
-    """
-    c = init
-    for b in data:
-        c = _CRC8[c ^ b]
-    return c ^ 0xFF
-
-
-def load_dbc() -> Any:
-    """The package's DBC as a cantools database."""
-    import cantools
-
-    text = resources.files("hydrohaptic.devices").joinpath(DBC_NAME).read_text()
-    return cantools.database.load_string(text, database_format="dbc")
-
-
-class CanFrameError(ValueError):
-    """A CAN frame failed a check; ``reason`` names which."""
-
-    def __init__(self, reason: str, detail: str = "") -> None:
-        super().__init__(f"{reason}: {detail}" if detail else reason)
-        self.reason = reason
-
-
-class CanCodec:
-    """Encode/decode the DBC's frames with rolling counter and checksum.
-
-    Each instance keeps its own transmit counters and receive-counter history.
-    """
-
-    def __init__(self, db: Any | None = None) -> None:
-        self.db = load_dbc() if db is None else db
-        self._by_id = {m.frame_id: m for m in self.db.messages}
-        self._tx: dict[int, int] = {}
-        self._rx: dict[int, int] = {}
-
-    def checksum(self, frame_id: int, data: bytes | bytearray) -> int:
-        """CRC-8 over bytes 0-6 and the id's low byte."""
-        return crc8_j1850(bytes(data[:7]) + bytes([frame_id & 0xFF]))
-
-    def encode(self, name: str, values: dict[str, float]) -> tuple[int, bytes]:
-        """(frame id, 8 data bytes) with the next counter value and the checksum."""
-        m = self.db.get_message_by_name(name)
-        c = (self._tx.get(m.frame_id, -1) + 1) & 0x0F
-        self._tx[m.frame_id] = c
-        data = bytearray(m.encode({**values, "COUNTER": c, "CHECKSUM": 0}, strict=True))
-        data[7] = self.checksum(m.frame_id, data)
-        return m.frame_id, bytes(data)
-
-    def decode(self, frame_id: int, data: bytes | bytearray,
-               is_extended: bool = False) -> tuple[str, dict[str, float]]:
-        """Check and decode one frame.
-
-        Raises
-        ------
-        CanFrameError
-            ``unknown_id``, ``bad_dlc``, ``bad_checksum``, ``frozen_counter``,
-            ``counter_jump`` or ``bad_payload``.
-        """
-        m = None if is_extended else self._by_id.get(frame_id)
-        if m is None:
-            raise CanFrameError("unknown_id", hex(frame_id))
-        if len(data) != m.length:
-            raise CanFrameError("bad_dlc", f"{m.name}: {len(data)} bytes")
-        if data[7] != self.checksum(frame_id, data):
-            raise CanFrameError("bad_checksum", m.name)
-        c = (data[6] >> 4) & 0x0F
-        last = self._rx.get(frame_id)
-        if last is not None:
-            step = (c - last) & 0x0F
-            if step == 0:
-                raise CanFrameError("frozen_counter", f"{m.name}: counter {c}")
-            if step > COUNTER_MAX_STEP:
-                self._rx[frame_id] = c
-                raise CanFrameError("counter_jump", f"{m.name}: step {step}")
-        self._rx[frame_id] = c
-        try:
-            values = m.decode(bytes(data), decode_choices=False, scaling=True)
-        except Exception as exc:  # cantools raises several types
-            raise CanFrameError("bad_payload", f"{m.name}: {exc}") from None
-        return m.name, {k: float(v) for k, v in values.items()}
+VALVE_IDS = frozenset((0x100, 0x101))
+ECU_IDS = frozenset((0x200, 0x201, 0x210, 0x211, 0x220, 0x221, 0x300))
+#: The ECU's watchdog: no authentic, fresh valve command for this long -> neutral, s.
+ECU_WATCHDOG = 0.2
 
 
 def _open_bus(interface: str, channel: str) -> Any:
@@ -169,6 +84,8 @@ class _FrameReceiver:
     codec: CanCodec
     counts: dict[str, int]
     rejected: int
+    ignored: int
+    own_ids: frozenset[int]
 
     def _reject(self, reason: str) -> None:
         self.rejected += 1
@@ -176,7 +93,11 @@ class _FrameReceiver:
 
     def _decode(self, frame_id: int, data: bytes | bytearray,
                 is_extended: bool) -> tuple[str, dict[str, float]] | None:
-        """Decoded (message name, signals), or None after counting the rejection."""
+        """Decoded (message name, signals), or None after counting the rejection (or the
+        ignored frame of an id this end sends itself)."""
+        if not is_extended and frame_id in self.own_ids:
+            self.ignored += 1
+            return None
         try:
             return self.codec.decode(frame_id, data, is_extended)
         except CanFrameError as exc:
@@ -184,9 +105,16 @@ class _FrameReceiver:
             return None
 
 
+def _send(bus: Any, frame_id: int, data: bytes) -> None:
+    import can
+
+    bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False,
+                         is_fd=True))
+
+
 @register_device("can")
 class CanMachine(_FrameReceiver, MachineDevice):
-    """Machine device on a CAN bus.
+    """Machine device on a secured CAN bus.
 
     Parameters
     ----------
@@ -196,19 +124,30 @@ class CanMachine(_FrameReceiver, MachineDevice):
         An open bus; default one from ``interface`` and ``channel``.
     interface, channel : str
         python-can interface and channel (default the virtual bus ``hydrohaptic``).
-    simulate_ecu : bool
-        Start a :class:`SimulatedEcu` on the same virtual channel, stepped by
-        :meth:`step` (only with ``interface="virtual"``).
+    simulate_ecu : bool or {"process", "inline"}
+        ``True``/``"process"``: start a :class:`SimulatedEcu` in a process of its own
+        (:class:`~hydrohaptic.devices.can_ecu.EcuProcess`, its own clock and watchdog) on
+        a ``udp_multicast`` bus of a random port; ``"inline"``: one on the same virtual
+        channel in this process, stepped by :meth:`step`.
     max_age : float
         Sensor frames older than this make the reading not fresh, s.
     clock : callable
         Time source, s.
+    key : bytes, optional
+        The station secret; the bus key is derived from it. Without one a simulated ECU
+        gets an ephemeral random key; a real bus needs the key.
+    session : bytes, optional
+        The run nonce of the bus key (default: random with a simulated ECU, else empty).
+    ecu_options : dict, optional
+        More keyword arguments of :class:`~hydrohaptic.devices.can_ecu.EcuProcess`.
     """
 
     def __init__(self, machine: str = "excavator-20t", bus: Any | None = None,
                  interface: str = "virtual", channel: str = "hydrohaptic",
-                 simulate_ecu: bool = False, max_age: float = 0.05,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 simulate_ecu: bool | str = False, max_age: float = 0.05,
+                 clock: Callable[[], float] = time.monotonic, key: bytes | None = None,
+                 session: bytes | None = None,
+                 ecu_options: dict[str, Any] | None = None) -> None:
         super().__init__()
         import hydrohaptic as hh
 
@@ -217,13 +156,27 @@ class CanMachine(_FrameReceiver, MachineDevice):
         # valve order is joint order (as the plant), one valve per joint
         self.valve_names = self.joint_names
         _check_counts(len(self.joint_names), len(self.valve_names))
-        if simulate_ecu and interface != "virtual":
-            raise DeviceError("simulate_ecu needs the virtual interface")
+        mode = "process" if simulate_ecu is True else None if simulate_ecu is False \
+            else simulate_ecu
+        if mode not in (None, "process", "inline"):
+            raise DeviceError(f"simulate_ecu must be True, False, 'process' or 'inline', "
+                              f"got {simulate_ecu!r}")
+        if mode == "inline" and interface != "virtual":
+            raise DeviceError("an inline simulated ECU needs the virtual interface")
+        if key is None:
+            if mode is None:
+                raise DeviceError("a CAN bus to an ECU needs the station key (--key)")
+            key = secrets.token_bytes(32)  # both ends are ours: an ephemeral key
+        if session is None:
+            session = secrets.token_bytes(SESSION_BYTES) if mode is not None else b""
+        self._key, self._session = key, session
         self._bus_args = (interface, channel)
         self.bus = bus
         self.ecu: SimulatedEcu | None = None
-        self._simulate_ecu = simulate_ecu
-        self.codec = CanCodec()
+        self.ecu_process: Any = None
+        self._mode = mode
+        self._ecu_options = dict(ecu_options or {})
+        self.codec = CanCodec(key, session)
         self.max_age = max_age
         self.clock = clock
         n, k = len(self.joint_names), len(self.valve_names)
@@ -233,26 +186,40 @@ class CanMachine(_FrameReceiver, MachineDevice):
         self._u = np.zeros(k)
         self._stamp: dict[str, float] = {}
         self.counts: dict[str, int] = {}
+        self.own_ids = VALVE_IDS
+        self.ignored = 0
         self.ecu_state = -1
         self.frames_in = 0
 
     def open(self) -> None:
-        """Open the bus (and the simulated ECU)."""
+        """Open the bus (and start the simulated ECU)."""
         if self.is_open:
             return
-        if self.bus is None:
-            self.bus = _open_bus(*self._bus_args)
-        if self._simulate_ecu:
-            self.ecu = SimulatedEcu(self.machine.name, _open_bus(*self._bus_args))
+        if self._mode == "process":
+            from hydrohaptic.devices.can_ecu import EcuProcess
+
+            self.ecu_process = EcuProcess(self.machine.name, self._key, self._session,
+                                          **self._ecu_options)
+            self.ecu_process.start()
+            if self.bus is None:
+                self.bus = self.ecu_process.open_bus()
+        else:
+            if self.bus is None:
+                self.bus = _open_bus(*self._bus_args)
+            if self._mode == "inline":
+                self.ecu = SimulatedEcu(self.machine.name, _open_bus(*self._bus_args),
+                                        self._key, self._session)
         super().open()
 
     def close(self) -> None:
-        """Valves neutral, then close."""
+        """Valves neutral, then close (and stop the simulated ECU)."""
         if self.is_open and self.bus is not None:
             self.neutral()
             self.bus.shutdown()
             if self.ecu is not None:
                 self.ecu.close()
+            if self.ecu_process is not None:
+                self.ecu_process.stop()
         super().close()
 
     def handle_frame(self, frame_id: int, data: bytes | bytearray, is_extended: bool = False
@@ -293,7 +260,7 @@ class CanMachine(_FrameReceiver, MachineDevice):
             self.handle_frame(msg.arbitration_id, msg.data, msg.is_extended_id)
 
     def _needed(self) -> list[str]:
-        names = []
+        names = ["ECU_STATUS"]
         for group, _ in SENSOR_GROUPS:
             count = len(self.joint_names) if group == "JOINTS" else len(self.valve_names)
             names.append(f"{group}_A")
@@ -302,12 +269,13 @@ class CanMachine(_FrameReceiver, MachineDevice):
         return names
 
     def read(self) -> MachineReading:
-        """Latest values; ``fresh`` only when every sensor frame is younger than max_age."""
+        """Latest values; ``fresh`` only when every sensor frame and the ECU's status are
+        younger than max_age and the ECU reports running."""
         self._drain()
         now = self.clock()
         fresh = all(now - self._stamp.get(n, -np.inf) <= self.max_age for n in self._needed())
         return MachineReading(now, self._q.copy(), self._ph.copy(), self._pr.copy(),
-                              self._u.copy(), fresh=fresh and self.ecu_state in (-1, 0))
+                              self._u.copy(), fresh=fresh and self.ecu_state == 0)
 
     def write_valves(self, u: NDArray[np.float64]) -> None:
         """Send the valve frames; a bad command is replaced by neutral (counted)."""
@@ -327,34 +295,47 @@ class CanMachine(_FrameReceiver, MachineDevice):
                     for i in range(4)}
             fid, data = self.codec.encode(f"VALVE_CMD_{part}", vals)
             try:
-                self.bus.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
+                _send(self.bus, fid, data)
             except can.CanError:
                 self._reject("send_failed")
 
     def step(self) -> None:
-        """Advance the simulated ECU, when there is one."""
+        """Advance the inline simulated ECU, when there is one (a process ECU keeps its
+        own clock)."""
         if self.ecu is not None:
             self.ecu.step()
 
 
 class SimulatedEcu(_FrameReceiver):
-    """Machine ECU on a CAN bus driving a simulated plant.
+    """Machine ECU on a secured CAN bus driving a simulated plant.
 
     Parameters
     ----------
     machine : str
     bus : can.BusABC
+    key : bytes
+        The station secret (the bus key is derived from it).
+    session : bytes
+        The run nonce of the bus key.
     env : str
         Plant environment.
     sensor_every : int
         Send the sensor frames every this many plant steps (10: 100 Hz).
     watchdog : float
-        No valid valve frame for this long (plant time, s) -> valves neutral.
+        No authentic, fresh valve command for this long (on ``clock``) -> valves neutral, s.
     seed : int
+    clock : callable, optional
+        The ECU's clock, s; default the plant's time (stepped, for tests).
+
+    The watchdog is fed only by a complete, authentic, fresh command set for the valves
+    that exist: ``VALVE_CMD_A`` (and ``VALVE_CMD_B`` after it, for more than four valves).
+    A ``VALVE_CMD_B`` for a machine of four valves or fewer, or a non-zero command for a
+    valve that does not exist, is rejected (``no_such_valve``).
     """
 
-    def __init__(self, machine: str, bus: Any, env: str = "none", sensor_every: int = 10,
-                 watchdog: float = 0.1, seed: int = 0) -> None:
+    def __init__(self, machine: str, bus: Any, key: bytes, session: bytes = b"",
+                 env: str = "none", sensor_every: int = 10, watchdog: float = ECU_WATCHDOG,
+                 seed: int = 0, clock: Callable[[], float] | None = None) -> None:
         import hydrohaptic as hh
         from hydrohaptic.sim import Plant
 
@@ -363,17 +344,25 @@ class SimulatedEcu(_FrameReceiver):
         self.plant.reset(seed=seed)
         self.plant.step(np.zeros(self.plant.n_valves))  # compile the kernels now
         self.meas = self.plant.reset(seed=seed)
-        self.codec = CanCodec()
+        self.codec = CanCodec(key, session)
         n = self.plant.n_valves
         _check_counts(self.plant.machine.n, n)
+        self.clock: Callable[[], float] = clock if clock is not None else (
+            lambda: self.plant.time)
         self.u = np.zeros(n)
         self._pending = np.zeros(n)
+        self._have_a = False
         self.sensor_every = sensor_every
         self.watchdog = watchdog
-        self.last_valid = 0.0
+        self.last_valid = self.clock()
         self.neutral_by_watchdog = False
+        #: (trip time, time of the last valid command) of every watchdog trip, ECU clock.
+        self.trips: list[tuple[float, float]] = []
         self.counts: dict[str, int] = {}
+        self.own_ids = ECU_IDS
+        self.ignored = 0
         self.rejected = 0
+        self.accepted = 0
         self._k = 0
 
     def handle_frame(self, frame_id: int, data: bytes | bytearray, is_extended: bool = False
@@ -386,31 +375,44 @@ class SimulatedEcu(_FrameReceiver):
         if not name.startswith("VALVE_CMD_"):
             self._reject("unexpected_id")
             return False
+        n = self.u.size
         base = 0 if name.endswith("A") else 4
-        for i in range(4):
-            j = base + i
-            if j < self.u.size:
-                self._pending[j] = vals[f"VALVE_{j}"]
-        if base + 4 >= self.u.size:  # last frame of the set: apply
-            self.u[:] = self._pending
-            self.last_valid = self.plant.time
-            self.neutral_by_watchdog = False
+        if base >= n or any(vals[f"VALVE_{j}"] != 0.0 for j in range(max(base, n), base + 4)):
+            self._reject("no_such_valve")
+            return False
+        if base and not self._have_a:
+            self._reject("incomplete_set")
+            return False
+        for j in range(base, min(base + 4, n)):
+            self._pending[j] = min(max(vals[f"VALVE_{j}"], -1.0), 1.0)
+        self.accepted += 1
+        if base + 4 < n:  # frame A of a set of two: wait for B
+            self._have_a = True
+            return True
+        self._have_a = False
+        self.u[:] = self._pending
+        self.last_valid = self.clock()
+        self.neutral_by_watchdog = False
         return True
 
-    def step(self) -> None:
-        """Read the bus, apply the watchdog, step the plant, send sensors when due."""
-        import can
-
+    def poll(self) -> None:
+        """Read the bus and apply the watchdog (on the ECU's clock)."""
         for _ in range(1000):
             msg = self.bus.recv(timeout=0.0)
             if msg is None:
                 break
             self.handle_frame(msg.arbitration_id, msg.data, msg.is_extended_id)
-        if self.plant.time - self.last_valid > self.watchdog:
+        now = self.clock()
+        if now - self.last_valid > self.watchdog:
             if not self.neutral_by_watchdog:
                 self.counts["watchdog"] = self.counts.get("watchdog", 0) + 1
+                self.trips.append((now, self.last_valid))
             self.neutral_by_watchdog = True
             self.u[:] = 0.0
+
+    def step(self) -> None:
+        """Read the bus, apply the watchdog, step the plant, send sensors when due."""
+        self.poll()
         self.meas = self.plant.step(self.u)
         self._k += 1
         if self._k % self.sensor_every:
@@ -428,7 +430,7 @@ class SimulatedEcu(_FrameReceiver):
         frames.append(self.codec.encode("ECU_STATUS", {"STATE": state,
                                                        "REJECTED": min(self.rejected, 65535)}))
         for fid, data in frames:
-            self.bus.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
+            _send(self.bus, fid, data)
 
     def close(self) -> None:
         """Shut the bus down."""

@@ -164,13 +164,14 @@ class MachineStationConfig:
 
 
 def make_machine_device(cfg: MachineStationConfig) -> MachineDevice:
-    """The backend for ``cfg.plant`` (``can`` uses the virtual bus with a simulated ECU)."""
+    """The backend for ``cfg.plant``: ``can`` is the authenticated bus (bus key from
+    ``cfg.key``, an ephemeral one without) to a simulated ECU in a process of its own."""
     from hydrohaptic.devices.can_bus import CanMachine
     from hydrohaptic.devices.virtual import SimMachine
 
     if cfg.plant == "sim":
         return SimMachine(cfg.machine, env=cfg.env)
-    return CanMachine(cfg.machine, simulate_ecu=True)
+    return CanMachine(cfg.machine, simulate_ecu=True, key=cfg.key)
 
 
 class MachineStation:
