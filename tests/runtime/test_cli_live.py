@@ -195,3 +195,35 @@ def test_stations_need_a_key_or_insecure_on_loopback(tmp_path):
                            timeout=60)
         assert r.returncode == 2 and text in r.stderr, (args, r.stderr)
         assert len(r.stderr.strip().splitlines()) == 1, r.stderr  # one error line
+
+
+def test_can_plant_moves_over_the_authenticated_bus_with_its_ecu_process(tmp_path):
+    """--plant can: the machine station's CAN device (bus key from --key) drives the
+    simulated ECU in a process of its own; the genuine operator still arms and moves the
+    machine, the device rejects nothing, and the real-time request is answered in one line."""
+    port = _port()
+    key = _key(tmp_path)
+    m = subprocess.Popen(_cli("machine-station", "--plant", "can", "--listen",
+                              f"127.0.0.1:{port}", "--duration", "30", "--key", key),
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    lines: list[str] = []
+    _reader(m, lines)
+    try:
+        _wait_for(lines, "station_start", 60)
+        o = subprocess.run(_cli("operator-station", "--connect", f"127.0.0.1:{port}",
+                                "--duration", "4", "--key", key), capture_output=True,
+                           text=True, timeout=60)
+        assert o.returncode == 0, o.stderr
+        time.sleep(0.5)
+        m.send_signal(signal.SIGINT)
+        out_m, _ = m.communicate(timeout=30)
+    finally:
+        if m.poll() is None:
+            m.kill()
+            m.wait(timeout=30)
+    assert m.returncode == 0, "".join(lines)
+    summary = json.loads(out_m)
+    assert summary["moved"], summary
+    assert summary["device_rejected"] == 0, summary
+    assert any("armed" in ln for ln in lines), lines
+    assert sum(ln.startswith(("realtime:", "warning: realtime:")) for ln in lines) == 1, lines

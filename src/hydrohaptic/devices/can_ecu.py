@@ -12,9 +12,12 @@ its stderr is the caller's.
 The ECU runs on its own clock (``time.monotonic``) at ``period`` (1 ms: one plant step):
 it reads the bus, feeds its watchdog only with authentic, fresh commands for valves that
 exist, puts the valves neutral when none came for ``watchdog`` s (200 ms), steps the plant
-and sends the sensor frames every ``sensor_every`` periods. A control loop that stops
-(SIGSTOP, a held interpreter lock, a starved CPU) stops its commands, and the ECU, which
-none of that reaches, goes neutral within ``watchdog`` + one period on its clock. Each trip
+and sends the sensor frames every ``sensor_every`` periods; when the watchdog's deadline falls
+inside a period it wakes for the deadline itself (reads the bus, then trips or not), so a
+trip comes ``watchdog`` plus the wake-up latency after the last command, not a period
+more. A control loop that stops (SIGSTOP, a held interpreter lock, a starved CPU) stops
+its commands, and the ECU, which none of that reaches, goes neutral within ``watchdog`` +
+one period on its clock. Each trip
 is reported to the parent (:meth:`EcuProcess.poll`). The ECU asks for ``SCHED_FIFO``
 (``rt_priority``) and, when given, CPU affinity; it prints one warning line when not
 permitted. It stops when told, and on its own when its stdin closes (the parent is gone).
@@ -265,13 +268,23 @@ def ecu_main() -> None:
     ecu.last_valid = time.monotonic()  # the watchdog counts from now
     reported, k, overruns, late_max = 0, 0, 0, 0.0
     next_t = time.monotonic()
+
+    def report_trips() -> None:
+        nonlocal reported
+        for t, last in ecu.trips[reported:]:
+            _report({"kind": "trip", "t": t, "last_valid": last, "latency": t - last})
+        reported = len(ecu.trips)
+
     try:
         while True:
             ecu.step()
-            if len(ecu.trips) > reported:
-                for t, last in ecu.trips[reported:]:
-                    _report({"kind": "trip", "t": t, "last_valid": last, "latency": t - last})
-                reported = len(ecu.trips)
+            report_trips()
+            if not ecu.neutral_by_watchdog:  # wake for the watchdog's deadline itself
+                deadline = ecu.last_valid + ecu.watchdog + 5e-5
+                if deadline < next_t + period:
+                    time.sleep(max(0.0, deadline - time.monotonic()))
+                    ecu.poll()
+                    report_trips()
             k += 1
             if k % 10 == 0:
                 words = commands.pending()

@@ -33,6 +33,11 @@ KeyOpt = Annotated[Path | None, typer.Option(
 InsecureOpt = Annotated[bool, typer.Option(
     "--insecure", help="Run without a key: frames unauthenticated (loopback only, for a "
     "bench or a simulation).")]
+RtPriorityOpt = Annotated[int, typer.Option(
+    "--rt-priority", help="SCHED_FIFO priority of the 1 kHz loop (Linux, where permitted; "
+    "one warning line and the normal scheduler otherwise); 0: normal scheduling.")]
+CpuOpt = Annotated[str | None, typer.Option(
+    "--cpus", help="CPUs to pin the station to, e.g. '1' or '0,1' (Linux, where permitted).")]
 ParamsOpt = Annotated[Path | None, typer.Option(
     "--params", help="PARAMS.toml of 'hydrohaptic identify': feed back the identified "
     "model's endpoint force (IdentifiedForce) instead of the static pressure model.")]
@@ -82,6 +87,22 @@ def _station_key(key: Path | None, insecure: bool, host: str) -> bytes | None:
     return None
 
 
+def _realtime(priority: int, cpus: str | None) -> None:
+    """Ask for real-time priority and affinity; one line on stderr says what happened."""
+    from hydrohaptic.devices.realtime import apply_realtime
+
+    want = None
+    if cpus is not None:
+        try:
+            want = [int(c) for c in cpus.split(",") if c.strip()]
+        except ValueError:
+            _fail(f"--cpus must be CPU numbers separated by commas, got {cpus!r}")
+    if priority < 0 or priority > 99:
+        _fail(f"--rt-priority must be 0..99, got {priority}")
+    if priority or want is not None:
+        sys.stderr.write(apply_realtime(priority, want)[1] + "\n")
+
+
 def keygen(
     out: Annotated[Path, typer.Option("--out", help="File to write the new secret to.")],
     force: Annotated[bool, typer.Option("--force", help="Overwrite an existing file.")] = False,
@@ -107,6 +128,8 @@ def machine_station(
     params: ParamsOpt = None,
     key: KeyOpt = None,
     insecure: InsecureOpt = False,
+    rt_priority: RtPriorityOpt = 10,
+    cpus: CpuOpt = None,
 ) -> None:
     """Run the machine station: UDP commands -> safety gate -> valves, feedback back.
 
@@ -130,10 +153,11 @@ def machine_station(
                              "config": repr(cfg)})
 
     def build() -> Any:
-        st = MachineStation(cfg, log=writer)
+        st = MachineStation(cfg, log=writer)  # --plant can: the bus key from cfg.key
         st.echo = True
         return st
 
+    _realtime(rt_priority, cpus)
     _serve(build, writer, duration)
 
 
@@ -165,6 +189,8 @@ def operator_station(
     log: LogOpt = None,
     key: KeyOpt = None,
     insecure: InsecureOpt = False,
+    rt_priority: RtPriorityOpt = 10,
+    cpus: CpuOpt = None,
 ) -> None:
     """Run the operator station: handle -> scheme -> commands; feedback force rendered."""
     from hydrohaptic.devices import available_devices, make_device
@@ -184,4 +210,5 @@ def operator_station(
         _fail(str(exc))
     writer = _open_log(log, {"station": "operator", "device": device, "scheme": scheme,
                              "connect": connect})
+    _realtime(rt_priority, cpus)
     _serve(lambda: OperatorStation(cfg, make_device(device), log=writer), writer, duration)
