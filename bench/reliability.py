@@ -15,8 +15,8 @@ Sections (all on 127.0.0.1, every loop bounded by a count):
   replays, wrong session, wrong type, wrong source, foreign hellos. Every class is
   rejected for a known reason; the counts are compared exactly.
 * ``can_fuzz`` — 1e5 fuzzed frames over python-can's virtual bus into ``CanMachine`` and
-  1e5 into ``SimulatedEcu``: random ids/DLC/bytes, single-bit flips of valid frames,
-  replays (frozen counter).
+  1e5 into ``SimulatedEcu``: random ids/DLC/bytes, single-bit flips of valid frames
+  (bad MAC), replays (stale freshness).
 * ``invalid_config`` — the CLI with bad settings: exit code, no log file, no datagram.
 * ``live`` (``--live``) — both CLI stations as processes: SIGSTOP of the operator for 1 s,
   its exit, then SIGKILL of the machine station; and five machine stations SIGKILLed at
@@ -228,16 +228,16 @@ _chan = itertools.count()
 def can_fuzz(n: int = 100_000, seed: int = 2) -> dict[str, Any]:
     """Three phases per receiver, each with an exact expectation.
 
-    40 % single-bit flips of valid frames (all ``bad_checksum``: CRC-8 catches every
-    single-bit error); 40 % as 20 % valid frames each followed at once by its replay (a
-    fresh sender: the valid ones step the counter by 1 and are accepted, every replay is
-    ``frozen_counter``); 20 % random ids/DLC/bytes (accepted + rejected = sent, every
-    rejection counted under a reason).
+    40 % single-bit flips of valid (secured) frames (all ``bad_mac``); 40 % as 20 % valid
+    frames each followed at once by its replay (a fresh sender: the valid ones step the
+    freshness by 1 and are accepted, every replay is ``stale_freshness``); 20 % random
+    ids/DLC/bytes (accepted + rejected = sent, every rejection counted under a reason).
     """
     import can
 
     from hydrohaptic.devices.can_bus import CanCodec, CanMachine, SimulatedEcu
 
+    key, session = bytes(range(32)), b"bench-run-nonce!"
     rng = random.Random(seed)
     ids = [0x100, 0x101, 0x200, 0x201, 0x210, 0x211, 0x220, 0x221, 0x300, 0x123, 0x7FF]
     n_flip, n_pairs = int(0.4 * n), int(0.2 * n)
@@ -248,15 +248,16 @@ def can_fuzz(n: int = 100_000, seed: int = 2) -> dict[str, Any]:
         tx = can.Bus(interface="virtual", channel=ch)
         rx_bus = can.Bus(interface="virtual", channel=ch)
         if target == "CanMachine":
-            dev: Any = CanMachine("excavator-20t", bus=rx_bus, clock=lambda: 0.0)
+            dev: Any = CanMachine("excavator-20t", bus=rx_bus, clock=lambda: 0.0, key=key,
+                                  session=session)
             dev.open()
             names = ["JOINTS_A", "P_HEAD_A", "P_ROD_A", "ECU_STATUS"]
         else:
-            dev = SimulatedEcu("excavator-20t", rx_bus)
+            dev = SimulatedEcu("excavator-20t", rx_bus, key, session)
             names = ["VALVE_CMD_A"]
-        db = CanCodec().db
+        db = CanCodec(key, session).db
         zeros = {nm: {sg.name: 0.0 for sg in db.get_message_by_name(nm).signals
-                      if sg.name not in ("COUNTER", "CHECKSUM")} for nm in names}
+                      if sg.name not in ("FRESHNESS", "MAC")} for nm in names}
 
         def drain(dev: Any = dev, target: str = target) -> None:
             if target == "CanMachine":
@@ -267,7 +268,8 @@ def can_fuzz(n: int = 100_000, seed: int = 2) -> dict[str, Any]:
         def send(frames: list[tuple[int, bytes]], tx: Any = tx, drain: Any = drain) -> None:
             for k in range(0, len(frames), 500):  # the receivers drain <= 1000 per call
                 for fid, data in frames[k:k + 500]:
-                    tx.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
+                    tx.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False,
+                                        is_fd=len(data) > 8))
                 drain()
 
         def snapshot(dev: Any = dev) -> tuple[int, dict[str, int]]:
@@ -275,22 +277,22 @@ def can_fuzz(n: int = 100_000, seed: int = 2) -> dict[str, Any]:
 
         t_start = time.perf_counter()
         phases: dict[str, Any] = {}
-        sender = CanCodec()
+        sender = CanCodec(key, session)
         flips = []
         for _ in range(n_flip):
             nm = rng.choice(names)
             fid, good = sender.encode(nm, zeros[nm])
             b = bytearray(good)
-            b[rng.randrange(8)] ^= 1 << rng.randrange(8)
+            b[rng.randrange(len(b))] ^= 1 << rng.randrange(8)
             flips.append((int(fid), bytes(b)))
         r0, c0 = snapshot()
         send(flips)
         r1, c1 = snapshot()
         phases["bitflip"] = {"sent": n_flip, "rejected": r1 - r0,
-                             "bad_checksum": c1.get("bad_checksum", 0) - c0.get("bad_checksum", 0)}
+                             "bad_mac": c1.get("bad_mac", 0) - c0.get("bad_mac", 0)}
         phases["bitflip"]["exact"] = phases["bitflip"]["rejected"] == n_flip \
-            == phases["bitflip"]["bad_checksum"]
-        fresh = CanCodec()
+            == phases["bitflip"]["bad_mac"]
+        fresh = CanCodec(key, session)
         pairs = []
         for _ in range(n_pairs):
             nm = rng.choice(names)
@@ -298,17 +300,20 @@ def can_fuzz(n: int = 100_000, seed: int = 2) -> dict[str, Any]:
             pairs += [(int(fid), good), (int(fid), good)]
         send(pairs)
         r2, c2 = snapshot()
-        frozen = c2.get("frozen_counter", 0) - c1.get("frozen_counter", 0)
+        frozen = c2.get("stale_freshness", 0) - c1.get("stale_freshness", 0)
         # the ECU rejects (counts) well-formed frames that are not valve commands
         phases["valid_then_replay"] = {"sent": 2 * n_pairs, "rejected": r2 - r1,
-                                       "frozen_counter": frozen,
+                                       "stale_freshness": frozen,
                                        "exact": r2 - r1 == n_pairs == frozen}
+        ig0 = dev.ignored
         rand = []
         for _ in range(n_rand):
-            rand.append((rng.choice(ids), rng.randbytes(rng.choice((0, 3, 8, 8, 8)))))
+            rand.append((rng.choice(ids), rng.randbytes(rng.choice((0, 8, 24, 24, 24)))))
         send(rand)
         r3, c3 = snapshot()
-        phases["random"] = {"sent": n_rand, "rejected": r3 - r2, "accepted": n_rand - (r3 - r2),
+        ignored = dev.ignored - ig0  # ids this end sends itself
+        phases["random"] = {"sent": n_rand, "rejected": r3 - r2, "ignored_own_ids": ignored,
+                            "accepted": n_rand - (r3 - r2) - ignored,
                             "by_reason": {k: v - c2.get(k, 0) for k, v in sorted(c3.items())
                                           if v - c2.get(k, 0)}}
         wall = time.perf_counter() - t_start

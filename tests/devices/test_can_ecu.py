@@ -181,3 +181,16 @@ def test_station_device_moves_the_machine_over_the_authenticated_bus():
     assert fresh > 0.8 * n
     assert st["rejected"] == 0 and dev.rejected == 0 and st["trips"] == 0
     assert dev.ecu_process.proc.returncode == 0  # stopped when told
+
+
+def test_realtime_falls_back_with_one_warning_line(monkeypatch):
+    from hydrohaptic.devices import realtime
+
+    def refuse(*args):
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(realtime.os, "sched_setscheduler", refuse)
+    monkeypatch.setattr(realtime.os, "sched_setaffinity", refuse)
+    ok, line = realtime.apply_realtime(10, [0], pid=0)
+    assert not ok and line.startswith("warning: realtime: not permitted")
+    assert "SCHED_FIFO" in line and "affinity" in line and "\n" not in line
