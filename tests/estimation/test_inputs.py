@@ -262,7 +262,9 @@ def test_truncated_log_is_reported_and_refused_by_estimate(press, tmp_path):
 
 
 def test_truncated_log_with_nothing_recovered(press, tmp_path):
-    raw = press["log"].read_bytes()  # one chunk: a cut at 50 % leaves no message
+    # written as one chunk (no wall-clock flush, which would split it on a slow machine):
+    # a cut at 50 % leaves no message
+    raw = _rewrite(press, "one_chunk.mcap").read_bytes()
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(raw[: len(raw) // 2])
     for cmd in (["identify", str(cut), "--out", str(tmp_path / "P.toml")],

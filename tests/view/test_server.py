@@ -150,6 +150,9 @@ def test_page_drives_the_safety_state_machine(served):
         assert session.ms.safety.active
         ws.send(json.dumps({"type": "scheme", "name": "rate-force"}))
         hold([0.6, 0.0, 0.0], True, 0.6)
+        t_end = time.monotonic() + 5.0  # a loaded machine may take longer to get to it
+        while session.counts.get("scheme_refused", 0) == 0 and time.monotonic() < t_end:
+            hold([0.6, 0.0, 0.0], True, 0.1)
         assert session.op.cfg.scheme == "rate-stiffness"  # refused while enabled
         assert session.counts["scheme_refused"] == 1
         assert any(abs(u) > 0.0 for u in session.ms.u)
