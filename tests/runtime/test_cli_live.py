@@ -25,7 +25,11 @@ def _port() -> int:
 
 
 def _cli(*args: str) -> list[str]:
-    return [sys.executable, "-c", "from hydrohaptic.cli import main; main()", *args]
+    # the stations' loops without SCHED_FIFO here: a real-time loop spinning on a shared
+    # 2-core test machine starves the other test worker's wall-clock tests
+    rt = ["--rt-priority", "0"] if args[:1] in (("machine-station",), ("operator-station",)) \
+        and "--rt-priority" not in args else []
+    return [sys.executable, "-c", "from hydrohaptic.cli import main; main()", *args, *rt]
 
 
 def _key(tmp_path) -> str:
@@ -204,7 +208,8 @@ def test_can_plant_moves_over_the_authenticated_bus_with_its_ecu_process(tmp_pat
     port = _port()
     key = _key(tmp_path)
     m = subprocess.Popen(_cli("machine-station", "--plant", "can", "--listen",
-                              f"127.0.0.1:{port}", "--duration", "30", "--key", key),
+                              f"127.0.0.1:{port}", "--duration", "30", "--key", key,
+                              "--rt-priority", "10"),
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     lines: list[str] = []
     _reader(m, lines)

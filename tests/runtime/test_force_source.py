@@ -420,7 +420,11 @@ def test_station_retares_on_the_commands_rising_edge(runs):
 
 
 def _cli(*args: str) -> list[str]:
-    return [sys.executable, "-c", "from hydrohaptic.cli import main; main()", *args]
+    # the stations' loops without SCHED_FIFO here: a real-time loop spinning on a shared
+    # 2-core test machine starves the other test worker's wall-clock tests
+    rt = ["--rt-priority", "0"] if args[:1] in (("machine-station",), ("operator-station",)) \
+        and "--rt-priority" not in args else []
+    return [sys.executable, "-c", "from hydrohaptic.cli import main; main()", *args, *rt]
 
 
 def test_cli_params(runs, tmp_path):
