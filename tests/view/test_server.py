@@ -138,12 +138,15 @@ def test_page_drives_the_safety_state_machine(served):
     with _ws(server) as ws:
         _states(ws, 2)
 
+        moved = [0.0]  # largest valve command seen while holding
+
         def hold(x, enable, seconds):
             t_end = time.monotonic() + seconds
             while time.monotonic() < t_end:
                 ws.send(json.dumps({"type": "input", "x": x, "enable": enable,
                                     "source": "test"}))
                 time.sleep(0.03)
+                moved[0] = max(moved[0], max(abs(u) for u in session.ms.u))
 
         hold([0.0, 0.0, 0.0], False, 0.3)
         hold([0.0, 0.0, 0.0], True, 0.4)   # rising edge of enable, handle centred
@@ -155,7 +158,9 @@ def test_page_drives_the_safety_state_machine(served):
             hold([0.6, 0.0, 0.0], True, 0.1)
         assert session.op.cfg.scheme == "rate-stiffness"  # refused while enabled
         assert session.counts["scheme_refused"] == 1
-        assert any(abs(u) > 0.0 for u in session.ms.u)
+        # the valves moved under the scheme kept (sampled while holding: an instant can
+        # fall in the deadband, or after a watchdog trip when the test machine stalls)
+        assert moved[0] > 0.0
         ws.send('{"type": "estop"}')
         hold([0.6, 0.0, 0.0], True, 0.3)
         s = session.ms.safety
