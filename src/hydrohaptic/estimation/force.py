@@ -316,6 +316,11 @@ class QuasiStaticForce:
             self.tare(q, p_head, p_rod)
         return self.update(q, p_head, p_rod)
 
+    def warm_up(self, q: FloatArray, p_head: FloatArray, p_rod: FloatArray) -> None:
+        """Compile the one-pass kernel on a sample (no state changes: no tare, no
+        filter step)."""
+        self.raw(q, p_head, p_rod)
+
     def retare(self) -> None:
         """Take the next sample as zero (the operator's re-tare, arm in free air)."""
         self.tare_pending = True

@@ -480,6 +480,12 @@ class IdentifiedForce:
         F = self.update(q, p_head, p_rod, neutral=neutral)
         return cabin_force(self._pose, F, q, self._f_C)
 
+    def warm_up(self, q: NDArray[np.float64], p_head: NDArray[np.float64],
+                p_rod: NDArray[np.float64]) -> None:
+        """Compile the kernels of :meth:`__call__` on a sample without changing any state
+        (no tare-window sample, no filter step): the pose kernel."""
+        self._pose.update(np.ascontiguousarray(q, dtype=float))
+
     def summary(self) -> dict[str, Any]:
         """Counts and the tare for the station's JSON summary."""
         return {"model": self.ident.model, "calls": self.calls, "estimates": self.estimates,

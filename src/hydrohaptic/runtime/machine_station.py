@@ -280,10 +280,26 @@ class MachineStation:
         self.device.neutral()
         self.link = link if link is not None else UdpLink(self.cfg.listen)
         self.reading = self.device.read()
+        self._warm_up(self.reading)
         self._event(0.0, "station_start",
                     f"machine {self.cfg.machine} plant {self.cfg.plant} on "
                     f"{self.link.address[0]}:{self.link.address[1]}; force source "
                     f"{type(self.force_source).__name__}")
+
+    def _warm_up(self, r: MachineReading) -> None:
+        """Compile, before the loop starts, the kernels its first ticks call (the
+        controller, the pose, the force estimator's): on a cold numba cache the first
+        call takes seconds, which in the wall-clock loop would trip the watchdog. Changes
+        no state (the controller writes into a scratch array, the estimator's
+        ``warm_up`` is pure)."""
+        q = np.ascontiguousarray(r.q, dtype=float)
+        if not np.all(np.isfinite(q)):
+            return
+        self._fast_ctl.step_into(q, [0.0, 0.0, 0.0], np.zeros(self.n_valves))
+        self._pose.tip_cabin(q)
+        warm = getattr(self.force_source, "warm_up", None)
+        if callable(warm):
+            warm(q, r.p_head, r.p_rod)
 
     def close(self) -> None:
         """Valves neutral, close everything (idempotent)."""
