@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import json
 import math
-import tomllib
 from pathlib import Path
 from typing import Any
 
@@ -37,6 +36,7 @@ from hydrohaptic.machines.schema import (
     MAX_TORQUE,
     MAX_VISCOUS,
 )
+from hydrohaptic.tomlfile import read_toml
 
 
 def _toml_value(v: Any) -> str:
@@ -163,21 +163,7 @@ def read_params(path: Path) -> Identification:
     """
     if not path.is_file():
         raise ValueError(f"{path}: no such parameter file")
-    try:
-        raw = path.read_bytes()
-        if len(raw) > MAX_FILE_BYTES:
-            raise ValueError(f"{path}: {len(raw)} bytes is too large for a parameter file "
-                             f"(at most {MAX_FILE_BYTES})")
-        doc = tomllib.loads(raw.decode("utf-8"))
-    except UnicodeDecodeError as exc:
-        raise ValueError(f"{path}: not UTF-8 text (byte {exc.start}: "
-                         f"{raw[exc.start:exc.start + 1]!r})") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"{path}: not valid TOML: {exc}") from None
-    except RecursionError:
-        raise ValueError(f"{path}: not valid TOML: nested too deeply") from None
-    except OSError as exc:
-        raise ValueError(f"{path}: cannot read: {exc}") from None
+    doc = read_toml(path, "a parameter file", max_bytes=MAX_FILE_BYTES)
     try:
         return _identification(doc)
     except KeyError as exc:

@@ -7,7 +7,6 @@ nothing is returned half-loaded: a description either validates whole or raises
 
 from __future__ import annotations
 
-import tomllib
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -15,6 +14,7 @@ from typing import Any
 from pydantic import ValidationError
 
 from hydrohaptic.machines.schema import MachineSpec
+from hydrohaptic.tomlfile import read_toml
 
 
 class MachineError(ValueError):
@@ -110,21 +110,10 @@ def load_spec(name_or_path: str | Path) -> tuple[MachineSpec, Path]:
     """
     path = machine_path(name_or_path)
     try:
-        raw = path.read_bytes()
-        if len(raw) > MAX_FILE_BYTES:
-            raise MachineError(f"{path}: {len(raw)} bytes is too large for a machine "
-                               f"description (at most {MAX_FILE_BYTES})")
-        data = tomllib.loads(raw.decode("utf-8"))
-    except UnicodeDecodeError as exc:
-        raise MachineError(f"{path}: not UTF-8 text (byte {exc.start}: "
-                           f"{raw[exc.start:exc.start + 1]!r}); save the file as UTF-8"
-                           ) from None
-    except tomllib.TOMLDecodeError as exc:
-        raise MachineError(f"{path}: not valid TOML: {exc}") from None
-    except RecursionError:
-        raise MachineError(f"{path}: not valid TOML: nested too deeply") from None
-    except OSError as exc:
-        raise MachineError(f"{path}: cannot read: {exc}") from None
+        data = read_toml(path, "a machine description", hint="; save the file as UTF-8",
+                         max_bytes=MAX_FILE_BYTES)
+    except ValueError as exc:
+        raise MachineError(str(exc)) from None
     try:
         spec = MachineSpec.model_validate(data)
     except ValidationError as exc:
