@@ -104,17 +104,12 @@ def test_forged_feedback_does_not_blind_the_operator(pair) -> None:  # type: ign
     op = pair.operator
     f_before = list(op.f_e_C)
     evil = _stranger()
-    m_addr = pair.machine.link.address
     fb = Feedback(state=0, f_e=(float("nan"), 0.0, 0.0), force_source=2, p_tip=(0, 0, 0))
-    s = UdpLink(m_addr[:1] + (0,))
-    try:
-        for seq in (10**6, 0xFFFFFFFF):
-            for raw in (evil.seal(fb, session=op.session, seq=seq, t=1e6, counter=0),
-                        encode(fb, session=op.session, seq=seq, t=1e6, counter=0)):
-                pair.machine.link._raw_send(raw, op.link.address)  # from the machine's port
-        op.base_tick(pair.now())
-    finally:
-        s.close()
+    for seq in (10**6, 0xFFFFFFFF):
+        for raw in (evil.seal(fb, session=op.session, seq=seq, t=1e6, counter=0),
+                    encode(fb, session=op.session, seq=seq, t=1e6, counter=0)):
+            pair.machine.link._raw_send(raw, op.link.address)  # from the machine's port
+    op.base_tick(pair.now())
     assert op.counts["rejected:bad_auth"] == 2 and op.counts["rejected:not_authenticated"] == 2
     assert op.last_rx_seq < 10**6 and op.f_e_C == f_before
     pair.run(0.5)

@@ -247,7 +247,6 @@ class MachineStation:
                 lambda kind, detail: self._event(self._now, kind, detail))
         self.n_valves = len(names)
         self.u = np.zeros(self.n_valves)          # command applied to the valves
-        self._u_ctl = np.zeros(self.n_valves)     # last coordinated-control output
         self._u_new = np.zeros(self.n_valves)     # work array of the control tick
         self.link: DatagramLink | None = None
         self.seq = 0
@@ -353,7 +352,6 @@ class MachineStation:
         if not (safety.tick(t) and safety.command is not None):  # motion not allowed
             if self.u.any():
                 self.u[:] = 0.0
-                self._u_ctl[:] = 0.0
                 self.device.write_valves(self.u)
                 self.neutral_since = t
                 self._event(t, "valves_neutral", "motion not allowed")
@@ -408,7 +406,6 @@ class MachineStation:
             self.safety.reject(t, "controller_output", f"u={ul}")
             u[:] = 0.0
             ul = [0.0] * len(ul)
-        self._u_ctl[:] = u
         self.u[:] = u
         self.device.write_valves(self.u)
         if any(ul):
