@@ -72,3 +72,29 @@ def test_fast_pose_matches_the_reference_kinematics(exc: hh.Machine) -> None:
         v = rng.normal(size=3) * 1e4
         np.testing.assert_allclose(pose.to_cabin(v, q, -1.0), -(R_C.T @ v), rtol=0,
                                    atol=1e-9 * float(np.max(np.abs(v))))
+
+
+def test_pose_cabin_kernel_equals_update_then_rotate_to_the_bit(exc: hh.Machine) -> None:
+    """FastPose.tip_cabin / to_cabin (one compiled call) give the bits of update() then
+    the Python-float rotation they replace, and leave the same frames behind."""
+    import struct
+
+    pose, ref = FastPose(exc), FastPose(exc)
+    rng = np.random.default_rng(11)
+    bits = struct.Struct("<3d").pack
+    qs = [*_poses(exc, 300, 12), *(rng.uniform(-7.0, 7.0, exc.n) for _ in range(300))]
+    for q in qs:
+        assert bits(*pose.tip_cabin(q)) == bits(*ref.tip_cabin_reference(q))
+        for a, b in ((pose.R_B, ref.R_B), (pose.p_B, ref.p_B), (pose.tip, ref.tip),
+                     (pose.J, ref.J)):
+            assert a.tobytes() == b.tobytes()
+        v = rng.normal(size=3) * 10.0 ** rng.uniform(-3, 6)
+        sign = float(rng.choice([1.0, -1.0]))
+        got, want = pose.to_cabin(v, q, sign), ref.to_cabin_reference(v, q, sign)
+        assert bits(*got) == bits(*want)
+        assert all(type(x) is float for x in got)
+    # non-finite input passes through as the reference does (NaN stays NaN)
+    q = qs[0].copy()
+    q[1] = np.nan
+    got, want = pose.tip_cabin(q), ref.tip_cabin_reference(q)
+    assert [np.isnan(x) for x in got] == [np.isnan(x) for x in want]

@@ -14,13 +14,15 @@ Each is tested against its reference (``tests/test_kinematics_fast.py``).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from hydrohaptic import kinematics as _kinematics
 from hydrohaptic.actuators import Actuators
-from hydrohaptic.hydraulics import _jit
+from hydrohaptic.hydraulics import _jit, flush_if_callees_changed
 from hydrohaptic.kinematics import (
     chain_arrays,
     damped_rates_into,
@@ -73,6 +75,32 @@ def gravity_into(pi: FloatArray, gravity_B: FloatArray, R_B: FloatArray, p_B: Fl
 gravity = _jit(gravity_into)
 
 
+def pose_cabin_into(R_origin: FloatArray, p_origin: FloatArray, axis: FloatArray,
+                    tool_index: int, p_tool: FloatArray, q: FloatArray, R_B: FloatArray,
+                    p_B: FloatArray, tip: FloatArray, J: FloatArray, use_tip: bool,
+                    v0: float, v1: float, v2: float, sign: float
+                    ) -> tuple[float, float, float]:
+    """:func:`~hydrohaptic.kinematics.pose_jacobian_into` at ``q`` (rad; ``R_B``, ``p_B``,
+    ``tip``, ``J`` written), then ``sign R_C^T v`` with ``R_C = R_B[0]`` and ``v`` the tool
+    point (``use_tip``, m) or ``(v0, v1, v2)``: :meth:`FastPose.tip_cabin` and
+    :meth:`FastPose.to_cabin` in one call, the same operations in the same order as
+    :meth:`FastPose._rotate_T` on Python floats (no fast-math: the same bits, tested)."""
+    pose_jacobian(R_origin, p_origin, axis, tool_index, p_tool, q, R_B, p_B, tip, J)
+    if use_tip:
+        v0, v1, v2 = tip[0], tip[1], tip[2]
+    R = R_B[0]
+    return (sign * (R[0, 0] * v0 + R[1, 0] * v1 + R[2, 0] * v2),
+            sign * (R[0, 1] * v0 + R[1, 1] * v1 + R[2, 1] * v2),
+            sign * (R[0, 2] * v0 + R[1, 2] * v1 + R[2, 2] * v2))
+
+
+#: :func:`pose_cabin_into` compiled (one call of 15 arguments where
+#: :meth:`FastPose.update` and the Python rotation took about twice its time).
+pose_cabin = _jit(pose_cabin_into)
+# the kernel inlines kinematics.pose_jacobian_into: its cache must follow that file too
+flush_if_callees_changed(pose_cabin, (_kinematics,))
+
+
 class FastPose:
     """Compiled pose of a machine (:func:`hydrohaptic.kinematics.pose_jacobian_into`):
     tool point and cabin frame without allocation, for the loop's 100 Hz bookkeeping.
@@ -96,12 +124,28 @@ class FastPose:
                       q, self.R_B, self.p_B, self.tip, self.J)
 
     def tip_cabin(self, q: FloatArray) -> list[float]:
-        """Tool point in the cabin frame, m."""
+        """Tool point in the cabin frame, m (the frames at ``q`` updated)."""
+        return [*pose_cabin(self.R_origin, self.p_origin, self.axis, self.tool_index,
+                            self.p_tool, q, self.R_B, self.p_B, self.tip, self.J, True,
+                            0.0, 0.0, 0.0, 1.0)]
+
+    def to_cabin(self, v_B: FloatArray | Sequence[float], q: FloatArray,
+                 sign: float = 1.0) -> list[float]:
+        """``sign R_C^T v_B``: a base-frame vector in the cabin frame at ``q`` (the frames
+        at ``q`` updated)."""
+        return [*pose_cabin(self.R_origin, self.p_origin, self.axis, self.tool_index,
+                            self.p_tool, q, self.R_B, self.p_B, self.tip, self.J, False,
+                            float(v_B[0]), float(v_B[1]), float(v_B[2]), float(sign))]
+
+    def tip_cabin_reference(self, q: FloatArray) -> list[float]:
+        """:meth:`tip_cabin` as :meth:`update` then :meth:`_rotate_T` (the reference of
+        the one-call kernel, tests)."""
         self.update(q)
         return self._rotate_T(self.tip.tolist(), 1.0)
 
-    def to_cabin(self, v_B: FloatArray, q: FloatArray, sign: float = 1.0) -> list[float]:
-        """``sign R_C^T v_B``: a base-frame vector in the cabin frame at ``q``."""
+    def to_cabin_reference(self, v_B: FloatArray | Sequence[float], q: FloatArray,
+                           sign: float = 1.0) -> list[float]:
+        """:meth:`to_cabin` as :meth:`update` then :meth:`_rotate_T` (tests)."""
         self.update(q)
         return self._rotate_T([float(v_B[0]), float(v_B[1]), float(v_B[2])], sign)
 

@@ -34,6 +34,14 @@ def test_sim_machine_rejects_bad_valves():
     assert m.rejected == 1 and np.all(m._u == 0.0)
     m.write_valves(np.array([0.0, 1.5, 0.0, 0.0]))
     assert m.rejected == 2 and np.all(m._u == 0.0)
+    for bad in (np.array([0.0, 0.0, 0.0]), np.zeros((2, 4)), np.array([-np.inf, 0, 0, 0]),
+                np.array([0.0, 0.0, 0.0, -1.0000001])):
+        m.write_valves(np.array([0.5, 0.5, 0.5, 0.5]))
+        m.write_valves(bad)  # wrong length, 2-D, infinite, just out of range: neutral
+        assert np.all(m._u == 0.0)
+    assert m.rejected == 6
+    m.write_valves(np.array([1.0, -1.0, 0.25, 0.0]))  # the limits themselves pass
+    assert m.rejected == 6 and m._u.tolist() == [1.0, -1.0, 0.25, 0.0]
     m.step()
     assert m.plant.rejected_commands == 0
     m.close()

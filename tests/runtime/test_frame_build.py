@@ -14,6 +14,7 @@ from hydrohaptic.runtime.protocol import (
     Frame,
     decode_payload,
     encode_payload,
+    make_feedback,
     make_frame,
 )
 from hydrohaptic.runtime.safety import _within, all_finite
@@ -46,6 +47,33 @@ def test_decoded_messages_equal_init_built() -> None:
             pass
         else:
             raise AssertionError("a built frame must stay frozen")
+
+
+def test_feedback_built_and_packed_as_by_init_and_two_structs() -> None:
+    """make_feedback equals Feedback(...), and the one-struct payload has the bytes of the
+    header struct and the arrays' struct end to end (the encoding before)."""
+    import struct
+
+    import pytest
+
+    from hydrohaptic.runtime.protocol import _FB_HEAD, _fb_arrays
+
+    rng = random.Random(4)
+    for _ in range(300):
+        n, k = rng.randint(0, 24), rng.randint(0, 24)
+        args = (rng.randint(0, 31), tuple(rng.gauss(0, 1e4) for _ in range(3)),
+                rng.randint(0, 2), tuple(rng.uniform(-9, 9) for _ in range(3)),
+                tuple(rng.gauss(0, 1) for _ in range(n)),
+                tuple(rng.uniform(-1, 1) for _ in range(k)), rng.random())
+        fb = make_feedback(*args)
+        _same(fb, Feedback(*args))  # type: ignore[arg-type]
+        s, f_e, src, p, q, u, echo = args
+        two = (_FB_HEAD.pack(s, src, *f_e, *p, n, k, echo) + _fb_arrays(n, k).pack(*q, *u))
+        assert encode_payload(fb)[1] == two
+    with pytest.raises(ValueError, match="f_e and p_tip"):  # would shift into one struct
+        encode_payload(make_feedback(0, (1.0, 2.0), 0, (1.0, 2.0, 3.0, 4.0), (), (), 0.0))
+    with pytest.raises(struct.error):
+        encode_payload(make_feedback(0, (1.0, 2.0, 3.0), 0, (1.0, 2.0, 3.0), ("x",), (), 0.0))
 
 
 def test_plain_loop_checks_match_generators() -> None:

@@ -177,11 +177,15 @@ class SimMachine(MachineDevice):
     def write_valves(self, u: NDArray[np.float64]) -> None:
         """Set the command used by the next :meth:`step`; bad values -> neutral."""
         a = np.asarray(u, dtype=float)
-        vals = a.tolist() if a.ndim == 1 else None
-        if (vals is None or len(vals) != self._u.shape[0]
-                or not all(-1.0 <= x <= 1.0 for x in vals)):  # NaN fails too
+        ok = a.ndim == 1 and a.shape[0] == self._u.shape[0]
+        if ok:
+            for x in a.tolist():  # a plain loop, not all() over a generator
+                if not -1.0 <= x <= 1.0:  # NaN fails too
+                    ok = False
+                    break
+        if not ok:
             self.rejected += 1
-            self._u[:] = 0.0
+            self._u.fill(0.0)
             return
         self._u[:] = a
 

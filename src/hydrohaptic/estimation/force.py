@@ -94,8 +94,7 @@ def cabin_force(pose: FastPose, F_end_B: Sequence[float] | FloatArray, q: FloatA
     out : list of 3 float, optional
         Written in place and returned.
     """
-    pose.update(q)
-    f = pose._rotate_T([float(F_end_B[0]), float(F_end_B[1]), float(F_end_B[2])], -1.0)
+    f = pose.to_cabin(F_end_B, q, -1.0)  # one compiled call: the frames and the rotation
     if out is None:
         return f
     out[0], out[1], out[2] = f

@@ -28,7 +28,7 @@ import dataclasses
 import math
 import sys
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -43,10 +43,10 @@ from hydrohaptic.runtime.link import Address, DatagramLink, UdpLink, is_loopback
 from hydrohaptic.runtime.loop import LoopStats, MultiRateLoop, Task, compute_n_ticks, run_ticks
 from hydrohaptic.runtime.protocol import (
     MAX_AXES,
-    Feedback,
     Heartbeat,
     HelloAck,
     Message,
+    make_feedback,
 )
 from hydrohaptic.runtime.safety import MachineSafety, SafetyConfig
 from hydrohaptic.runtime.secure import SecureChannel
@@ -415,15 +415,17 @@ class MachineStation:
         if not sensors_ok:
             self.safety.fault(t, "sensor_fault", "stale or non-finite sensor data")
         u = self._u_new
-        u[:] = 0.0
+        u.fill(0.0)
         motion = self.safety.motion(t) if sensors_ok else None
         if sensors_ok:
             p_tip = self._pose.tip_cabin(q)
-            self.p_tip_C[:] = p_tip
+            p_tip_C = self.p_tip_C  # element by element: a list into a slice costs 3x
+            p_tip_C[0], p_tip_C[1], p_tip_C[2] = p_tip
         if motion is None:
             self.anchor = None
         else:
             mode, vec = motion
+            v: Sequence[float]
             if mode == "position":
                 if self.anchor is None:
                     self.anchor = list(p_tip)
@@ -431,13 +433,15 @@ class MachineStation:
                 v = tip_servo(p_ref, p_tip, self.cfg.K_servo, self.cfg.v_tip_max)
             else:
                 self.anchor = None
-                v = list(vec)
+                v = vec  # the frame's tuple (step_into copies it)
             self._fast_ctl.step_into(np.ascontiguousarray(q, dtype=float), v, u)
         ul = u.tolist()
-        if not all(-1.0 <= x <= 1.0 for x in ul):  # NaN fails the comparison too
-            self.safety.reject(t, "controller_output", f"u={ul}")
-            u[:] = 0.0
-            ul = [0.0] * len(ul)
+        for x in ul:  # a plain loop, not all() over a generator
+            if not -1.0 <= x <= 1.0:  # NaN fails the comparison too
+                self.safety.reject(t, "controller_output", f"u={ul}")
+                u.fill(0.0)
+                ul = [0.0] * len(ul)
+                break
         self.u[:] = u
         self._u_nonzero = any(ul)
         self.device.write_valves(self.u)
@@ -470,13 +474,13 @@ class MachineStation:
                 f_e[0], f_e[1], f_e[2] = float(f_C[0]), float(f_C[1]), float(f_C[2])
             else:
                 f_e[0] = f_e[1] = f_e[2] = 0.0
-            self.f_e_C[:] = f_e
+            f_e_C = self.f_e_C  # element by element: a list into a slice costs 3x
+            f_e_C[0], f_e_C[1], f_e_C[2] = f_e
         f0, f1, f2 = self._f_e_list
         p0, p1, p2 = self.p_tip_C.tolist()
-        self._send(Feedback(state=self.safety.state_flags(), f_e=(f0, f1, f2),
-                            force_source=self.force_source.code, p_tip=(p0, p1, p2),
-                            q=tuple(ql), u=tuple(self.u.tolist()),
-                            echo_t=self.last_cmd_t))
+        self._send(make_feedback(self.safety.state_flags(), (f0, f1, f2),
+                                 self.force_source.code, (p0, p1, p2), tuple(ql),
+                                 tuple(self.u.tolist()), self.last_cmd_t))
         if self.log is not None:
             qd = self._qd_none
             if qd.size != q.size:

@@ -248,11 +248,36 @@ def _fb_arrays(n: int, k: int) -> struct.Struct:
     return s
 
 
+#: A whole feedback payload (``_FB_HEAD`` then the arrays), by (joints, valves): one
+#: ``pack`` instead of two and a concatenation; little-endian standard sizes have no
+#: padding, so the bytes are those of the two structs end to end.
+_FB_PAYLOADS: dict[tuple[int, int], struct.Struct] = {}
+
+
+def _fb_payload(n: int, k: int) -> struct.Struct:
+    """The struct of a feedback payload with ``n`` joint angles and ``k`` valve commands
+    (made once per size)."""
+    s = _FB_PAYLOADS.get((n, k))
+    if s is None:
+        s = _FB_PAYLOADS[(n, k)] = struct.Struct(_FB_HEAD.format + f"{n}d{k}d")
+    return s
+
+
 def make_frame(kind: int, session: int, seq: int, t: float, counter: int,
                msg: Message) -> Frame:
     """``Frame(kind, session, seq, t, counter, msg)``, made as :func:`_built` makes it."""
     return _built(Frame, type=kind, session=session, seq=seq, t=t,
                   counter=counter, msg=msg)
+
+
+def make_feedback(state: int, f_e: tuple[float, float, float], force_source: int,
+                  p_tip: tuple[float, float, float], q: tuple[float, ...],
+                  u: tuple[float, ...], echo_t: float) -> Feedback:
+    """``Feedback(state, f_e, force_source, p_tip, q, u, echo_t)``, made as :func:`_built`
+    makes it (the machine station's 100 Hz frame: 0.5 us against 1.6 us through
+    ``__init__``); every field given, none converted."""
+    return _built(Feedback, state=state, f_e=f_e, force_source=force_source, p_tip=p_tip,
+                  q=q, u=u, echo_t=echo_t)
 
 
 def encode_payload(msg: Message) -> tuple[int, bytes]:
@@ -263,12 +288,14 @@ def encode_payload(msg: Message) -> tuple[int, bytes]:
                  | (F_TARE if msg.tare else 0))
         return T_COMMAND, Command._fmt.pack(flags, *msg.v, *msg.handle)
     if isinstance(msg, Feedback):
-        n, k = len(msg.q), len(msg.u)
+        q, u = msg.q, msg.u
+        n, k = len(q), len(u)
         if n > MAX_AXES or k > MAX_AXES:
             raise ValueError(f"at most {MAX_AXES} joints/valves, got {n}/{k}")
-        head = _FB_HEAD.pack(msg.state, msg.force_source, *msg.f_e, *msg.p_tip, n, k,
-                             msg.echo_t)
-        return T_FEEDBACK, head + _fb_arrays(n, k).pack(*msg.q, *msg.u)
+        if len(msg.f_e) != 3 or len(msg.p_tip) != 3:  # one struct: a short one would shift
+            raise ValueError(f"f_e and p_tip are 3 values each, got {msg.f_e}, {msg.p_tip}")
+        return T_FEEDBACK, _fb_payload(n, k).pack(msg.state, msg.force_source, *msg.f_e,
+                                                  *msg.p_tip, n, k, msg.echo_t, *q, *u)
     if isinstance(msg, Heartbeat):
         return T_HEARTBEAT, struct.pack("<BB", msg.role, msg.state)
     if isinstance(msg, HelloAck):

@@ -297,16 +297,18 @@ class SecureChannel:
         if not self.authenticated:
             return encode(msg, session=session, seq=seq, t=t, counter=counter)
         kind, payload = encode_payload(msg)
-        pairing = kind in (T_HELLO, T_HELLO_ACK)
-        aead = self._pairing if pairing else self._send
+        seq &= 0xFFFFFFFF
+        if kind == T_HELLO or kind == T_HELLO_ACK:  # pairing key, random nonce in the frame
+            extra = secrets.token_bytes(12)
+            head = HEADER.pack(MAGIC, SEALED_VERSION, kind, session & 0xFFFFFFFF, seq,
+                               float(t), counter & 0xFF, 12 + len(payload) + TAG_BYTES)
+            return head + extra + self._pairing.encrypt(extra, payload, head)
+        aead = self._send
         if aead is None:
             raise ProtocolError("no_session", "no session keys yet: pair first")
-        extra = secrets.token_bytes(12) if pairing else b""
-        ln = len(extra) + len(payload) + TAG_BYTES
-        head = HEADER.pack(MAGIC, SEALED_VERSION, kind, session & 0xFFFFFFFF,
-                           seq & 0xFFFFFFFF, float(t), counter & 0xFF, ln)
-        nonce = extra if pairing else _AEAD_NONCE.pack(self._tx_dir, seq & 0xFFFFFFFF)
-        return head + extra + aead.encrypt(nonce, payload, head)
+        head = HEADER.pack(MAGIC, SEALED_VERSION, kind, session & 0xFFFFFFFF, seq,
+                           float(t), counter & 0xFF, len(payload) + TAG_BYTES)
+        return head + aead.encrypt(_AEAD_NONCE.pack(self._tx_dir, seq), payload, head)
 
     def open(self, raw: bytes) -> Frame:
         """Check and open one frame; nothing of this channel changes unless it is genuine

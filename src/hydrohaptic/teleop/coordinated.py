@@ -440,7 +440,7 @@ class FastCoordinated:
         if q.shape[0] != self.lower.shape[0] or not (nv == 3 or nv == k):
             raise ValueError(f"need q of shape ({self.lower.shape[0]},) and v_tip of {k} or "
                              f"3 components, got {q.shape}, {nv}")
-        v_in = self._v_in[:nv]
+        v_in = self._v_in if nv == 3 else self._v_in[:nv]  # no view made for 3 rows
         for a in range(nv):
             v_in[a] = v_tip[a]
         r = coordinated_into(
