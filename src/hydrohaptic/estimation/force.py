@@ -269,7 +269,7 @@ class QuasiStaticForce:
                      self.tip_C) != 0:
             self.fallbacks += 1
             return self.raw_reference(q, p_head, p_rod)
-        return [float(f[0]), float(f[1]), float(f[2])]
+        return f.tolist()  # three Python floats (float(f[i]) each, in one call)
 
     def raw_reference(self, q: FloatArray, p_head: FloatArray, p_rod: FloatArray
                       ) -> list[float]:
@@ -295,15 +295,15 @@ class QuasiStaticForce:
 
     def update(self, q: FloatArray, p_head: FloatArray, p_rod: FloatArray) -> list[float]:
         """New sample; returns the filtered estimate (cabin frame, N)."""
-        r = self.raw(q, p_head, p_rod)
+        r0, r1, r2 = self.raw(q, p_head, p_rod)
         off, f, a = self.offset, self.f, self.alpha
         if not self._started:
-            for k in range(3):
-                f[k] = r[k] - off[k]
+            f[0], f[1], f[2] = r0 - off[0], r1 - off[1], r2 - off[2]
             self._started = True
-        else:
-            for k in range(3):
-                f[k] += a * (r[k] - off[k] - f[k])
+        else:  # written out (the loop's operations, in its order)
+            f[0] += a * (r0 - off[0] - f[0])
+            f[1] += a * (r1 - off[1] - f[1])
+            f[2] += a * (r2 - off[2] - f[2])
         return f
 
     def __call__(self, q: FloatArray, p_head: FloatArray, p_rod: FloatArray,

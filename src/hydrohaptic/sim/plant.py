@@ -216,7 +216,11 @@ class Plant:
                 index[i, 0] = m.joint(joint).dofadr[0]
         self._index = index
         self._qpos_adr = np.array([m.joint(j).qposadr[0] for j in self.machine.joint_names])
+        # the same addresses as numpy's own index type: fancy indexing by int32 takes its
+        # slow path (0.83 against 0.14 us for 4 joints); the values are the same
+        self._qpos_index = self._qpos_adr.astype(np.intp)
         self._dof_adr = np.array([m.joint(j).dofadr[0] for j in self.machine.joint_names])
+        self._dof_index = self._dof_adr.astype(np.intp)
         chain_links = self.machine.chain.link_names
         fixed = {name: k for name, k, _, _ in self.machine.chain.fixed_links}
         self._body_chain_index: dict[int, int] = {}
@@ -667,7 +671,7 @@ class Plant:
             from hydrohaptic.kinematics_fast import FastPose
 
             pose = self._pose = FastPose(self.machine)
-        pose.update(self._qpos[self._qpos_adr])
+        pose.update(self._qpos[self._qpos_index])
         return pose.R_B, pose.p_B
 
     def endpoint_force(self) -> FloatArray:
@@ -707,7 +711,7 @@ class Plant:
         net cylinder forces (cheap enough to call at 100 Hz in a closed loop: the
         compiled contact sum of :meth:`endpoint_force`)."""
         F_end, in_contact = self._endpoint()
-        return F_end, self._qpos[self._qpos_adr], in_contact  # (indexing copies)
+        return F_end, self._qpos[self._qpos_index], in_contact  # (indexing copies)
 
     def truth(self) -> Truth:
         """Ground truth at the current step (computed on demand)."""
@@ -759,7 +763,7 @@ class Plant:
     @property
     def joint_velocity(self) -> FloatArray:
         """Exact joint rates, rad/s (truth; a new array)."""
-        return self._qvel[self._dof_adr]
+        return self._qvel[self._dof_index]
 
     @property
     def actuator_velocity(self) -> FloatArray:
