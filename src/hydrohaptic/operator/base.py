@@ -81,10 +81,15 @@ class _Operator:
         """This step's ``n_noise`` standard normals (one row of the current block)."""
         rows = self._noise_rows
         if not rows:
-            rows = self._noise_rows = self.rng.standard_normal(
-                (NOISE_BLOCK, self._n_noise)).tolist()
+            block = self._noise_block = self.rng.standard_normal((NOISE_BLOCK, self._n_noise))
+            rows = self._noise_rows = block.tolist()
             rows.reverse()  # the rows in order, from the end: list.pop() a step
         return rows.pop()
+
+    #: The current block of normals as drawn (NOISE_BLOCK x n_noise): its row
+    #: ``NOISE_BLOCK - len(_noise_rows)`` is the next :meth:`_normals` returns (what a
+    #: compiled twin of a step reads; it then drops the rows it used from the list).
+    _noise_block: np.ndarray | None = None
 
     def step(self, obs: Observation) -> Intent:
         """One step; returns a new :class:`Intent` (see :meth:`update`)."""

@@ -16,7 +16,12 @@ import math
 
 from hydrohaptic.operator.action import Intent
 from hydrohaptic.operator.base import _Operator
-from hydrohaptic.operator.perception import Observation, PerceptNoise, weber_sigma
+from hydrohaptic.operator.perception import (
+    FloatDelay,
+    Observation,
+    PerceptNoise,
+    weber_sigma,
+)
 from hydrohaptic.operator.subjects import MOVE_MIN_S, Subject, resolve_strategy
 
 
@@ -137,6 +142,9 @@ class ForceTargetOperator(_Operator):
             raise ValueError(f"gain_true must be finite and > 0, got {gain_true}")
         # noise a step: the percept's, then the motor noise of every axis
         super().__init__(subject, n_axes, x_max, seed, dt, 1 + n_axes)
+        # scalar percepts: the same delay line on a ring of floats (a compiled step of
+        # the station can push into it: hydrohaptic.operator.force_target_kernel)
+        self._delay = FloatDelay(subject.reaction_delay, self.dt)  # type: ignore[assignment]
         #: The lag's goal per axis (:meth:`_act`): the centre but on the task axis.
         self._goal = [0.0] * n_axes
         self.channel = channel

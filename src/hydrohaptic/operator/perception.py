@@ -10,15 +10,20 @@ Ornstein-Uhlenbeck process, :class:`PerceptNoise`, with a correlation time of 0.
 since a judgement does not average away over 1 ms samples.
 
 Percepts reach the operator after the subject's reaction delay (:class:`ReactionDelay`,
-the one delay line of every operator).
+the one delay line of every operator; :class:`FloatDelay` is the same line for scalar
+percepts, on a ring of floats that a compiled twin can step too).
 """
 
 from __future__ import annotations
 
 import math
+from array import array
 from collections import deque
 from dataclasses import dataclass
 from typing import Generic, TypeVar
+
+import numpy as np
+from numpy.typing import NDArray
 
 #: z-score of 75 % correct.
 _Z75 = 0.6744897501960817
@@ -133,3 +138,58 @@ class ReactionDelay(Generic[_P]):
     def clear(self) -> None:
         """Empty the line (a new trial: nothing perceived yet)."""
         self._queue.clear()
+
+
+class FloatDelay:
+    """:class:`ReactionDelay` for scalar percepts: the same pushes and pops, on a ring of
+    ``steps`` floats (NaN: nothing perceived) instead of a queue of objects.
+
+    A percept pushed now comes out ``round(delay / dt)`` pushes later; None goes in for
+    nothing perceived and comes out as None (a NaN percept, never produced by the
+    operators, would come out as None too). The ring is an ``array('d')`` with a numpy view
+    (:attr:`ring_view`) over the same memory, so that a compiled step
+    (:mod:`hydrohaptic.operator.force_target_kernel`) pushes into the same line.
+
+    Parameters
+    ----------
+    delay : float
+        Reaction delay, s.
+    dt : float
+        Step, s.
+
+    Attributes
+    ----------
+    steps : int
+        The delay in steps (>= 0).
+    head : int
+        Index of the oldest percept in the ring (the next to come out).
+    """
+
+    __slots__ = ("steps", "head", "_ring")
+
+    def __init__(self, delay: float, dt: float) -> None:
+        self.steps = max(0, round(delay / dt))
+        self._ring = array("d", [math.nan]) * max(self.steps, 1)
+        self.head = 0
+
+    @property
+    def ring_view(self) -> NDArray[np.float64]:
+        """The ring as a numpy array over the same memory (NaN: nothing perceived)."""
+        return np.frombuffer(self._ring, dtype=np.float64)
+
+    def push(self, percept: float | None) -> float | None:
+        """Push this instant's percept (None: nothing perceived), pop the one from the
+        delay ago (None while the line fills)."""
+        s = self.steps
+        if s == 0:
+            return percept
+        ring, i = self._ring, self.head
+        out = ring[i]
+        ring[i] = math.nan if percept is None else percept
+        self.head = i + 1 if i + 1 < s else 0
+        return None if out != out else out
+
+    def clear(self) -> None:
+        """Empty the line (a new trial: nothing perceived yet)."""
+        self.ring_view[:] = math.nan
+        self.head = 0

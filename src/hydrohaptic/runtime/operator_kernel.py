@@ -305,6 +305,14 @@ class CompiledOperatorPath:
         and the feedback's age (s): the station's ``command``, ``f_out`` and
         ``stiffness``, the laws' state, the handle's rendered stiffness, hand force and
         master state and every counter, as the Python blocks leave them."""
+        position, stiff, intent = self.pack(x, xd, f_e, age)
+        operator_tick_kernel(self.W, self.L)
+        self.write_back(position, stiff, intent)
+
+    def pack(self, x: Any, xd: Any, f_e: Any, age: float) -> tuple[bool, bool, Any]:
+        """A tick's inputs into ``W`` (the handle reading, ``f_e``, the age, the intent,
+        the master's and the laws' state); returns (position command, stiffness
+        feedback, the handle's intent) for :meth:`write_back`."""
         n = self.n
         scheme, dev, master, st = self.scheme, self.device, self.master, self.state
         cmd, fb = scheme.command_law, scheme.feedback
@@ -332,7 +340,14 @@ class CompiledOperatorPath:
         if position:
             self._pstate_fmt.pack_into(self._buf, self._pstate_at, *cmd.ref, *cmd._anchor_m,
                                        *cmd._anchor_ref)
-        operator_tick_kernel(W, self.L)
+        return position, stiff, intent
+
+    def write_back(self, position: bool, stiff: bool, intent: Any) -> None:
+        """The kernel's outputs and state from ``W`` into the Python objects (see
+        :meth:`tick`), with one tick's counters."""
+        n = self.n
+        scheme, dev, master, st = self.scheme, self.device, self.master, self.state
+        cmd, fb = scheme.command_law, scheme.feedback
         # b: master x, xd, stiffness (n each), laws' state (K_c (n), engaged, re-take),
         # then the outputs: command (3), f_out, scheme stiffness, f_cmd (n each), saturated
         # and at-stop masks, hand force (n), counters (4)

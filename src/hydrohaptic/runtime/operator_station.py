@@ -179,6 +179,11 @@ class OperatorStation:
         self._want_compiled = bool(compiled)
         #: The compiled 1 kHz path (built when the station opens), or None.
         self.compiled: Any = None
+        #: (compiled path, simulated operator, the runner of several base ticks in one
+        #: compiled call in a simulated session or None where a block has no twin:
+        #: :mod:`hydrohaptic.runtime.operator_span`), built on first use and again when
+        #: either of the first two changes.
+        self._span: tuple[Any, Any, Any] | None = None
 
     def _event(self, t: float, kind: str, detail: str) -> None:
         self.counts[kind] = self.counts.get(kind, 0) + 1
@@ -306,6 +311,30 @@ class OperatorStation:
                 Task("command", c.command_period, self.command_tick),
                 Task("heartbeat", c.heartbeat_period, self.heartbeat_tick),
                 Task("log", c.log_period, self.log_tick)]
+
+    def base_span(self, k: int, m: int, base: float) -> int:
+        """Base ticks ``k .. k + m - 1`` (at ``k * base`` s) in one compiled call, for a
+        simulated session that has made sure nothing reaches or leaves the station in
+        them (:meth:`Session.run <hydrohaptic.runtime.session.Session.run>`): the first
+        tick's datagrams are received here, then as many ticks run compiled as need no
+        Python (:mod:`hydrohaptic.runtime.operator_span`). Returns that number; 0: tick
+        ``k`` is to run by :meth:`base_tick` (its datagrams already taken)."""
+        span = self._span
+        op = getattr(self.device, "op", None)
+        if span is None or span[0] is not self.compiled or span[1] is not op:
+            # (re)built for this compiled path and simulated operator
+            from hydrohaptic.runtime.operator_span import OperatorSpan
+
+            span = self._span = (self.compiled, op, OperatorSpan.build(self))
+        runner = span[2]
+        if runner is None:
+            return 0
+        t = k * base
+        self._now = t
+        link = self.link
+        if link is not None and link.maybe_pending():
+            self._receive(t)
+        return int(runner.run(k, m, base))
 
     def base_tick(self, t: float) -> None:
         """Receive, read the handle, scheme, bounded and ramped force, render."""

@@ -92,7 +92,16 @@ class SimulatedSession:
         The stations' event sinks (besides their own ``events`` lists).
     compiled : bool
         The operator station's compiled 1 kHz path where it has twins
-        (:mod:`hydrohaptic.runtime.operator_kernel`); False: the Python blocks.
+        (:mod:`hydrohaptic.runtime.operator_kernel`), and on the memory link its spans
+        of base ticks in one call (:attr:`spans`); False: the Python blocks, tick by tick.
+
+    Attributes
+    ----------
+    spans : bool
+        :meth:`run` lets the operator station run its base ticks several at a time where
+        nothing reaches or leaves either station between them
+        (:meth:`OperatorStation.base_span`; memory link only). The same results to the
+        bit; False: one tick at a time.
     """
 
     def __init__(self, device: MachineDevice, handle: HandleDevice, *, scheme: str,
@@ -137,6 +146,7 @@ class SimulatedSession:
         self.operator.open(o_link)
         self.links: tuple[DatagramLink, DatagramLink] = (o_link, m_link)
         self._tasks = [*self._checked(self.operator.tasks()), *self._checked(self.machine.tasks())]
+        self.spans = bool(compiled) and link == "memory"
         self._n_operator = len(self.operator.tasks())
         #: Set False to stop stepping the operator station (it "dies").
         self.operator_alive = True
@@ -176,8 +186,32 @@ class SimulatedSession:
         o_link, m_link = self.links
         base = self.base
         schedule, period = self._schedule(self._checked(list(observers)))
-        for _ in range(int(round(duration / base))):
+        k_end = self.k + int(round(duration / base))
+        spans = (self._span_lengths(schedule, period)
+                 if self.spans and each is None and before_machine is None else None)
+        operator = self.operator
+        while self.k < k_end:
             k = self.k
+            if (spans is not None and spans[k % period] > 1 and self.operator_alive
+                    and not o_link._queue and not m_link.maybe_pending()):
+                # nothing in flight to either station, no task of the operator's but its
+                # base tick, none of the machine's that sends before the span's last tick
+                j = operator.base_span(k, min(spans[k % period], k_end - k), base)
+                if j:
+                    for i in range(j):
+                        self.k = k + i
+                        for fn in schedule[(k + i) % period][1]:
+                            fn((k + i) * base)
+                    self.k = k + j
+                    continue
+                op_fns, m_fns = schedule[k % period]  # tick k the usual way (received)
+                t = k * base
+                for fn in op_fns:
+                    fn(t)
+                for fn in m_fns:
+                    fn(t)
+                self.k = k + 1
+                continue
             t = k * base
             if o_link._queue:  # impaired datagrams due now leave before either station runs
                 o_link.poll()
@@ -262,6 +296,26 @@ class SimulatedSession:
         self._halt = True
         if self.loop is not None:
             self.loop.stop()
+
+    def _span_lengths(self, schedule: list[tuple[list[Any], list[Any]]], period: int
+                      ) -> list[int]:
+        """Per phase of the schedule: how many ticks from it on the operator station may
+        run as one span (:meth:`OperatorStation.base_span`): the operator's base tick
+        alone in every one of them, and the machine's base tick alone (nothing sent to
+        the operator, no observer) in all but the last."""
+        op_base, m_base = [self.operator.base_tick], [self.machine.base_tick]
+        out = []
+        for p in range(period):
+            n = 0
+            while n < period:
+                op_fns, m_fns = schedule[(p + n) % period]
+                if op_fns != op_base:
+                    break
+                n += 1
+                if m_fns != m_base:
+                    break
+            out.append(n)
+        return out
 
     def _schedule(self, observers: list[tuple[Task, int]]
                   ) -> tuple[list[tuple[list[Any], list[Any]]], int]:

@@ -1,0 +1,269 @@
+"""Several operator-station base ticks in one compiled call: the steady state of a simulated
+operator holding a force.
+
+Between the ticks where a frame arrives, a command leaves or an observer looks, an
+operator station's base tick in a simulated session (:class:`~hydrohaptic.runtime.session.
+Session`, memory link) is always the same blocks: the simulated operator's step
+(:meth:`ForceTargetOperator.update <hydrohaptic.operator.ForceTargetOperator.update>`), the
+handle read and its checks (finite, link age), then the compiled scheme, guard, hand and
+master (:mod:`hydrohaptic.runtime.operator_kernel`). :func:`operator_span_kernel` runs ``m``
+such ticks in a row: the move-and-wait operator's twin
+(:mod:`hydrohaptic.operator.force_target_kernel`) and :func:`~hydrohaptic.runtime.
+operator_kernel.operator_tick_kernel` per tick, the state carried in their arrays, one
+packing before and one write-back after. It stops before any tick that needs Python (a
+judgement or the time-out may come, the noise block is used up, the feedback is older
+than the link time-out, the handle reading is not finite), and the station runs that tick
+the usual way; :class:`OperatorSpan` runs only when every block is the one it has a twin
+of (a move-and-wait :class:`~hydrohaptic.operator.ForceTargetOperator` on an
+:class:`~hydrohaptic.devices.operator_model.OperatorModelHandle` with three axes, a rate
+command on the compiled path, the machine reported active, a trial running).
+
+The session decides which ticks may run together (:meth:`Session.run
+<hydrohaptic.runtime.session.Session.run>`: no datagram in flight to either station and no
+task but the base ticks until the span's last tick), so the Python objects are the state of
+record between spans and every result is the one the per-tick path gives, to the bit
+(``tests/runtime/test_operator_span.py``: sessions with and without spans compared
+message by message, trace by trace, counter by counter).
+"""
+
+from __future__ import annotations
+
+import struct
+import sys
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from hydrohaptic.hydraulics import _jit, flush_if_callees_changed
+from hydrohaptic.operator.force_target_kernel import (
+    CH_FORCE,
+    CH_STIFFNESS,
+    CHANNELS,
+    O_AXIS,
+    O_CHANNEL,
+    O_LAG_X,
+    mw_step_kernel,
+    mw_step_needs_python,
+    pack_mw,
+    unpack_mw,
+)
+from hydrohaptic.runtime.operator_kernel import (
+    CMD_POSITION,
+    L_AGE,
+    L_FLAGS,
+    L_FOUT,
+    L_KM,
+    L_MX,
+    L_MXD,
+    L_N,
+    L_XDDES,
+    L_XDES,
+    L_XDF,
+    L_XF,
+    CompiledOperatorPath,
+    operator_tick_kernel,
+)
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+#: The station's scalars of a span (``S``): the time of the last feedback frame and the
+#: link time-out (s); the handle's inverse half-ranges (1/m, 3); the master state's time
+#: and step (s); the span's sums of the counters (the scheme's rejected inputs, the
+#: guard's limited axes and rejected forces, the master's rejected steps); the display's
+#: force on the operator's axes (N, 3) and whether there is one.
+(S_LAST_FB, S_LINK_TIMEOUT, S_INV, S_ST_T, S_MDT, S_R_SCHEME, S_LIMITED, S_R_GUARD,
+ S_R_MASTER, S_DISPLAY, S_HAS_DISPLAY) = (0, 1, 2, 5, 6, 7, 8, 9, 10, 11, 14)
+S_SIZE = 15
+
+
+@_jit
+def operator_span_kernel(W: FloatArray, L: IntArray, O: FloatArray, ring: FloatArray,
+                         normals: FloatArray, i_noise: int, S: FloatArray, m: int, k0: int,
+                         base: float) -> int:
+    """Base ticks ``k0 .. k0 + m - 1`` (at ``k * base`` s) of the operator station over
+    the path's array ``W`` (layout ``L``), the operator's ``O``, its delay ring, its block
+    of normals from row ``i_noise`` and the station's ``S`` (see the module docstring);
+    returns the ticks run (the next one needs Python)."""
+    n = L[L_N]
+    mx = W[L[L_MX]:L[L_MX] + n]
+    mxd = W[L[L_MXD]:L[L_MXD] + n]
+    km = W[L[L_KM]:L[L_KM] + n]
+    f_out = W[L[L_FOUT]:L[L_FOUT] + n]
+    xf = W[L[L_XF]:L[L_XF] + n]
+    xdf = W[L[L_XDF]:L[L_XDF] + n]
+    x_des = W[L[L_XDES]:L[L_XDES] + n]
+    xd_des = W[L[L_XDDES]:L[L_XDDES] + n]
+    flags = W[L[L_FLAGS]:L[L_FLAGS] + 4]
+    lag_x = O[O_LAG_X:O_LAG_X + 3]
+    lag_xd = O[O_LAG_X + 3:O_LAG_X + 6]
+    axis = int(O[O_AXIS])
+    channel = int(O[O_CHANNEL])
+    inv0, inv1, inv2 = S[S_INV], S[S_INV + 1], S[S_INV + 2]
+    avail = normals.shape[0] - i_noise
+    for j in range(m):
+        if j >= avail or mw_step_needs_python(O):
+            return j
+        t = (k0 + j) * base
+        age = t - S[S_LAST_FB]
+        if age > S[S_LINK_TIMEOUT]:
+            return j
+        # the handle read: the master's state as fractions of its range, checked finite
+        x0, x1, x2 = mx[0] * inv0, mx[1] * inv1, mx[2] * inv2
+        v0, v1, v2 = mxd[0] * inv0, mxd[1] * inv1, mxd[2] * inv2
+        chk = x0 + x1 + x2 + v0 + v1 + v2
+        if not (chk - chk == 0.0):
+            return j
+        if channel == CH_STIFFNESS:
+            cue, has = km[axis], True
+        elif channel == CH_FORCE:
+            cue, has = f_out[axis], True  # the force felt: the last tick's output
+        else:
+            cue, has = S[S_DISPLAY + axis], S[S_HAS_DISPLAY] != 0.0
+        mw_step_kernel(O, lag_x, lag_xd, ring, normals[i_noise + j], cue, has, mx[axis])
+        xf[0], xf[1], xf[2] = x0, x1, x2
+        xdf[0], xdf[1], xdf[2] = v0, v1, v2
+        W[L[L_AGE]] = age
+        for i in range(n):
+            x_des[i] = lag_x[i]
+            xd_des[i] = lag_xd[i]
+        operator_tick_kernel(W, L)
+        if flags[0] != 0.0:
+            S[S_R_SCHEME] += 1.0
+        S[S_LIMITED] += flags[1]
+        S[S_R_GUARD] += flags[2]
+        if flags[3] != 0.0:
+            S[S_R_MASTER] += 1.0
+        S[S_ST_T] += S[S_MDT]
+    return m
+
+
+flush_if_callees_changed(operator_span_kernel,
+                          (sys.modules[mw_step_kernel.__module__],
+                           sys.modules[operator_tick_kernel.__module__]))
+
+_S_FMT = struct.Struct(f"={S_SIZE}d")
+
+
+class OperatorSpan:
+    """Runs spans of base ticks of one operator station (see the module docstring);
+    :meth:`build` returns None where a block has no twin."""
+
+    def __init__(self, station: Any, fast: CompiledOperatorPath) -> None:
+        dev = station.device
+        self.station, self.fast, self.device = station, fast, dev
+        self.op = dev.op
+        self.O = np.zeros(O_LAG_X + 6)
+        self._o_buf = memoryview(self.O.data).cast("B")
+        self.S = np.zeros(S_SIZE)
+        self._s_buf = memoryview(self.S.data).cast("B")
+        self._inv = [inv for _, inv in dev._inv_range]
+        L = fast.L
+        self._xf = (int(L[L_XF]), int(L[L_XDF]))
+        self._fout = int(L[L_FOUT])
+        self._channel = CHANNELS[self.op.channel]
+        #: Spans run, and the ticks in them.
+        self.spans = 0
+        self.ticks = 0
+
+    @classmethod
+    def build(cls, station: Any) -> OperatorSpan | None:
+        """The span runner of ``station`` or None (no compiled path, or a block without
+        a twin: another operator or strategy, another handle, not three axes, a
+        position command)."""
+        from hydrohaptic.devices.operator_model import OperatorModelHandle
+        from hydrohaptic.operator import ForceTargetOperator
+        from hydrohaptic.operator.perception import FloatDelay
+
+        fast = station.compiled
+        dev = station.device
+        if fast is None or fast.n != 3 or fast.cmd_kind == CMD_POSITION:
+            return None
+        if type(dev) is not OperatorModelHandle or len(dev._inv_range) != 3:
+            return None
+        op = dev.op
+        if (type(op) is not ForceTargetOperator or op.n != 3 or not 0 <= op.axis < 3
+                or type(op._delay) is not FloatDelay):
+            return None
+        return cls(station, fast)
+
+    def _ready(self) -> bool:
+        """Whether the blocks are still the ones built from and the state is a steady one
+        (the machine active, a move-and-wait trial running, the link up)."""
+        st, dev, op = self.station, self.device, self.op
+        if not (st.compiled is self.fast and self.fast.current() and dev.op is op
+                and op._mw and op.target is not None and not op.done
+                and dev.machine_active and dev.intent is op._intent
+                and not st.link_lost and op._intent.clutch == st._clutch
+                and not dev._reading.quit and op._noise_rows):
+            return False
+        obs = dev.obs
+        if obs.x_m is not dev.state.x:
+            return False
+        if self._channel == CH_STIFFNESS:
+            return obs.stiffness_felt is self.fast.master.stiffness
+        if self._channel == CH_FORCE:
+            return obs.f_felt is dev.f_fb
+        return True
+
+    def run(self, k: int, m: int, base: float) -> int:
+        """Base ticks ``k .. k + m - 1`` (at ``k * base`` s), as many as run compiled;
+        returns that number (0: tick ``k`` needs the Python path)."""
+        if not self._ready():
+            return 0
+        st, dev, op, fast = self.station, self.device, self.op, self.fast
+        delay, rows, block = op._delay, op._noise_rows, op._noise_block
+        assert block is not None
+        pack_mw(op, self._o_buf)
+        display = dev.obs.display_force
+        has_display = display is not None and op.axis < len(display)
+        d3 = (list(display[:3]) + [0.0, 0.0, 0.0])[:3] if has_display else [0.0] * 3
+        inv = self._inv
+        _S_FMT.pack_into(self._s_buf, 0, st.last_feedback, st._link_timeout, inv[0], inv[1],
+                         inv[2], fast.state.t, fast._dt, 0.0, 0.0, 0.0, 0.0, *d3,
+                         1.0 if has_display else 0.0)
+        f_e = st.f_e_C
+        _, stiff, intent = fast.pack(fast._zeros, fast._zeros, f_e, 0.0)
+        W = fast.W
+        W[self._fout:self._fout + 3] = dev.f_fb  # the force felt (the channel "force")
+        i_noise = block.shape[0] - len(rows)
+        j = int(operator_span_kernel(W, fast.L, self.O, delay.ring_view, block, i_noise,
+                                     self.S, m, k, base))
+        if j == 0:
+            return 0
+        self._write_back(j, stiff, intent, (k + j - 1) * base)
+        return j
+
+    def _write_back(self, j: int, stiff: bool, intent: Any, t_last: float) -> None:
+        """The state after ``j`` ticks, the last at ``t_last`` s, into the Python objects:
+        the operator's, the handle's reading, the station's and the compiled path's (its
+        write-back of the last tick, then the counters of the others)."""
+        st, dev, op, fast = self.station, self.device, self.op, self.fast
+        unpack_mw(op, self._o_buf, j)
+        # the handle's reading at the last tick (the master's state before its step)
+        r = dev._reading
+        a, b = self._xf
+        W = fast.W
+        rx, rxd = r.x, r.xd
+        rx[0], rx[1], rx[2] = W[a:a + 3].tolist()
+        rxd[0], rxd[1], rxd[2] = W[b:b + 3].tolist()
+        if not r.enable:
+            t_fb = dev.t_first_feedback
+            r.enable = t_fb is not None and t_last >= t_fb + dev.t_enable
+        dev._t = t_last
+        st._now = t_last
+        st.reading = r
+        # the compiled path's write-back counts the last tick; the others are added
+        flags = W[fast.L[L_FLAGS]:fast.L[L_FLAGS] + 4].tolist()
+        fast.write_back(False, stiff, intent)
+        s = _S_FMT.unpack_from(self._s_buf, 0)
+        scheme, guard = fast.scheme, fast.guard
+        scheme.rejected += int(s[S_R_SCHEME]) - (1 if flags[0] else 0)
+        guard.limited += int(s[S_LIMITED] - flags[1])
+        guard.rejected += int(s[S_R_GUARD] - flags[2])
+        fast.state.rejected += int(s[S_R_MASTER]) - (1 if flags[3] else 0)
+        fast.state.t = s[S_ST_T]
+        fast.ticks += j - 1
+        self.spans += 1
+        self.ticks += j
