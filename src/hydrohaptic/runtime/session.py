@@ -189,29 +189,37 @@ class SimulatedSession:
         k_end = self.k + int(round(duration / base))
         spans = (self._span_lengths(schedule, period)
                  if self.spans and each is None and before_machine is None else None)
-        operator = self.operator
+        op_base, m_base = self.operator.base_tick, self.machine.base_tick
+        base_span = self.operator.base_span
         while self.k < k_end:
             k = self.k
-            if (spans is not None and spans[k % period] > 1 and self.operator_alive
-                    and not o_link._queue and not m_link.maybe_pending()):
-                # nothing in flight to either station, no task of the operator's but its
-                # base tick, none of the machine's that sends before the span's last tick
-                j = operator.base_span(k, min(spans[k % period], k_end - k), base)
-                if j:
-                    for i in range(j):
-                        self.k = k + i
-                        for fn in schedule[(k + i) % period][1]:
-                            fn((k + i) * base)
-                    self.k = k + j
+            if spans is not None:
+                m = min(spans[k % period], k_end - k)
+                if (m > 1 and self.operator_alive and not o_link._queue
+                        and not m_link.maybe_pending()):
+                    # nothing in flight to either station, and until the span's last tick
+                    # only the stations' base ticks: the two are independent until then
+                    last = k + m - 1
+                    for i in range(k, last):
+                        self.k = i
+                        m_base(i * base)
+                    i = k
+                    while i <= last:  # the operator's: compiled where they need no Python
+                        self.k = i
+                        j = base_span(i, last + 1 - i, base)
+                        if j == 0:
+                            op_base(i * base)
+                            j = 1
+                        i += j
+                    self.k = last  # the last tick's other tasks, the machine's, observers
+                    t = last * base
+                    op_fns, m_fns = schedule[last % period]
+                    for fn in op_fns[1:]:
+                        fn(t)
+                    for fn in m_fns:
+                        fn(t)
+                    self.k = last + 1
                     continue
-                op_fns, m_fns = schedule[k % period]  # tick k the usual way (received)
-                t = k * base
-                for fn in op_fns:
-                    fn(t)
-                for fn in m_fns:
-                    fn(t)
-                self.k = k + 1
-                continue
             t = k * base
             if o_link._queue:  # impaired datagrams due now leave before either station runs
                 o_link.poll()
@@ -299,21 +307,20 @@ class SimulatedSession:
 
     def _span_lengths(self, schedule: list[tuple[list[Any], list[Any]]], period: int
                       ) -> list[int]:
-        """Per phase of the schedule: how many ticks from it on the operator station may
-        run as one span (:meth:`OperatorStation.base_span`): the operator's base tick
-        alone in every one of them, and the machine's base tick alone (nothing sent to
-        the operator, no observer) in all but the last."""
+        """Per phase of the schedule: the ticks from it on that :meth:`run` steps as one
+        span (the machine's base ticks, then the operator's, :meth:`OperatorStation.
+        base_span`, then the last tick's other tasks): a run of ticks where each station
+        has only its base tick due and no observer looks, and the tick after it."""
         op_base, m_base = [self.operator.base_tick], [self.machine.base_tick]
+        plain = [schedule[p][0] == op_base and schedule[p][1] == m_base
+                 for p in range(period)]
+        if not all(schedule[p][0][:1] == op_base for p in range(period)):
+            return [0] * period  # the operator's base tick is not every tick's first
         out = []
         for p in range(period):
-            n = 0
-            while n < period:
-                op_fns, m_fns = schedule[(p + n) % period]
-                if op_fns != op_base:
-                    break
+            n = 1
+            while n < period and plain[(p + n - 1) % period]:
                 n += 1
-                if m_fns != m_base:
-                    break
             out.append(n)
         return out
 
