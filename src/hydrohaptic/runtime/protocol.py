@@ -29,7 +29,6 @@ from __future__ import annotations
 import struct
 import zlib
 from dataclasses import dataclass, field
-from typing import TypeVar
 
 from hydrohaptic.estimation.force import (  # noqa: F401 - the wire codes
     FORCE_ESTIMATOR,
@@ -218,21 +217,14 @@ class Frame:
     msg: Message
 
 
-_T = TypeVar("_T")
-
-
-def _built(cls: type[_T], **fields: object) -> _T:
-    """An instance of the frozen dataclass ``cls`` with ``fields`` (all of them), made
-    without its generated ``__init__`` (which sets each field by ``object.__setattr__``:
-    1.3-1.8 us for a command against 0.45 us here, on the frames' 100 Hz path).
-
-    Only for the classes below, which have no ``__post_init__`` and no default that a
-    frame does not carry; equal to the ``__init__``-made object
-    (tests/runtime/test_frame_build.py).
-    """
-    obj: _T = object.__new__(cls)
-    obj.__dict__.update(fields)
-    return obj
+#: The frames' 100 Hz messages (a command, a feedback, the frame) are made without their
+#: frozen dataclasses' generated ``__init__`` (which sets each field by
+#: ``object.__setattr__``: 1.3-1.8 us for a command): ``_new(cls)`` and its ``__dict__``
+#: filled with every field, in declaration order (0.39 us a frame; 0.56 us through a
+#: helper taking ``**fields``). Only for classes with no ``__post_init__`` and no default
+#: a frame does not carry; equal to the ``__init__``-made objects
+#: (tests/runtime/test_frame_build.py).
+_new = object.__new__
 
 
 _FB_HEAD = struct.Struct("<BB3d3dBBd")
@@ -265,19 +257,22 @@ def _fb_payload(n: int, k: int) -> struct.Struct:
 
 def make_frame(kind: int, session: int, seq: int, t: float, counter: int,
                msg: Message) -> Frame:
-    """``Frame(kind, session, seq, t, counter, msg)``, made as :func:`_built` makes it."""
-    return _built(Frame, type=kind, session=session, seq=seq, t=t,
-                  counter=counter, msg=msg)
+    """``Frame(kind, session, seq, t, counter, msg)``, made as ``_new`` above."""
+    frame: Frame = _new(Frame)
+    frame.__dict__.update(type=kind, session=session, seq=seq, t=t, counter=counter, msg=msg)
+    return frame
 
 
 def make_feedback(state: int, f_e: tuple[float, float, float], force_source: int,
                   p_tip: tuple[float, float, float], q: tuple[float, ...],
                   u: tuple[float, ...], echo_t: float) -> Feedback:
-    """``Feedback(state, f_e, force_source, p_tip, q, u, echo_t)``, made as :func:`_built`
-    makes it (the machine station's 100 Hz frame: 0.5 us against 1.6 us through
+    """``Feedback(state, f_e, force_source, p_tip, q, u, echo_t)``, made as ``_new``
+    above (the machine station's 100 Hz frame: 0.5 us against 1.6 us through
     ``__init__``); every field given, none converted."""
-    return _built(Feedback, state=state, f_e=f_e, force_source=force_source, p_tip=p_tip,
-                  q=q, u=u, echo_t=echo_t)
+    fb: Feedback = _new(Feedback)
+    fb.__dict__.update(state=state, f_e=f_e, force_source=force_source, p_tip=p_tip, q=q, u=u,
+                       echo_t=echo_t)
+    return fb
 
 
 def encode_payload(msg: Message) -> tuple[int, bytes]:
@@ -353,19 +348,22 @@ def decode_payload(kind: int, p: bytes) -> Message:
             if len(p) != Command._fmt.size:
                 raise ProtocolError("bad_length", f"command payload {len(p)} bytes")
             flags, v0, v1, v2, h0, h1, h2 = Command._fmt.unpack(p)
-            return _built(Command, v=(v0, v1, v2), handle=(h0, h1, h2),
-                          enable=bool(flags & F_ENABLE), estop=bool(flags & F_ESTOP),
-                          reset=bool(flags & F_RESET), position=bool(flags & F_POSITION),
-                          tare=bool(flags & F_TARE))
+            cmd: Command = _new(Command)
+            cmd.__dict__.update(v=(v0, v1, v2), handle=(h0, h1, h2),
+                                enable=bool(flags & F_ENABLE), estop=bool(flags & F_ESTOP),
+                                reset=bool(flags & F_RESET),
+                                position=bool(flags & F_POSITION), tare=bool(flags & F_TARE))
+            return cmd
         if kind == T_FEEDBACK:
             h = _FB_HEAD.unpack_from(p)
             n, k = h[8], h[9]
             if n > MAX_AXES or k > MAX_AXES or len(p) != _FB_HEAD.size + 8 * (n + k):
                 raise ProtocolError("bad_length", f"feedback payload {len(p)} bytes")
             arr = _fb_arrays(n, k).unpack_from(p, _FB_HEAD.size)
-            return _built(Feedback, state=h[0], f_e=(h[2], h[3], h[4]),
-                          force_source=h[1], p_tip=(h[5], h[6], h[7]), q=arr[:n], u=arr[n:],
-                          echo_t=h[10])
+            fb: Feedback = _new(Feedback)
+            fb.__dict__.update(state=h[0], f_e=(h[2], h[3], h[4]), force_source=h[1],
+                               p_tip=(h[5], h[6], h[7]), q=arr[:n], u=arr[n:], echo_t=h[10])
+            return fb
         if kind == T_HEARTBEAT:
             if len(p) != 2:
                 raise ProtocolError("bad_length", f"heartbeat payload {len(p)} bytes")

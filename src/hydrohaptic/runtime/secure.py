@@ -91,6 +91,7 @@ REPLAY_WINDOW = 64
 
 _ROLES = ("operator", "machine")
 _AEAD_NONCE = struct.Struct("<B3xQ")  # direction, sequence number
+_HEAD_BYTES = HEADER.size
 
 
 class KeyFileError(ValueError):
@@ -329,29 +330,29 @@ class SecureChannel:
             raise ProtocolError("not_authenticated", "an unsealed frame to a keyed station")
         if version != SEALED_VERSION:
             raise ProtocolError("bad_version", f"version {version}")
-        if len(raw) < HEADER.size + TAG_BYTES:
-            raise ProtocolError("too_short", f"{len(raw)} bytes")
-        if len(raw) != HEADER.size + ln:
-            raise ProtocolError("bad_length", f"{len(raw)} bytes for payload {ln}")
-        head, body = raw[: HEADER.size], raw[HEADER.size:]
-        InvalidTag = self._invalid_tag  # noqa: N806 - the exception class
-        if kind in (T_HELLO, T_HELLO_ACK):
+        n = len(raw)
+        if n < _HEAD_BYTES + TAG_BYTES:
+            raise ProtocolError("too_short", f"{n} bytes")
+        if n != _HEAD_BYTES + ln:
+            raise ProtocolError("bad_length", f"{n} bytes for payload {ln}")
+        head, body = raw[:_HEAD_BYTES], raw[_HEAD_BYTES:]
+        if kind == T_HELLO or kind == T_HELLO_ACK:
             if len(body) < 12 + TAG_BYTES:
                 raise ProtocolError("bad_length", f"pairing payload {len(body)} bytes")
             assert self._pairing is not None
             try:
                 payload = self._pairing.decrypt(body[:12], body[12:], head)
-            except InvalidTag:
+            except self._invalid_tag:
                 raise ProtocolError("bad_auth", "pairing frame") from None
         else:
-            if self._recv is None:
+            recv, window = self._recv, self.window
+            if recv is None:
                 raise ProtocolError("no_session", "a session frame before the handshake")
-            if self.window.seen(seq):
+            if window.seen(seq):
                 raise ProtocolError("replayed", f"seq {seq}")
             try:
-                payload = self._recv.decrypt(_AEAD_NONCE.pack(1 - self._tx_dir, seq), body,
-                                             head)
-            except InvalidTag:
+                payload = recv.decrypt(_AEAD_NONCE.pack(1 - self._tx_dir, seq), body, head)
+            except self._invalid_tag:
                 raise ProtocolError("bad_auth", f"seq {seq}") from None
-            self.window.accept(seq)
+            window.accept(seq)
         return make_frame(kind, session, seq, t, counter, decode_payload(kind, payload))
