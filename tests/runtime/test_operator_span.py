@@ -187,3 +187,29 @@ def test_operator_step_twin(channel: str, delay: float) -> None:
             f = 0.0
     assert kernel_steps > 3000
     assert ref.rejected > 30 and moves + len(ref.moves) + trials >= 1
+
+
+def test_the_watchdog_trips_at_the_same_tick_within_spans() -> None:
+    """The operator station stops sending (``sending = False``) while both stations go on:
+    the machine's watchdog trips and puts the valves to neutral at the same tick with spans
+    as without (the machine's span stops short of the trip), and the rest matches."""
+    m = hh.load_machine("excavator-20t")
+    runs = []
+    for spans in (True, False):
+        loop = ClosedLoop(m, scheme="rate-stiffness", operator="force-target", env="wall",
+                          seed=4)
+        loop.session.spans = spans
+        loop.run(1.5)
+        loop.session.operator.sending = False
+        loop.run(1.0)
+        runs.append(_state(loop))
+        trips = [e for e in loop.session.machine.events if "watchdog" in str(e)]
+        assert len(trips) == 1, loop.session.machine.events
+        loop.close()
+    fast, ref = runs
+    for key in ref:
+        if isinstance(ref[key], np.ndarray):
+            np.testing.assert_array_equal(fast[key], ref[key], err_msg=key)
+        else:
+            assert fast[key] == ref[key], key
+    assert np.all(ref["u"][-50:] == 0.0)  # neutral at the end

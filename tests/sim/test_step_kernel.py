@@ -158,3 +158,50 @@ def test_fused_step_meets_instability_as_the_bindings_do(monkeypatch: pytest.Mon
         assert len(resets) == 1 and abs(resets[0].t - 0.6) < 1e-9, resets
         assert warnings[warning].name.removeprefix("mjWARN_") in resets[0].detail
     assert (tmp_path / "MUJOCO_LOG.TXT").read_text().count("WARNING") == 8
+
+
+def test_steps_in_one_call_are_the_steps_one_by_one(monkeypatch: pytest.MonkeyPatch,
+                                                     tmp_path: Any) -> None:
+    """``Plant.step_n`` (a simulated session's span of machine ticks) against ``step``
+    repeated: 2.5 s of the press onto the block in chunks of 1-9 steps with one command
+    (contact, hydraulic events, noise refills at 1024 and 2048), a state MuJoCo resets
+    inside a chunk: the same measurements, state, counters and events (with their times)."""
+    monkeypatch.chdir(tmp_path)  # MuJoCo's warning goes to MUJOCO_LOG.TXT
+    m = hh.load_machine("excavator-20t")
+    a, b = Plant(m, env="block"), Plant(m, env="block")
+    for p in (a, b):
+        p.reset(seed=5)
+    drive = make_input("press", b, 2.5, 5)
+    rng = np.random.default_rng(1)
+    k = batched = 0
+    while k < 2500:
+        n = int(rng.integers(1, 10))
+        u = np.asarray(drive(b.measurement.t, b.measurement), dtype=float) * 3.0
+        u = np.clip(u, -1.0, 1.0)  # full valve openings: relief and cavitation events
+        if k <= 1400 < k + n:
+            for p in (a, b):
+                p.data.qvel[1] = 1e12  # MuJoCo resets mjData in this chunk
+        done = 0
+        while done < n:
+            j = a.step_n(u, n - done)
+            if j == 0:
+                a.step(u)
+                j = 1
+            else:
+                batched += j
+            done += j
+        for _ in range(n):
+            b.step(u)
+        k += n
+        assert a.measurement.t == b.measurement.t, k
+        for name in ("q", "p_head", "p_rod", "valve_cmd"):
+            assert np.array_equal(getattr(a.measurement, name),
+                                  getattr(b.measurement, name)), (k, name)
+    assert np.array_equal(a.data.qpos, b.data.qpos) and np.array_equal(a.hyd.S, b.hyd.S)
+    assert a.sensors._k == b.sensors._k >= 2500
+    ev = [[(e.t, e.kind, e.detail) for e in p.events] for p in (a, b)]
+    assert ev[0] == ev[1]
+    kinds = {e[1] for e in ev[0]}
+    assert "mujoco_reset" in kinds and len(kinds) >= 2, kinds
+    assert batched > 2000
+    assert np.array_equal(a.hyd.counters, b.hyd.counters)

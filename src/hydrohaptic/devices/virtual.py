@@ -192,3 +192,12 @@ class SimMachine(MachineDevice):
     def step(self) -> None:
         """One plant step (1 ms)."""
         self.meas = self.plant.step(self._u)
+
+    def step_n(self, n: int) -> int:
+        """Up to ``n`` plant steps with the last valve command in one call
+        (:meth:`Plant.step_n <hydrohaptic.sim.Plant.step_n>`: the same as :meth:`step`
+        that many times); returns the steps taken (0: step one at a time)."""
+        j = self.plant.step_n(self._u, n)
+        if j:
+            self.meas = self.plant.measurement
+        return j

@@ -389,6 +389,28 @@ class MachineStation:
                 self._event(t, "valves_neutral", "motion not allowed")
         self.device.step()
 
+    def base_span(self, k: int, n: int, base: float) -> int:
+        """Base ticks ``k .. k + n - 1`` (at ``k * base`` s) for a simulated session that
+        has made sure nothing reaches the station in them (:meth:`Session.run
+        <hydrohaptic.runtime.session.Session.run>`): where the watchdog stays quiet
+        through them and the valves need no neutral, the device's steps in one call
+        (``step_n``, :class:`~hydrohaptic.devices.virtual.SimMachine`). Returns the ticks
+        run; 0: tick ``k`` is to run by :meth:`base_tick`."""
+        step_n = getattr(self.device, "step_n", None)
+        if step_n is None:
+            return 0
+        safety = self.safety
+        if (safety.session is not None and not safety.watchdog_tripped
+                and (k + n - 1) * base - safety.last_valid > safety.config.watchdog):
+            return 0  # the watchdog trips in these ticks: one at a time
+        if self._u_nonzero and not (safety.active and not safety.estop_latched
+                                    and safety.command is not None):
+            return 0  # the valves go to neutral first
+        j = int(step_n(n))
+        if j:
+            self._now = (k + j - 1) * base
+        return j
+
     def _tare_request(self, t: float, cmd: Any) -> None:
         """On the rising edge of a command's ``tare``: re-tare the force source if it has
         one (:meth:`IdentifiedForce.retare`), else log that it cannot."""

@@ -190,7 +190,7 @@ class SimulatedSession:
         spans = (self._span_lengths(schedule, period)
                  if self.spans and each is None and before_machine is None else None)
         op_base, m_base = self.operator.base_tick, self.machine.base_tick
-        base_span = self.operator.base_span
+        base_span, m_span = self.operator.base_span, self.machine.base_span
         while self.k < k_end:
             k = self.k
             if spans is not None:
@@ -200,9 +200,14 @@ class SimulatedSession:
                     # nothing in flight to either station, and until the span's last tick
                     # only the stations' base ticks: the two are independent until then
                     last = k + m - 1
-                    for i in range(k, last):
+                    i = k
+                    while i < last:  # the machine's: the plant's steps in one call
                         self.k = i
-                        m_base(i * base)
+                        j = m_span(i, last - i, base)
+                        if j == 0:
+                            m_base(i * base)
+                            j = 1
+                        i += j
                     i = k
                     while i <= last:  # the operator's: compiled where they need no Python
                         self.k = i

@@ -65,6 +65,7 @@ if step_kernel.AVAILABLE:
     _hydraulic_step_packed = step_kernel.hydraulic_step_packed
     _read_sensors_packed = step_kernel.read_sensors_packed
     _plant_step_packed = step_kernel.plant_step_packed
+    _plant_steps_packed = step_kernel.plant_steps_packed
 
 
 @dataclass
@@ -263,46 +264,11 @@ class Plant:
             self._u, self._ten_length, self._ten_velocity, self._qpos, self._qvel,
             self._ctrl, self._ten_friction, self._ten_damping, self._dof_friction,
             self._dof_damping]
-        # the same kernels through two tables of addresses (cheap dispatch:
-        # hydrohaptic.sim.step_kernel); every array is fixed for the life of the plant
-        self._packed: tuple[Any, ...] | None = None
-        if self.packed_kernels and step_kernel.AVAILABLE:
-            hyd_table = step_kernel.table(dict(zip(
-                step_kernel.HYD_ARRAYS, self._kernel_args[:_CMD] + self._kernel_args[_CMD + 1:],
-                strict=True)), step_kernel.HYD_ARRAYS, step_kernel.HYD_INT)
-            sens = self.sensors
-            meas = self.measurement
-            sensor_table = step_kernel.table(
-                {"qpos": self._qpos, "adr": self._qpos_adr.astype(np.int64), "S": hyd.S,
-                 "bias": sens.bias, "gain": sens.gain, "noise_q": sens._noise_q,
-                 "noise_p": sens._noise_p, "out_q": meas.q, "out_head": meas.p_head,
-                 "out_rod": meas.p_rod}, step_kernel.SENSOR_ARRAYS, step_kernel.SENSOR_INT)
-            self._packed = (hyd_table, hyd_table.ptrs, hyd_table.dims, sensor_table,
-                            sensor_table.ptrs, sensor_table.dims, sens.scalars(),
-                            sens.decimation)
-            # the compiled code loaded now (start-up), not in the first step: one call of
-            # each kernel on copies of the arrays
-            scratch_h, scratch_s = hyd_table.scratch(), sensor_table.scratch()
-            _hydraulic_step_packed(scratch_h.ptrs, scratch_h.dims, np.zeros(hyd.n))
-            _read_sensors_packed(scratch_s.ptrs, scratch_s.dims, sens.scalars(), 0,
-                                 sens.decimation)
-        # the whole step as one call (mj_step through its C address), None: three calls
-        self._fused: NDArray[np.int64] | None = None
-        # only for models whose mj_step can raise nothing but an arena overflow (no
-        # plugins, flexes, meshes, height fields: hydrohaptic.sim.step_kernel)
-        m_ = self.model
-        plain = m_.nplugin == 0 and m_.nflex == 0 and m_.nmesh == 0 and m_.nhfield == 0
-        fn = (step_kernel.mj_step_address()
-              if self._packed is not None and self.fused_step and plain else 0)
-        if fn:
-            self._fused = np.array([fn, self.model._address, self.data._address],
-                                   dtype=np.int64)
-            scratch_d = mujoco.MjData(self.model)  # loaded now too, on a scratch mjData
-            _plant_step_packed(scratch_h.ptrs, scratch_h.dims, np.zeros(hyd.n),
-                               np.array([fn, self.model._address, scratch_d._address],
-                                        dtype=np.int64),
-                               scratch_s.ptrs, scratch_s.dims, sens.scalars(), 0,
-                               sens.decimation)
+        # the same kernels through two tables of addresses (cheap dispatch), and the
+        # whole step as one call (mj_step through its C address): None where not
+        self._packed, self._fused = step_kernel.bind(
+            self, self._kernel_args[:_CMD] + self._kernel_args[_CMD + 1:])
+        self._steps_out = np.zeros(3)  # step_n's last step: flags, start time, reset
         # the compiled endpoint force (hydrohaptic.sim.contact_force), where its turn to
         # the world frame gives numpy's bits on this machine; else None (numpy)
         mode = contact_force.product_mode()
@@ -517,6 +483,43 @@ class Plant:
         if self._load_cell:
             meas.load_cell = self.sensors.load_cell(self.truth().F_end_B)
         return meas
+
+    def step_n(self, valve_cmd: FloatArray, n: int) -> int:
+        """Up to ``n`` steps with the same valve command (a float64 array of
+        :attr:`n_valves`) in one compiled call; returns the steps taken, the same bits,
+        counters and events as :meth:`step` that many times.
+
+        Only on the fused path, with no per-step environment hook and no load cell (else
+        0); it stops before a step that refills the sensors' noise and after one with an
+        event, so a caller goes on with :meth:`step` or calls again.
+        """
+        fused = self._fused
+        if (fused is None or not fused[3] or self._env_step is not None or self._load_cell
+                or n <= 0 or not (type(valve_cmd) is np.ndarray and valve_cmd.dtype is self._f8
+                                  and valve_cmd.ndim == 1 and len(valve_cmd) == self._n_valves)):
+            return 0
+        packed, sens, out = self._packed, self.sensors, self._steps_out
+        assert packed is not None
+        k = sens._k
+        j = int(_plant_steps_packed(packed[1], packed[2], valve_cmd, fused, packed[4],
+                                    packed[5], packed[6], k, packed[7], n, _NOISE_BLOCK,
+                                    out))
+        sens._k = k + j
+        meas = self.measurement
+        meas.t = self.data.time
+        if j and (out[0] or out[2]):  # the last step's events, as step() records them
+            t_before, flags = float(out[1]), int(out[0])
+            if out[2]:
+                self._mujoco_reset(t_before)
+            if flags & 1:
+                self.rejected_commands += 1
+                self.events.append(Event(t_before, "command_rejected",
+                                         _describe(valve_cmd, self.hyd.n)))
+            if flags & 2:
+                self._report_hydraulic_events(t_before)
+        return j
+
+    _steps_out = np.zeros(0)
 
     def _coerce(self, valve_cmd: object) -> FloatArray:
         """Any command as a float array of the right length; NaN-filled when malformed so

@@ -227,8 +227,128 @@ if AVAILABLE:
         read_sensors_packed(sens_ptrs, sens_dims, scalars, k, decimation)
         return flags
 
+    @numba.njit(cache=True, fastmath=False, nogil=True)
+    def plant_steps_packed(hyd_ptrs: Any, hyd_dims: Any, u_in: Any, mj: Any, sens_ptrs: Any,
+                           sens_dims: Any, scalars: Any, k0: int, decimation: int, n: int,
+                           noise_rows: int, out: Any) -> int:
+        """Up to ``n`` steps of :func:`plant_step_packed` with the same command, from
+        sensor sample ``k0``; ``mj[3]`` is the address of ``mjData.time``. Stops before a
+        step whose sample starts a new noise block (``k % noise_rows == 0``, refilled in
+        Python) and after one with hydraulic flags or in which MuJoCo reset its data (the
+        time went back): ``out`` = (its flags, its start time s, 1 if reset). Returns the
+        steps run."""
+        time = numba.carray(_voidptr(mj[3]), (1,), np.float64)
+        out[0] = 0.0
+        out[2] = 0.0
+        for i in range(n):
+            k = k0 + i
+            if k and k % noise_rows == 0:
+                return i
+            t_before = time[0]
+            flags = plant_step_packed(hyd_ptrs, hyd_dims, u_in, mj, sens_ptrs, sens_dims,
+                                      scalars, k, decimation)
+            reset = time[0] < t_before
+            if flags or reset:
+                out[0] = flags
+                out[1] = t_before
+                out[2] = 1.0 if reset else 0.0
+                return i + 1
+        return n
+
     # the kernels inline others from hydraulics.py and sim/sensors.py (numba's cache sees
     # only this file's changes)
     flush_if_callees_changed(hydraulic_step_packed, (hydraulics,))
     flush_if_callees_changed(read_sensors_packed, (sensors,))
     flush_if_callees_changed(plant_step_packed, (hydraulics, sensors))
+    flush_if_callees_changed(plant_steps_packed, (hydraulics, sensors))
+
+
+@functools.cache
+def _time_offset() -> int:
+    """Offset (bytes) of ``time`` in MuJoCo's ``mjData`` struct, found once a process on a
+    scratch ``mjData``: the one place where two sentinel times written through the
+    bindings both appear, searched in 512-byte steps from the start (the struct's fields
+    before ``time`` are about 160 kB with MuJoCo 3; nothing past the step read is beyond
+    it); -1 where not found."""
+    import struct
+
+    import mujoco
+
+    m = mujoco.MjModel.from_xml_string("<mujoco><worldbody><geom size='1'/></worldbody>"
+                                       "</mujoco>")
+    d = mujoco.MjData(m)
+    first, second = 0.1234567890123457, 98.76543210987654
+    d.time = first
+    pattern = struct.pack("=d", first)
+    step = 512
+    for start in range(0, 1 << 21, step):
+        at = ctypes.string_at(d._address + start, step + 8).find(pattern)
+        if 0 <= at < step:
+            offset = start + at
+            d.time = second
+            if ctypes.c_double.from_address(d._address + offset).value == second:
+                return offset
+            d.time = first
+    return -1
+
+
+def bind(plant: Any, hyd_arrays: list[NDArray[Any]]) -> tuple[tuple[Any, ...] | None,
+                                                             NDArray[np.int64] | None]:
+    """The packed kernels' tables of a :class:`~hydrohaptic.sim.plant.Plant` and its fused
+    step, each None where not available.
+
+    Parameters
+    ----------
+    plant : Plant
+        Its arrays are fixed for its life (MuJoCo's views, the hydraulic state, the
+        sensors', the measurement).
+    hyd_arrays : list of arrays
+        The hydraulic kernel's arrays in :data:`HYD_ARRAYS` order.
+
+    Returns
+    -------
+    packed : tuple or None
+        (hydraulic table, its ptrs, its dims, sensor table, its ptrs, its dims, the
+        sensors' scalars, their decimation); None without numba or ``packed_kernels``.
+    fused : int64 array or None
+        (address of ``mj_step``, of the ``mjModel``, of the ``mjData``, of its ``time``
+        or 0 where not found): only for models whose ``mj_step`` can raise nothing but an
+        arena overflow (no plugins, flexes, meshes, height fields) and with
+        ``fused_step``.
+    """
+    if not (plant.packed_kernels and AVAILABLE):
+        return None, None
+    hyd_table = table(dict(zip(HYD_ARRAYS, hyd_arrays, strict=True)), HYD_ARRAYS, HYD_INT)
+    sens, meas, hyd = plant.sensors, plant.measurement, plant.hyd
+    sensor_table = table(
+        {"qpos": plant._qpos, "adr": plant._qpos_adr.astype(np.int64), "S": hyd.S,
+         "bias": sens.bias, "gain": sens.gain, "noise_q": sens._noise_q,
+         "noise_p": sens._noise_p, "out_q": meas.q, "out_head": meas.p_head,
+         "out_rod": meas.p_rod}, SENSOR_ARRAYS, SENSOR_INT)
+    packed = (hyd_table, hyd_table.ptrs, hyd_table.dims, sensor_table, sensor_table.ptrs,
+              sensor_table.dims, sens.scalars(), sens.decimation)
+    # the compiled code loaded now (start-up), not in the first step: one call of each
+    # kernel on copies of the arrays
+    scratch_h, scratch_s = hyd_table.scratch(), sensor_table.scratch()
+    hydraulic_step_packed(scratch_h.ptrs, scratch_h.dims, np.zeros(hyd.n))
+    read_sensors_packed(scratch_s.ptrs, scratch_s.dims, sens.scalars(), 0, sens.decimation)
+    m = plant.model
+    plain = m.nplugin == 0 and m.nflex == 0 and m.nmesh == 0 and m.nhfield == 0
+    fn = mj_step_address() if plant.fused_step and plain else 0
+    if not fn:
+        return packed, None
+    import mujoco
+
+    offset = _time_offset()
+    fused = np.array([fn, m._address, plant.data._address,
+                      plant.data._address + offset if offset >= 0 else 0], dtype=np.int64)
+    scratch_d = mujoco.MjData(m)  # loaded now too, on a scratch mjData
+    mj = np.array([fn, m._address, scratch_d._address,
+                   scratch_d._address + offset if offset >= 0 else 0], dtype=np.int64)
+    plant_step_packed(scratch_h.ptrs, scratch_h.dims, np.zeros(hyd.n), mj, scratch_s.ptrs,
+                      scratch_s.dims, sens.scalars(), 0, sens.decimation)
+    if offset >= 0:
+        plant_steps_packed(scratch_h.ptrs, scratch_h.dims, np.zeros(hyd.n), mj,
+                           scratch_s.ptrs, scratch_s.dims, sens.scalars(), 0,
+                           sens.decimation, 1, 1 << 30, np.zeros(3))
+    return packed, fused
