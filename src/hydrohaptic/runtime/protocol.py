@@ -228,21 +228,11 @@ _new = object.__new__
 
 
 _FB_HEAD = struct.Struct("<BB3d3dBBd")
-#: The joint angles and valve commands of a feedback frame, by (joints, valves).
-_FB_ARRAYS: dict[tuple[int, int], struct.Struct] = {}
-
-
-def _fb_arrays(n: int, k: int) -> struct.Struct:
-    """The struct of ``n`` joint angles and ``k`` valve commands (made once per size)."""
-    s = _FB_ARRAYS.get((n, k))
-    if s is None:
-        s = _FB_ARRAYS[(n, k)] = struct.Struct(f"<{n}d{k}d")
-    return s
-
-
-#: A whole feedback payload (``_FB_HEAD`` then the arrays), by (joints, valves): one
-#: ``pack`` instead of two and a concatenation; little-endian standard sizes have no
-#: padding, so the bytes are those of the two structs end to end.
+_FB_N_AT = struct.calcsize("<BB3d3d")  # offset of the joint count (then the valve count)
+#: A whole feedback payload (``_FB_HEAD``, then ``n`` joint angles and ``k`` valve
+#: commands), by (n, k): one ``pack``/``unpack`` instead of two and a concatenation or an
+#: offset; little-endian standard sizes have no padding, so the bytes are those of the
+#: head struct and the arrays' struct end to end (tests/runtime/test_frame_build.py).
 _FB_PAYLOADS: dict[tuple[int, int], struct.Struct] = {}
 
 
@@ -355,14 +345,16 @@ def decode_payload(kind: int, p: bytes) -> Message:
                                 position=bool(flags & F_POSITION), tare=bool(flags & F_TARE))
             return cmd
         if kind == T_FEEDBACK:
-            h = _FB_HEAD.unpack_from(p)
-            n, k = h[8], h[9]
+            if len(p) < _FB_HEAD.size:
+                _FB_HEAD.unpack_from(p)  # raises the short payload's struct.error
+            n, k = p[_FB_N_AT], p[_FB_N_AT + 1]  # the header's joint and valve counts
             if n > MAX_AXES or k > MAX_AXES or len(p) != _FB_HEAD.size + 8 * (n + k):
                 raise ProtocolError("bad_length", f"feedback payload {len(p)} bytes")
-            arr = _fb_arrays(n, k).unpack_from(p, _FB_HEAD.size)
+            h = _fb_payload(n, k).unpack(p)  # header and arrays in one call
             fb: Feedback = _new(Feedback)
             fb.__dict__.update(state=h[0], f_e=(h[2], h[3], h[4]), force_source=h[1],
-                               p_tip=(h[5], h[6], h[7]), q=arr[:n], u=arr[n:], echo_t=h[10])
+                               p_tip=(h[5], h[6], h[7]), q=h[11:11 + n], u=h[11 + n:],
+                               echo_t=h[10])
             return fb
         if kind == T_HEARTBEAT:
             if len(p) != 2:

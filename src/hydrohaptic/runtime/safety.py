@@ -116,6 +116,31 @@ def all_finite(v: Sequence[float]) -> bool:
 
 _finite = all_finite
 
+#: :func:`command_values` answers.
+VALUES_OK, VALUES_NOT_FINITE, VALUES_OUT_OF_RANGE = 0, 1, 2
+
+
+def command_values(v: Sequence[float], handle: Sequence[float], lim: float) -> int:
+    """A command's values checked as the gate checks them, in one call:
+    :data:`VALUES_NOT_FINITE` when a value of ``v`` or ``handle`` is not finite (first),
+    else :data:`VALUES_OUT_OF_RANGE` when some ``|v_i| > lim`` or ``|handle_i| > 1``,
+    else :data:`VALUES_OK` (``all_finite(v) and all_finite(handle)``, then
+    ``_within(v, lim) and _within(handle, 1.0)``: four calls on the 100 Hz path)."""
+    isfinite = math.isfinite
+    for x in v:
+        if not isfinite(x):
+            return VALUES_NOT_FINITE
+    for x in handle:
+        if not isfinite(x):
+            return VALUES_NOT_FINITE
+    for x in v:
+        if abs(x) > lim:
+            return VALUES_OUT_OF_RANGE
+    for x in handle:
+        if abs(x) > 1.0:
+            return VALUES_OUT_OF_RANGE
+    return VALUES_OK
+
 
 def _within(v: Sequence[float], lim: float) -> bool:
     """Every ``|x| <= lim`` (``not any(abs(x) > lim ...)``, as a plain loop)."""
@@ -362,11 +387,12 @@ class MachineSafety:
         self.last_seq = frame.seq
         self.last_counter = frame.counter
         lim = self.config.p_max if cmd.position else self.config.v_max
-        if not (_finite(cmd.v) and _finite(cmd.handle)):
+        bad = command_values(cmd.v, cmd.handle, lim)
+        if bad == VALUES_NOT_FINITE:
             self.command = None  # neutral at once, never a clamped value
             self.reject(t, "not_finite", f"v={cmd.v} handle={cmd.handle}")
             return None
-        if not (_within(cmd.v, lim) and _within(cmd.handle, 1.0)):
+        if bad != VALUES_OK:
             self.command = None
             self.reject(t, "out_of_range", f"v={cmd.v} (limit {lim}) handle={cmd.handle}")
             return None
