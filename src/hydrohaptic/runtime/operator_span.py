@@ -37,6 +37,7 @@ from numpy.typing import NDArray
 
 from hydrohaptic.hydraulics import _jit, flush_if_callees_changed
 from hydrohaptic.operator.force_target_kernel import (
+    CH_DISPLAY,
     CH_FORCE,
     CH_STIFFNESS,
     CHANNELS,
@@ -51,6 +52,7 @@ from hydrohaptic.operator.force_target_kernel import (
 from hydrohaptic.runtime.operator_kernel import (
     CMD_POSITION,
     L_AGE,
+    L_FE,
     L_FLAGS,
     L_FOUT,
     L_KM,
@@ -162,6 +164,7 @@ class OperatorSpan:
         L = fast.L
         self._xf = (int(L[L_XF]), int(L[L_XDF]))
         self._fout = int(L[L_FOUT])
+        self._fe_at = int(L[L_FE])
         self._channel = CHANNELS[self.op.channel]
         #: Spans run, and the ticks in them.
         self.spans = 0
@@ -209,31 +212,69 @@ class OperatorSpan:
 
     def run(self, k: int, m: int, base: float) -> int:
         """Base ticks ``k .. k + m - 1`` (at ``k * base`` s), as many as run compiled;
-        returns that number (0: tick ``k`` needs the Python path)."""
+        returns that number (0: tick ``k`` needs the Python path, and the Python objects
+        are up to date).
+
+        After a span the arrays are the state of record and the Python objects wait for
+        :meth:`sync` (the session calls it before anything reads them: the station's
+        other tasks, an observer, a Python tick, the end of its run). A span that follows
+        while they wait goes on from the arrays: only what the frames received in between
+        changed is written to them (the feedback's force and time, the display).
+        """
         if not self._ready():
+            self.sync()
             return 0
         st, dev, op, fast = self.station, self.device, self.op, self.fast
-        delay, rows, block = op._delay, op._noise_rows, op._noise_block
+        rows, block = op._noise_rows, op._noise_block
         assert block is not None
-        pack_mw(op, self._o_buf)
-        display = dev.obs.display_force
-        has_display = display is not None and op.axis < len(display)
-        d3 = (list(display[:3]) + [0.0, 0.0, 0.0])[:3] if has_display else [0.0] * 3
-        inv = self._inv
-        _S_FMT.pack_into(self._s_buf, 0, st.last_feedback, st._link_timeout, inv[0], inv[1],
-                         inv[2], fast.state.t, fast._dt, 0.0, 0.0, 0.0, 0.0, *d3,
-                         1.0 if has_display else 0.0)
-        f_e = st.f_e_C
-        _, stiff, intent = fast.pack(fast._zeros, fast._zeros, f_e, 0.0)
-        W = fast.W
-        W[self._fout:self._fout + 3] = dev.f_fb  # the force felt (the channel "force")
-        i_noise = block.shape[0] - len(rows)
-        j = int(operator_span_kernel(W, fast.L, self.O, delay.ring_view, block, i_noise,
-                                     self.S, m, k, base))
+        W, S = fast.W, self.S
+        if not self._hot:
+            pack_mw(op, self._o_buf)
+            inv = self._inv
+            _S_FMT.pack_into(self._s_buf, 0, st.last_feedback, st._link_timeout, inv[0],
+                             inv[1], inv[2], fast.state.t, fast._dt, 0.0, 0.0, 0.0, 0.0,
+                             0.0, 0.0, 0.0, 0.0)
+            self._fe = f_e = st.f_e_C
+            _, self._stiff, self._intent = fast.pack(fast._zeros, fast._zeros, f_e, 0.0)
+            if self._channel == CH_FORCE:  # the force felt: the last tick's output
+                W[self._fout:self._fout + 3] = dev.f_fb
+            self._used = self._j = 0
+        else:  # what a frame received since may have changed
+            S[S_LAST_FB] = st.last_feedback
+            if st.f_e_C is not self._fe:
+                self._fe = st.f_e_C
+                W[self._fe_at:self._fe_at + 3] = st.f_e_C
+        if self._channel == CH_DISPLAY:
+            display = dev.obs.display_force
+            if display is not None and op.axis < len(display):
+                S[S_DISPLAY + op.axis] = display[op.axis]
+                S[S_HAS_DISPLAY] = 1.0
+            else:
+                S[S_HAS_DISPLAY] = 0.0
+        j = int(operator_span_kernel(W, fast.L, self.O, op._delay.ring_view, block,
+                                     block.shape[0] - len(rows) + self._used, S, m, k, base))
         if j == 0:
+            self.sync()
             return 0
-        self._write_back(j, stiff, intent, (k + j - 1) * base)
+        self._hot = True
+        self._used += j
+        self._j += j
+        self._t_last = t_last = (k + j - 1) * base
+        dev._t = st._now = t_last  # (the time a frame received next is seen at)
+        self.spans += 1
+        self.ticks += j
         return j
+
+    _hot = False
+    _used = _j = 0
+    _t_last = 0.0
+
+    def sync(self) -> None:
+        """The state the spans since the last sync left, from the arrays into the Python
+        objects (nothing to do when they are up to date)."""
+        if self._hot:
+            self._hot = False
+            self._write_back(self._j, self._stiff, self._intent, self._t_last)
 
     def _write_back(self, j: int, stiff: bool, intent: Any, t_last: float) -> None:
         """The state after ``j`` ticks, the last at ``t_last`` s, into the Python objects:
@@ -265,5 +306,3 @@ class OperatorSpan:
         fast.state.rejected += int(s[S_R_MASTER]) - (1 if flags[3] else 0)
         fast.state.t = s[S_ST_T]
         fast.ticks += j - 1
-        self.spans += 1
-        self.ticks += j

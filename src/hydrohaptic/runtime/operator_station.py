@@ -325,6 +325,7 @@ class OperatorStation:
             # (re)built for this compiled path and simulated operator
             from hydrohaptic.runtime.operator_span import OperatorSpan
 
+            self.span_sync()
             span = self._span = (self.compiled, op, OperatorSpan.build(self))
         runner = span[2]
         if runner is None:
@@ -335,6 +336,13 @@ class OperatorStation:
         if link is not None and link.maybe_pending():
             self._receive(t)
         return int(runner.run(k, m, base))
+
+    def span_sync(self) -> None:
+        """Bring the Python objects up to date after :meth:`base_span` (its spans leave
+        the state in the compiled arrays until something reads it)."""
+        span = self._span
+        if span is not None and span[2] is not None:
+            span[2].sync()
 
     def base_tick(self, t: float) -> None:
         """Receive, read the handle, scheme, bounded and ramped force, render."""

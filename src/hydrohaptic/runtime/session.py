@@ -183,14 +183,30 @@ class SimulatedSession:
             Run after the machine's tasks when due (traces, logs, progress); their periods
             are checked like the stations'.
         """
-        o_link, m_link = self.links
-        base = self.base
         schedule, period = self._schedule(self._checked(list(observers)))
-        k_end = self.k + int(round(duration / base))
+        k_end = self.k + int(round(duration / self.base))
         spans = (self._span_lengths(schedule, period)
                  if self.spans and each is None and before_machine is None else None)
+        try:
+            self._run(schedule, period, spans, k_end, each, before_machine)
+        finally:
+            if spans is not None:
+                self.operator.span_sync()
+
+    def _run(self, schedule: list[tuple[list[Any], list[Any]]], period: int,
+             spans: list[int] | None, k_end: int, each: Callable[[float], None] | None,
+             before_machine: Callable[[float], None] | None) -> None:
+        """:meth:`run`'s ticks up to ``k_end`` (spans where ``spans`` gives them)."""
+        o_link, m_link = self.links
+        base = self.base
         op_base, m_base = self.operator.base_tick, self.machine.base_tick
         base_span, m_span = self.operator.base_span, self.machine.base_span
+        span_sync = self.operator.span_sync
+        # the phases at which something but the machine's own tasks reads the stations
+        # (the operator's other tasks, observers): the span's state is synced first
+        m_fns = {task.fn for task in self.machine.tasks()}
+        reads = [bool(op_fns[1:]) or any(fn not in m_fns for fn in fns)
+                 for op_fns, fns in schedule]
         while self.k < k_end:
             k = self.k
             if spans is not None:
@@ -218,25 +234,28 @@ class SimulatedSession:
                         i += j
                     self.k = last  # the last tick's other tasks, the machine's, observers
                     t = last * base
-                    op_fns, m_fns = schedule[last % period]
+                    op_fns, fns = schedule[last % period]
+                    if reads[last % period]:
+                        span_sync()
                     for fn in op_fns[1:]:
                         fn(t)
-                    for fn in m_fns:
+                    for fn in fns:
                         fn(t)
                     self.k = last + 1
                     continue
+                span_sync()  # a tick the usual way next
             t = k * base
             if o_link._queue:  # impaired datagrams due now leave before either station runs
                 o_link.poll()
             if m_link._queue:
                 m_link.poll()
-            op_fns, m_fns = schedule[k % period]
+            op_fns, fns = schedule[k % period]
             if self.operator_alive:
                 for fn in op_fns:
                     fn(t)
             if before_machine is not None:
                 before_machine(t)
-            for fn in m_fns:
+            for fn in fns:
                 fn(t)
             if each is not None:
                 each(t)
