@@ -20,9 +20,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from hydrohaptic import kernel_table
 from hydrohaptic import kinematics as _kinematics
 from hydrohaptic.actuators import Actuators
 from hydrohaptic.hydraulics import _jit, flush_if_callees_changed
+from hydrohaptic.kernel_table import ArrayTable
 from hydrohaptic.kinematics import (
     chain_arrays,
     damped_rates_into,
@@ -100,6 +102,28 @@ pose_cabin = _jit(pose_cabin_into)
 # the kernel inlines kinematics.pose_jacobian_into: its cache must follow that file too
 flush_if_callees_changed(pose_cabin, (_kinematics,))
 
+pose_cabin_packed: Any = None
+if kernel_table.AVAILABLE:
+    import numba
+
+    from hydrohaptic.kernel_table import view_f1, view_f2, view_f3
+
+    @numba.njit(cache=True, fastmath=False)
+    def _pose_cabin_packed(ptrs: Any, dims: Any, tool_index: int, q: Any, use_tip: bool,
+                           v0: float, v1: float, v2: float,
+                           sign: float) -> tuple[float, float, float]:
+        """:data:`pose_cabin` with the pose's eight fixed arrays (``R_origin``,
+        ``p_origin``, ``axis``, ``p_tool``, ``R_B``, ``p_B``, ``tip``, ``J``) from a
+        :class:`~hydrohaptic.kernel_table.ArrayTable`: the same kernel, 0.5 us less
+        dispatch."""
+        p, d = ptrs, dims
+        return pose_cabin(view_f3(p, d, 0), view_f2(p, d, 1), view_f2(p, d, 2), tool_index,
+                          view_f1(p, d, 3), q, view_f3(p, d, 4), view_f2(p, d, 5),
+                          view_f1(p, d, 6), view_f2(p, d, 7), use_tip, v0, v1, v2, sign)
+
+    pose_cabin_packed = _pose_cabin_packed
+    flush_if_callees_changed(_pose_cabin_packed, (_kinematics, kernel_table))
+
 
 class FastPose:
     """Compiled pose of a machine (:func:`hydrohaptic.kinematics.pose_jacobian_into`):
@@ -117,6 +141,16 @@ class FastPose:
         self.p_B = np.zeros((n, 3))
         self.tip = np.zeros(3)
         self.J = np.zeros((3, n))
+        # the eight fixed arrays by address (cheap dispatch); never rebound, written in
+        # place; None: the kernel gets the arrays themselves
+        self._table: ArrayTable | None = None
+        if pose_cabin_packed is not None:
+            try:
+                self._table = ArrayTable(
+                    [self.R_origin, self.p_origin, self.axis, self.p_tool, self.R_B,
+                     self.p_B, self.tip, self.J], [np.float64] * 8, [3, 2, 2, 1, 3, 2, 1, 2])
+            except ValueError:
+                pass
 
     def update(self, q: FloatArray) -> None:
         """Compute the frames at ``q`` (rad)."""
@@ -125,6 +159,10 @@ class FastPose:
 
     def tip_cabin(self, q: FloatArray) -> list[float]:
         """Tool point in the cabin frame, m (the frames at ``q`` updated)."""
+        t = self._table
+        if t is not None:
+            return [*pose_cabin_packed(t.ptrs, t.dims, self.tool_index, q, True, 0.0, 0.0,
+                                       0.0, 1.0)]
         return [*pose_cabin(self.R_origin, self.p_origin, self.axis, self.tool_index,
                             self.p_tool, q, self.R_B, self.p_B, self.tip, self.J, True,
                             0.0, 0.0, 0.0, 1.0)]
@@ -133,6 +171,11 @@ class FastPose:
                  sign: float = 1.0) -> list[float]:
         """``sign R_C^T v_B``: a base-frame vector in the cabin frame at ``q`` (the frames
         at ``q`` updated)."""
+        t = self._table
+        if t is not None:
+            return [*pose_cabin_packed(t.ptrs, t.dims, self.tool_index, q, False,
+                                       float(v_B[0]), float(v_B[1]), float(v_B[2]),
+                                       float(sign))]
         return [*pose_cabin(self.R_origin, self.p_origin, self.axis, self.tool_index,
                             self.p_tool, q, self.R_B, self.p_B, self.tip, self.J, False,
                             float(v_B[0]), float(v_B[1]), float(v_B[2]), float(sign))]

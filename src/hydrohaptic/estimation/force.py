@@ -32,13 +32,15 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import TYPE_CHECKING, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
+from hydrohaptic import kernel_table, kinematics, kinematics_fast
 from hydrohaptic.estimation.endpoint import Actuators
-from hydrohaptic.hydraulics import _jit
+from hydrohaptic.hydraulics import _jit, flush_if_callees_changed
+from hydrohaptic.kernel_table import ArrayTable
 from hydrohaptic.kinematics import chain_arrays
 from hydrohaptic.kinematics_fast import FastKinematics, FastPose, gravity, interp, pose_jacobian
 
@@ -164,6 +166,32 @@ def _estimate_into(R_origin: FloatArray, p_origin: FloatArray, axis: FloatArray,
 
 _estimate = _jit(_estimate_into)
 
+_estimate_packed: Any = None
+if kernel_table.AVAILABLE:
+    import numba
+
+    from hydrohaptic.kernel_table import view_f1, view_f2, view_f3, view_i1
+
+    @numba.njit(cache=True, fastmath=False)
+    def _estimate_packed_into(ptrs: Any, dims: Any, tool_index: int, q: Any, p_head: Any,
+                              p_rod: Any) -> int:
+        """:data:`_estimate` with :class:`QuasiStaticForce`'s 21 fixed arrays (chain,
+        actuator tables, work arrays, ``f``, ``tip_C``) from a
+        :class:`~hydrohaptic.kernel_table.ArrayTable`: the same kernel, about 1.5 us less
+        dispatch a call."""
+        p, d = ptrs, dims
+        return _estimate(
+            view_f3(p, d, 0), view_f2(p, d, 1), view_f2(p, d, 2), tool_index,
+            view_f1(p, d, 3), view_f2(p, d, 4), view_f1(p, d, 5), q, p_head, p_rod,
+            view_i1(p, d, 6), view_i1(p, d, 7), view_f1(p, d, 8), view_f1(p, d, 9),
+            view_f2(p, d, 10), view_f2(p, d, 11), view_f3(p, d, 12), view_f2(p, d, 13),
+            view_f1(p, d, 14), view_f2(p, d, 15), view_f1(p, d, 16), view_f1(p, d, 17),
+            view_f2(p, d, 18), view_f1(p, d, 19), view_f1(p, d, 20))
+
+    _estimate_packed = _estimate_packed_into
+    flush_if_callees_changed(_estimate_packed_into, (kernel_table, kinematics,
+                                                     kinematics_fast))
+
 
 class QuasiStaticForce:
     """Endpoint force from cylinder pressures, quasi-static (seed 000 section 4.1.1).
@@ -250,6 +278,18 @@ class QuasiStaticForce:
         self._f_raw = np.zeros(3)
         #: Tool point in the cabin frame at the last compiled :meth:`raw`, m.
         self.tip_C = np.zeros(3)
+        # the kernel's fixed arrays by address (cheap dispatch): never rebound, written in
+        # place; None: the kernel gets the arrays themselves
+        self._table: ArrayTable | None = None
+        if _estimate_packed is not None:
+            fixed = [a for a in self._k_chain if isinstance(a, np.ndarray)]
+            try:
+                self._table = ArrayTable(
+                    [*fixed, *self._k_act, *self._k_work, self._f_raw, self.tip_C],
+                    [np.float64] * 6 + [np.int64] * 2 + [np.float64] * 13,
+                    [3, 2, 2, 1, 2, 1, 1, 1, 1, 1, 2, 2, 3, 2, 1, 2, 1, 1, 2, 1, 1])
+            except ValueError:
+                pass
         #: Calls of :meth:`raw` answered by :meth:`raw_reference` (rank-deficient system).
         self.fallbacks = 0
 
@@ -265,8 +305,11 @@ class QuasiStaticForce:
         if not self.compiled or q.shape[0] < 3:
             return self.raw_reference(q, p_head, p_rod)
         f = self._f_raw
-        if _estimate(*self._k_chain, q, p_head, p_rod, *self._k_act, *self._k_work, f,
-                     self.tip_C) != 0:
+        t = self._table
+        if (_estimate_packed(t.ptrs, t.dims, self._k_chain[3], q, p_head, p_rod)
+                if t is not None else
+                _estimate(*self._k_chain, q, p_head, p_rod, *self._k_act, *self._k_work, f,
+                          self.tip_C)) != 0:
             self.fallbacks += 1
             return self.raw_reference(q, p_head, p_rod)
         return f.tolist()  # three Python floats (float(f[i]) each, in one call)

@@ -48,7 +48,9 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from hydrohaptic.hydraulics import _jit
+from hydrohaptic import kernel_table, kinematics, valve_flow
+from hydrohaptic.hydraulics import _jit, flush_if_callees_changed
+from hydrohaptic.kernel_table import ArrayTable
 from hydrohaptic.kinematics import chain_arrays
 from hydrohaptic.kinematics_fast import damped_rates, interp, pose_jacobian
 from hydrohaptic.valve_flow import (
@@ -330,6 +332,46 @@ def _coordinated_into(
 
 coordinated_into = _jit(_coordinated_into)
 
+#: :class:`FastCoordinated`'s fixed arrays in its kernel table: (attribute, dtype, ndim),
+#: in the order of :func:`_coordinated_into`'s arguments.
+_TABLE = (("R_origin", np.float64, 3), ("p_origin", np.float64, 2),
+          ("axis", np.float64, 2), ("p_tool", np.float64, 1), ("lower", np.float64, 1),
+          ("upper", np.float64, 1), ("rows", np.int64, 1), ("qd_max", np.float64, 1),
+          ("cyl_joint", np.int64, 1), ("q_grid", np.float64, 2), ("arm_grid", np.float64, 2),
+          ("area_head", np.float64, 1), ("area_rod", np.float64, 1),
+          ("q_full", np.float64, 1), ("u_db", np.float64, 1), ("slot_kind", np.int64, 1),
+          ("slot_ref", np.int64, 1), ("R_B", np.float64, 3), ("p_B", np.float64, 2),
+          ("tip", np.float64, 1), ("J", np.float64, 2), ("_v", np.float64, 1),
+          ("qd", np.float64, 1), ("v_cyl", np.float64, 1), ("limited", np.int64, 1),
+          ("diag", np.float64, 1))
+
+coordinated_packed: Any = None
+if kernel_table.AVAILABLE:
+    import numba
+
+    from hydrohaptic.kernel_table import view_f1, view_f2, view_f3, view_i1
+
+    @numba.njit(cache=True, fastmath=False)
+    def _coordinated_packed(ptrs: Any, dims: Any, tool_index: int, q: Any, v_in: Any,
+                            cabin: bool, v_tip_max: float, limit_margin: float,
+                            u: Any) -> int:
+        """:data:`coordinated_into` with the 26 fixed arrays of ``_TABLE`` from a
+        :class:`~hydrohaptic.kernel_table.ArrayTable` (the same kernel: about 2 us less
+        dispatch a call)."""
+        p, d = ptrs, dims
+        return coordinated_into(
+            view_f3(p, d, 0), view_f2(p, d, 1), view_f2(p, d, 2), tool_index,
+            view_f1(p, d, 3), view_f1(p, d, 4), view_f1(p, d, 5), q, v_in, view_i1(p, d, 6),
+            cabin, v_tip_max, limit_margin, view_f1(p, d, 7), view_i1(p, d, 8),
+            view_f2(p, d, 9), view_f2(p, d, 10), view_f1(p, d, 11), view_f1(p, d, 12),
+            view_f1(p, d, 13), view_f1(p, d, 14), view_i1(p, d, 15), view_i1(p, d, 16),
+            view_f3(p, d, 17), view_f2(p, d, 18), view_f1(p, d, 19), view_f2(p, d, 20),
+            view_f1(p, d, 21), view_f1(p, d, 22), view_f1(p, d, 23), view_i1(p, d, 24),
+            view_f1(p, d, 25), u)
+
+    coordinated_packed = _coordinated_packed
+    flush_if_callees_changed(_coordinated_packed, (kernel_table, kinematics, valve_flow))
+
 
 class FastCoordinated:
     """:meth:`CoordinatedController.step` compiled, for a fixed valve order.
@@ -417,6 +459,15 @@ class FastCoordinated:
         self.n_limited = 0
         self.fallbacks = 0
         self.u = np.zeros(len(self.valve_names))
+        # the fixed arrays by address (cheap dispatch): never rebound, written in place;
+        # None: the kernel gets the arrays themselves
+        self._table: ArrayTable | None = None
+        if coordinated_packed is not None:
+            try:
+                self._table = ArrayTable([getattr(self, a) for a, _, _ in _TABLE],
+                                         [t for _, t, _ in _TABLE], [k for _, _, k in _TABLE])
+            except ValueError:
+                pass
 
     def step_into(self, q: NDArray[np.float64], v_tip: Sequence[float],
                   u: NDArray[np.float64]) -> bool:
@@ -443,13 +494,19 @@ class FastCoordinated:
         v_in = self._v_in if nv == 3 else self._v_in[:nv]  # no view made for 3 rows
         for a in range(nv):
             v_in[a] = v_tip[a]
-        r = coordinated_into(
-            self.R_origin, self.p_origin, self.axis, self.tool_index, self.p_tool,
-            self.lower, self.upper, q, v_in, self.rows, self.cabin,
-            self.controller.v_tip_max, self.controller.limit_margin, self.qd_max,
-            self.cyl_joint, self.q_grid, self.arm_grid, self.area_head, self.area_rod,
-            self.q_full, self.u_db, self.slot_kind, self.slot_ref, self.R_B, self.p_B,
-            self.tip, self.J, self._v, self.qd, self.v_cyl, self.limited, self.diag, u)
+        t = self._table
+        if t is not None:
+            r = coordinated_packed(t.ptrs, t.dims, self.tool_index, q, v_in, self.cabin,
+                                   self.controller.v_tip_max, self.controller.limit_margin,
+                                   u)
+        else:
+            r = coordinated_into(
+                self.R_origin, self.p_origin, self.axis, self.tool_index, self.p_tool,
+                self.lower, self.upper, q, v_in, self.rows, self.cabin,
+                self.controller.v_tip_max, self.controller.limit_margin, self.qd_max,
+                self.cyl_joint, self.q_grid, self.arm_grid, self.area_head, self.area_rod,
+                self.q_full, self.u_db, self.slot_kind, self.slot_ref, self.R_B, self.p_B,
+                self.tip, self.J, self._v, self.qd, self.v_cyl, self.limited, self.diag, u)
         if r == -2:
             self.controller.rejected += 1
             return False
