@@ -48,8 +48,9 @@ class ArrayTable:
         (``arrays``) so that the addresses stay valid.
     dtypes : sequence of numpy scalar types
         ``np.float64`` or ``np.int64`` per array.
-    ndims : sequence of int
-        The number of dimensions of each array (1 to 3): the view its wrapper takes.
+    ndims : sequence of int, optional
+        The number of dimensions of each array (1 to 3): the view its wrapper takes
+        (default: any of 0 to 3).
 
     Raises
     ------
@@ -59,21 +60,31 @@ class ArrayTable:
     """
 
     def __init__(self, arrays: Sequence[NDArray[Any]], dtypes: Sequence[type],
-                 ndims: Sequence[int]) -> None:
+                 ndims: Sequence[int] | None = None) -> None:
         self.arrays = tuple(arrays)
-        if not len(dtypes) == len(ndims) == len(self.arrays):
+        if not len(dtypes) == len(self.arrays) or (ndims is not None
+                                                   and len(ndims) != len(self.arrays)):
             raise ValueError(f"{len(self.arrays)} arrays, {len(dtypes)} dtypes, "
-                             f"{len(ndims)} dimensions")
+                             f"{'any' if ndims is None else len(ndims)} dimensions")
         self.ptrs = np.zeros(len(self.arrays), dtype=np.int64)
         self.dims = np.ones((len(self.arrays), 3), dtype=np.int64)
-        for k, (a, dt, nd) in enumerate(zip(self.arrays, dtypes, ndims, strict=True)):
+        for k, (a, dt) in enumerate(zip(self.arrays, dtypes, strict=True)):
+            nd = None if ndims is None else ndims[k]
             if not (isinstance(a, np.ndarray) and a.dtype == dt and a.flags["C_CONTIGUOUS"]
-                    and a.ndim == nd and 1 <= nd <= 3):
+                    and a.ndim <= 3 and (nd is None or (a.ndim == nd and nd >= 1))):
                 raise ValueError(f"array {k} of a kernel table must be a C-contiguous "
-                                 f"{np.dtype(dt).name} array of {nd} dimensions, got "
+                                 f"{np.dtype(dt).name} array of "
+                                 f"{'<= 3' if nd is None else nd} dimensions, got "
                                  f"{getattr(a, 'dtype', type(a))} {getattr(a, 'shape', '')}")
             self.ptrs[k] = a.ctypes.data
             self.dims[k, : a.ndim] = a.shape
+        self._dtypes = tuple(dtypes)
+        self._ndims = None if ndims is None else tuple(ndims)
+
+    def scratch(self) -> ArrayTable:
+        """A table over copies of the arrays (to call a kernel without touching them: the
+        first call, which loads the compiled code, before a clock starts)."""
+        return ArrayTable([a.copy() for a in self.arrays], self._dtypes, self._ndims)
 
 
 
@@ -94,7 +105,8 @@ if AVAILABLE:
     _voidptr: Any = intrinsic(_voidptr_typing)
 
     # array k of a table, rebuilt from its address and shape (float64 or int64, 1 to 3
-    # dimensions); inlined into the wrappers that call a kernel with them
+    # dimensions); inlined into the wrappers that call a kernel with them (here and in
+    # hydrohaptic.sim.step_kernel, hydrohaptic.sim.run)
     @numba.njit(cache=True, inline="always")
     def view_f1(ptrs: Any, dims: Any, k: int) -> Any:
         """Array ``k`` of a table: float64, 1-D."""

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from hydrohaptic import kernel_table
 from hydrohaptic.datalog import LogWriter
 from hydrohaptic.hydraulics import S_PA, S_PB, _jit, flush_if_callees_changed
 from hydrohaptic.machine import Machine
@@ -187,9 +188,10 @@ if step_kernel.AVAILABLE:
         rate_update(q, q_prev, view_f1(ptrs, dims, 2), state[0], state[1])
         _sample_into_packed(ptrs, dims, k, t, F_end_B)
 
-    # the views come from sim/step_kernel.py (numba's cache sees only this file's changes)
+    # the views come from kernel_table.py through sim/step_kernel.py (numba's cache sees
+    # only this file's changes)
     for _kernel in (_rate_update_packed, _sample_into_packed, _rate_sample_packed):
-        flush_if_callees_changed(_kernel, (step_kernel,))
+        flush_if_callees_changed(_kernel, (step_kernel, kernel_table))
 
 #: Order of :func:`sample_into`'s arrays in the recorder's packed table (all but the
 #: endpoint force); ``_SAMPLE_INT`` are int64.

@@ -28,7 +28,8 @@ arena's peak use is under a quarter of its size (checked at each noise-block ref
 runs on the bundled environments peak at 1.5-7.5 kB of 13.6-14.7 MB: ``maxuse_arena``,
 which counts the stack too) and steps through the bindings otherwise.
 
-The table does not own the arrays: its owner (the :class:`~hydrohaptic.sim.plant.Plant`)
+The table (:class:`hydrohaptic.kernel_table.ArrayTable`, whose views the kernels here
+use) does not own the arrays: its owner (the :class:`~hydrohaptic.sim.plant.Plant`)
 keeps them alive in ``ArrayTable.arrays`` and must not replace them. Needs numba
 (:data:`AVAILABLE`); without it the plant calls the kernels' Python references directly.
 """
@@ -39,55 +40,20 @@ import ctypes
 import functools
 import os
 import sys
-from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from hydrohaptic import hydraulics
+from hydrohaptic import hydraulics, kernel_table
 from hydrohaptic.hydraulics import HAVE_NUMBA, flush_if_callees_changed, hydraulic_step
+from hydrohaptic.kernel_table import ArrayTable
 from hydrohaptic.sim import sensors
 from hydrohaptic.sim.sensors import _read_sensors
 
 #: Whether the packed kernels exist (numba installed).
 AVAILABLE = HAVE_NUMBA
-
-
-class ArrayTable:
-    """Addresses (``ptrs``) and shapes (``dims``, (k, 3), padded with 1) of ``arrays``.
-
-    Parameters
-    ----------
-    arrays : sequence of arrays
-        C-contiguous ``float64`` or ``int64`` arrays of at most 3 dimensions, kept here
-        (``arrays``) so that the addresses stay valid.
-
-    Raises
-    ------
-    ValueError
-        If an array is not C-contiguous, not of ``dtypes[k]`` or has more than 3 dimensions.
-    """
-
-    def __init__(self, arrays: Sequence[NDArray[Any]], dtypes: Sequence[type]) -> None:
-        self.arrays = tuple(arrays)
-        self.ptrs = np.zeros(len(self.arrays), dtype=np.int64)
-        self.dims = np.ones((len(self.arrays), 3), dtype=np.int64)
-        for k, (a, dt) in enumerate(zip(self.arrays, dtypes, strict=True)):
-            if not (isinstance(a, np.ndarray) and a.dtype == dt and a.flags["C_CONTIGUOUS"]
-                    and a.ndim <= 3):
-                raise ValueError(f"array {k} of the kernel table must be a C-contiguous "
-                                 f"{np.dtype(dt).name} array of <= 3 dimensions, got "
-                                 f"{getattr(a, 'dtype', type(a))} {getattr(a, 'shape', '')}")
-            self.ptrs[k] = a.ctypes.data
-            self.dims[k, : a.ndim] = a.shape
-        self._dtypes = tuple(dtypes)
-
-    def scratch(self) -> ArrayTable:
-        """A table over copies of the arrays (to call a kernel without touching them: the
-        first call, which loads the compiled code, before a clock starts)."""
-        return ArrayTable([a.copy() for a in self.arrays], self._dtypes)
 
 
 #: Order of the hydraulic kernel's arrays in its table (the arguments of
@@ -139,16 +105,16 @@ if AVAILABLE:
     from numba.core import cgutils
     from numba.extending import intrinsic
 
-    def _voidptr_typing(typingctx: Any, address: Any) -> Any:
-        """The integer ``address`` as a ``void*`` (for ``numba.carray``)."""
-        sig = types.voidptr(address)
-
-        def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
-            return builder.inttoptr(args[0], cgutils.voidptr_t)
-
-        return sig, codegen
-
-    _voidptr: Any = intrinsic(_voidptr_typing)
+    # the arrays of a table, rebuilt from its addresses and shapes (also for
+    # hydrohaptic.sim.run's packed kernels)
+    from hydrohaptic.kernel_table import (  # noqa: F401 - view_f3, view_i2 for the callers
+        _voidptr,
+        view_f1,
+        view_f2,
+        view_f3,
+        view_i1,
+        view_i2,
+    )
 
     def _call_void_pp_typing(typingctx: Any, fn: Any, a: Any, b: Any) -> Any:
         """Call the C function ``void fn(void*, void*)`` at address ``fn`` (integers)."""
@@ -166,29 +132,6 @@ if AVAILABLE:
         return sig, codegen
 
     _call_void_pp: Any = intrinsic(_call_void_pp_typing)
-
-    # the arrays of a table, rebuilt from its addresses and shapes (float64 or int64, 1 to
-    # 3 dimensions; for the packed kernels here and in hydrohaptic.sim.run)
-    @numba.njit(cache=True, inline="always")
-    def view_f1(ptrs: Any, dims: Any, k: int) -> Any:
-        return numba.carray(_voidptr(ptrs[k]), (dims[k, 0],), np.float64)
-
-    @numba.njit(cache=True, inline="always")
-    def view_f2(ptrs: Any, dims: Any, k: int) -> Any:
-        return numba.carray(_voidptr(ptrs[k]), (dims[k, 0], dims[k, 1]), np.float64)
-
-    @numba.njit(cache=True, inline="always")
-    def view_f3(ptrs: Any, dims: Any, k: int) -> Any:
-        return numba.carray(_voidptr(ptrs[k]), (dims[k, 0], dims[k, 1], dims[k, 2]),
-                            np.float64)
-
-    @numba.njit(cache=True, inline="always")
-    def view_i1(ptrs: Any, dims: Any, k: int) -> Any:
-        return numba.carray(_voidptr(ptrs[k]), (dims[k, 0],), np.int64)
-
-    @numba.njit(cache=True, inline="always")
-    def view_i2(ptrs: Any, dims: Any, k: int) -> Any:
-        return numba.carray(_voidptr(ptrs[k]), (dims[k, 0], dims[k, 1]), np.int64)
 
     @numba.njit(cache=True, fastmath=False)
     def hydraulic_step_packed(ptrs: Any, dims: Any, u_in: Any) -> int:
@@ -257,10 +200,10 @@ if AVAILABLE:
 
     # the kernels inline others from hydraulics.py and sim/sensors.py (numba's cache sees
     # only this file's changes)
-    flush_if_callees_changed(hydraulic_step_packed, (hydraulics,))
-    flush_if_callees_changed(read_sensors_packed, (sensors,))
-    flush_if_callees_changed(plant_step_packed, (hydraulics, sensors))
-    flush_if_callees_changed(plant_steps_packed, (hydraulics, sensors))
+    flush_if_callees_changed(hydraulic_step_packed, (hydraulics, kernel_table))
+    flush_if_callees_changed(read_sensors_packed, (sensors, kernel_table))
+    flush_if_callees_changed(plant_step_packed, (hydraulics, sensors, kernel_table))
+    flush_if_callees_changed(plant_steps_packed, (hydraulics, sensors, kernel_table))
 
 
 @functools.cache
