@@ -14,6 +14,7 @@ from hydrohaptic.runtime.protocol import (
     Frame,
     decode_payload,
     encode_payload,
+    make_command,
     make_feedback,
     make_frame,
 )
@@ -41,6 +42,7 @@ def test_decoded_messages_equal_init_built() -> None:
         flags = [rng.random() < 0.5 for _ in range(5)]
         cmd = Command(v, h, *flags)  # type: ignore[arg-type]
         _same(decode_payload(*encode_payload(cmd)), cmd)
+        _same(make_command(v, h, *flags), cmd)  # type: ignore[arg-type]
         n, k = rng.randint(0, 6), rng.randint(0, 6)
         fb = Feedback(state=rng.randint(0, 255), f_e=v, force_source=rng.randint(0, 3),
                       p_tip=h, q=tuple(rng.gauss(0, 1) for _ in range(n)),

@@ -253,6 +253,18 @@ def make_frame(kind: int, session: int, seq: int, t: float, counter: int,
     return frame
 
 
+def make_command(v: tuple[float, float, float], handle: tuple[float, float, float],
+                 enable: bool, estop: bool, reset: bool, position: bool,
+                 tare: bool) -> Command:
+    """``Command(v, handle, enable, estop, reset, position, tare)``, made as ``_new``
+    above (a command frame's message, sent and received at 100 Hz: 0.4 us against
+    1.3-1.8 us through ``__init__``); every field given, none converted."""
+    cmd: Command = _new(Command)
+    cmd.__dict__.update(v=v, handle=handle, enable=enable, estop=estop, reset=reset,
+                        position=position, tare=tare)
+    return cmd
+
+
 def make_feedback(state: int, f_e: tuple[float, float, float], force_source: int,
                   p_tip: tuple[float, float, float], q: tuple[float, ...],
                   u: tuple[float, ...], echo_t: float) -> Feedback:
@@ -338,12 +350,9 @@ def decode_payload(kind: int, p: bytes) -> Message:
             if len(p) != Command._fmt.size:
                 raise ProtocolError("bad_length", f"command payload {len(p)} bytes")
             flags, v0, v1, v2, h0, h1, h2 = Command._fmt.unpack(p)
-            cmd: Command = _new(Command)
-            cmd.__dict__.update(v=(v0, v1, v2), handle=(h0, h1, h2),
-                                enable=bool(flags & F_ENABLE), estop=bool(flags & F_ESTOP),
-                                reset=bool(flags & F_RESET),
-                                position=bool(flags & F_POSITION), tare=bool(flags & F_TARE))
-            return cmd
+            return make_command((v0, v1, v2), (h0, h1, h2), bool(flags & F_ENABLE),
+                                bool(flags & F_ESTOP), bool(flags & F_RESET),
+                                bool(flags & F_POSITION), bool(flags & F_TARE))
         if kind == T_FEEDBACK:
             if len(p) < _FB_HEAD.size:
                 _FB_HEAD.unpack_from(p)  # raises the short payload's struct.error
@@ -351,11 +360,8 @@ def decode_payload(kind: int, p: bytes) -> Message:
             if n > MAX_AXES or k > MAX_AXES or len(p) != _FB_HEAD.size + 8 * (n + k):
                 raise ProtocolError("bad_length", f"feedback payload {len(p)} bytes")
             h = _fb_payload(n, k).unpack(p)  # header and arrays in one call
-            fb: Feedback = _new(Feedback)
-            fb.__dict__.update(state=h[0], f_e=(h[2], h[3], h[4]), force_source=h[1],
-                               p_tip=(h[5], h[6], h[7]), q=h[11:11 + n], u=h[11 + n:],
-                               echo_t=h[10])
-            return fb
+            return make_feedback(h[0], (h[2], h[3], h[4]), h[1], (h[5], h[6], h[7]),
+                                 h[11:11 + n], h[11 + n:], h[10])
         if kind == T_HEARTBEAT:
             if len(p) != 2:
                 raise ProtocolError("bad_length", f"heartbeat payload {len(p)} bytes")
