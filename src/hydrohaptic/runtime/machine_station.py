@@ -391,8 +391,8 @@ class MachineStation:
 
     def base_span(self, k: int, n: int, base: float) -> int:
         """Base ticks ``k .. k + n - 1`` (at ``k * base`` s) for a simulated session that
-        has made sure nothing reaches the station in them (:meth:`Session.run
-        <hydrohaptic.runtime.session.Session.run>`): where the watchdog stays quiet
+        has made sure nothing reaches the station in them (:meth:`SimulatedSession.run
+        <hydrohaptic.runtime.session.SimulatedSession.run>`): where the watchdog stays quiet
         through them and the valves need no neutral, the device's steps in one call
         (``step_n``, :class:`~hydrohaptic.devices.virtual.SimMachine`). Returns the ticks
         run; 0: tick ``k`` is to run by :meth:`base_tick`."""

@@ -2,28 +2,30 @@
 operator holding a force.
 
 Between the ticks where a frame arrives, a command leaves or an observer looks, an
-operator station's base tick in a simulated session (:class:`~hydrohaptic.runtime.session.
-Session`, memory link) is always the same blocks: the simulated operator's step
-(:meth:`ForceTargetOperator.update <hydrohaptic.operator.ForceTargetOperator.update>`), the
-handle read and its checks (finite, link age), then the compiled scheme, guard, hand and
-master (:mod:`hydrohaptic.runtime.operator_kernel`). :func:`operator_span_kernel` runs ``m``
+operator station's base tick in a simulated session
+(:class:`~hydrohaptic.runtime.session.SimulatedSession`, memory link) is always the same
+blocks: the simulated operator's step (:meth:`ForceTargetOperator.update
+<hydrohaptic.operator.ForceTargetOperator.update>`), the handle read and its checks
+(finite, link age), then the compiled scheme, guard, hand and master
+(:mod:`hydrohaptic.runtime.operator_kernel`). :func:`operator_span_kernel` runs ``m``
 such ticks in a row: the move-and-wait operator's twin
-(:mod:`hydrohaptic.operator.force_target_kernel`) and :func:`~hydrohaptic.runtime.
-operator_kernel.operator_tick_kernel` per tick, the state carried in their arrays, one
-packing before and one write-back after. It stops before any tick that needs Python (a
-judgement or the time-out may come, the noise block is used up, the feedback is older
-than the link time-out, the handle reading is not finite), and the station runs that tick
-the usual way; :class:`OperatorSpan` runs only when every block is the one it has a twin
-of (a move-and-wait :class:`~hydrohaptic.operator.ForceTargetOperator` on an
+(:mod:`hydrohaptic.operator.force_target_kernel`) and
+:func:`~hydrohaptic.runtime.operator_kernel.operator_tick_kernel` per tick, the state
+carried in their arrays. It stops before any tick that needs Python (a judgement or the
+time-out may come, the noise block is used up, the feedback is older than the link
+time-out, the handle reading is not finite), and the station runs that tick the usual
+way; :class:`OperatorSpan` runs only when every block is the one it has a twin of (a
+move-and-wait :class:`~hydrohaptic.operator.ForceTargetOperator` on an
 :class:`~hydrohaptic.devices.operator_model.OperatorModelHandle` with three axes, a rate
 command on the compiled path, the machine reported active, a trial running).
 
-The session decides which ticks may run together (:meth:`Session.run
-<hydrohaptic.runtime.session.Session.run>`: no datagram in flight to either station and no
-task but the base ticks until the span's last tick), so the Python objects are the state of
-record between spans and every result is the one the per-tick path gives, to the bit
-(``tests/runtime/test_operator_span.py``: sessions with and without spans compared
-message by message, trace by trace, counter by counter).
+The session decides which ticks may run together (:meth:`SimulatedSession.run
+<hydrohaptic.runtime.session.SimulatedSession.run>`: no datagram in flight to either
+station and no task but the base ticks until the span's last tick). After a span the
+arrays are the state of record until something reads the Python objects
+(:meth:`OperatorSpan.sync`, which the session calls first), and every result is the one
+the per-tick path gives, to the bit (``tests/runtime/test_operator_span.py``: sessions
+with and without spans compared trace by trace, message by message, counter by counter).
 """
 
 from __future__ import annotations

@@ -315,10 +315,11 @@ class OperatorStation:
     def base_span(self, k: int, m: int, base: float) -> int:
         """Base ticks ``k .. k + m - 1`` (at ``k * base`` s) in one compiled call, for a
         simulated session that has made sure nothing reaches or leaves the station in
-        them (:meth:`Session.run <hydrohaptic.runtime.session.Session.run>`): the first
-        tick's datagrams are received here, then as many ticks run compiled as need no
-        Python (:mod:`hydrohaptic.runtime.operator_span`). Returns that number; 0: tick
-        ``k`` is to run by :meth:`base_tick` (its datagrams already taken)."""
+        them (:meth:`SimulatedSession.run
+        <hydrohaptic.runtime.session.SimulatedSession.run>`): the first tick's datagrams
+        are received here, then as many ticks run compiled as need no Python
+        (:mod:`hydrohaptic.runtime.operator_span`). Returns that number; 0: tick ``k`` is
+        to run by :meth:`base_tick` (its datagrams already taken)."""
         span = self._span
         op = getattr(self.device, "op", None)
         if span is None or span[0] is not self.compiled or span[1] is not op:
