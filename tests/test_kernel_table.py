@@ -69,7 +69,6 @@ def test_coordinated_packed_equals_per_argument_call(exc: hh.Machine) -> None:
 
 def test_quasi_static_packed_equals_per_argument_call(exc: hh.Machine) -> None:
     from hydrohaptic.estimation.force import QuasiStaticForce
-
     from hydrohaptic.sim import Plant
 
     names = Plant(exc, env="none").valve_names
