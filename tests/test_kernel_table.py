@@ -99,3 +99,22 @@ def test_pose_packed_equals_per_argument_call(exc: hh.Machine) -> None:
         assert (np.array(packed.to_cabin(v, q, -1.0)).tobytes()
                 == np.array(plain.to_cabin(v, q, -1.0)).tobytes())
         assert packed.J.tobytes() == plain.J.tobytes()
+
+
+def test_a_copied_owner_uses_its_own_arrays(exc: hh.Machine) -> None:
+    """copy.deepcopy and pickle of an owner give a table over the copy's own arrays (not
+    the addresses of the original's), and the copy computes what the original does."""
+    import copy
+    import pickle
+
+    from hydrohaptic.kinematics_fast import FastPose
+
+    pose = FastPose(exc)
+    q = _inputs(exc, np.random.default_rng(24), 6)[0]
+    want = pose.tip_cabin(q)
+    for twin in (copy.deepcopy(pose), pickle.loads(pickle.dumps(pose))):
+        t = twin._table
+        assert t is not None and t.arrays[4] is twin.R_B and t.ptrs[4] == twin.R_B.ctypes.data
+        assert t.ptrs[4] != pose.R_B.ctypes.data
+        pose.R_B[:] = 0.0
+        assert twin.tip_cabin(q) == want and not np.any(pose.R_B)  # wrote its own arrays

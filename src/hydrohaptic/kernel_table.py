@@ -11,8 +11,8 @@ every bit of its result, is unchanged.
 
 The table does not own the arrays: it keeps them alive in :attr:`ArrayTable.arrays`, and
 its owner must never rebind or resize them (writing into them in place is what they are
-for). Needs numba (:data:`AVAILABLE`); without it the owners call their kernels with the
-arrays themselves.
+for). A copied or unpickled table is rebuilt over the copied arrays. Needs numba
+(:data:`AVAILABLE`); without it the owners call their kernels with the arrays themselves.
 
 Example
 -------
@@ -80,6 +80,13 @@ class ArrayTable:
             self.dims[k, : a.ndim] = a.shape
         self._dtypes = tuple(dtypes)
         self._ndims = None if ndims is None else tuple(ndims)
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        """A copy or an unpickled table is built again over its arrays, so that its
+        addresses are those of the copied arrays (``copy.deepcopy`` and ``pickle`` copy an
+        array once: the owner's copied attributes and the copied table's arrays are the
+        same objects); never the addresses of the original's."""
+        return (ArrayTable, (list(self.arrays), list(self._dtypes), self._ndims))
 
     def scratch(self) -> ArrayTable:
         """A table over copies of the arrays (to call a kernel without touching them: the
