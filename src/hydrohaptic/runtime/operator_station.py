@@ -31,13 +31,13 @@ from hydrohaptic.runtime.protocol import (
     T_FEEDBACK,
     T_HEARTBEAT,
     T_HELLO_ACK,
-    Command,
     Feedback,
     Heartbeat,
     Hello,
     HelloAck,
     Message,
     ProtocolError,
+    make_command,
 )
 from hydrohaptic.runtime.safety import ForceGuard, all_finite
 from hydrohaptic.runtime.secure import SecureChannel
@@ -410,9 +410,8 @@ class OperatorStation:
         hx = (max(-1.0, min(1.0, r.x[0])), max(-1.0, min(1.0, r.x[1])),
               max(-1.0, min(1.0, r.x[2])))
         c = self.command
-        self._send(Command(v=(c[0], c[1], c[2]), handle=hx, enable=r.enable, estop=r.estop,
-                           reset=r.reset, position=self.scheme.mode == "position",
-                           tare=r.tare))
+        self._send(make_command((c[0], c[1], c[2]), hx, r.enable, r.estop, r.reset,
+                                self.scheme.mode == "position", r.tare))
 
     def heartbeat_tick(self, t: float) -> None:
         """Heartbeat."""
