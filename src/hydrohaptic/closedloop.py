@@ -508,7 +508,9 @@ class ClosedLoop:
         handle.on_done = stopped
         observers = [Task("trace", n_trace * self.dt, sample)]
         if log is not None:
-            observers.append(Task("log", n_log * self.dt, log_sample))
+            # (it reads the plant and the operator's intent, which the session's spans
+            # keep current: no write-back of the stations before it)
+            observers.append(Task("log", n_log * self.dt, log_sample, reads_stations=False))
         frozen = bool(self.options["freeze_gc"]) and gc.isenabled()
         if frozen:
             gc.freeze()

@@ -51,6 +51,11 @@ class Task:
         Period, s; an integer multiple of the loop's base tick.
     fn : callable
         Called with the loop time (s since start) when due.
+    reads_stations : bool
+        An observer of a simulated session that reads the stations' state (the default):
+        the session's compiled spans are written back to the Python objects before it
+        runs. False for one that reads only what the spans keep current: the plant, the
+        machine device, the simulated operator's intent (``handle.intent``).
     """
 
     name: str
@@ -59,6 +64,7 @@ class Task:
     every: int = 0
     offset: int = 0
     """Phase in base ticks: due when (tick - offset) is a multiple of the period."""
+    reads_stations: bool = True
 
 
 def compute_n_ticks(period: float, base: float, tol: float = 1e-9) -> int:

@@ -263,6 +263,10 @@ class OperatorSpan:
         self._j += j
         self._t_last = t_last = (k + j - 1) * base
         dev._t = st._now = t_last  # (the time a frame received next is seen at)
+        # the operator's intent (handle.intent's lists) kept current: an observer that
+        # reads only it needs no sync (runtime.loop.Task.reads_stations)
+        X, XD = op._lag.x, op._lag.xd
+        X[0], X[1], X[2], XD[0], XD[1], XD[2] = self.O[O_LAG_X:O_LAG_X + 6].tolist()
         self.spans += 1
         self.ticks += j
         return j

@@ -187,16 +187,19 @@ class SimulatedSession:
         k_end = self.k + int(round(duration / self.base))
         spans = (self._span_lengths(schedule, period)
                  if self.spans and each is None and before_machine is None else None)
+        quiet = {task.fn for task in observers if not task.reads_stations}
         try:
-            self._run(schedule, period, spans, k_end, each, before_machine)
+            self._run(schedule, period, spans, k_end, each, before_machine, quiet)
         finally:
             if spans is not None:
                 self.operator.span_sync()
 
     def _run(self, schedule: list[tuple[list[Any], list[Any]]], period: int,
              spans: list[int] | None, k_end: int, each: Callable[[float], None] | None,
-             before_machine: Callable[[float], None] | None) -> None:
-        """:meth:`run`'s ticks up to ``k_end`` (spans where ``spans`` gives them)."""
+             before_machine: Callable[[float], None] | None,
+             quiet: set[Callable[[float], None]]) -> None:
+        """:meth:`run`'s ticks up to ``k_end`` (spans where ``spans`` gives them;
+        ``quiet``: the observers that do not read the stations' state)."""
         o_link, m_link = self.links
         base = self.base
         op_base, m_base = self.operator.base_tick, self.machine.base_tick
@@ -204,7 +207,7 @@ class SimulatedSession:
         span_sync = self.operator.span_sync
         # the phases at which something but the machine's own tasks reads the stations
         # (the operator's other tasks, observers): the span's state is synced first
-        m_fns = {task.fn for task in self.machine.tasks()}
+        m_fns = {task.fn for task in self.machine.tasks()} | quiet
         reads = [bool(op_fns[1:]) or any(fn not in m_fns for fn in fns)
                  for op_fns, fns in schedule]
         while self.k < k_end:
@@ -216,22 +219,20 @@ class SimulatedSession:
                     # nothing in flight to either station, and until the span's last tick
                     # only the stations' base ticks: the two are independent until then
                     last = k + m - 1
-                    i = k
-                    while i < last:  # the machine's: the plant's steps in one call
-                        self.k = i
-                        j = m_span(i, last - i, base)
-                        if j == 0:
-                            m_base(i * base)
-                            j = 1
-                        i += j
-                    i = k
+                    i = i_m = k
                     while i <= last:  # the operator's: compiled where they need no Python
                         self.k = i
                         j = base_span(i, last + 1 - i, base)
                         if j == 0:
+                            # a Python tick (a judgement and its on_done, an event sink)
+                            # sees the machine where tick by tick leaves it: at tick i - 1
+                            i_m = self._machine_ticks(i_m, i, m_span, m_base)
+                            self.k = i
                             op_base(i * base)
                             j = 1
                         i += j
+                    # the machine's up to the last: the plant's steps in one call
+                    self._machine_ticks(i_m, last, m_span, m_base)
                     self.k = last  # the last tick's other tasks, the machine's, observers
                     t = last * base
                     op_fns, fns = schedule[last % period]
@@ -260,6 +261,20 @@ class SimulatedSession:
             if each is not None:
                 each(t)
             self.k = k + 1
+
+    def _machine_ticks(self, i: int, end: int, m_span: Callable[[int, int, float], int],
+                       m_base: Callable[[float], None]) -> int:
+        """The machine station's base ticks ``i .. end - 1`` of a span (the plant's steps
+        in one call where :meth:`MachineStation.base_span` can); returns ``end``."""
+        base = self.base
+        while i < end:
+            self.k = i
+            j = m_span(i, end - i, base) if end - i > 1 else 0
+            if j == 0:
+                m_base(i * base)
+                j = 1
+            i += j
+        return end
 
     def run_paced(self, duration: float | None = None, *, before: Sequence[Task] = (),
                   observers: Sequence[Task] = (), spin: float = 3e-4,
