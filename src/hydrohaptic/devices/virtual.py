@@ -196,7 +196,10 @@ class SimMachine(MachineDevice):
     def step_n(self, n: int) -> int:
         """Up to ``n`` plant steps with the last valve command in one call
         (:meth:`Plant.step_n <hydrohaptic.sim.Plant.step_n>`: the same as :meth:`step`
-        that many times); returns the steps taken (0: step one at a time)."""
+        that many times); returns the steps taken (0: step one at a time, always for a
+        subclass with its own :meth:`step`, e.g. a recorder of the commands)."""
+        if type(self).step is not SimMachine.step:
+            return 0
         j = self.plant.step_n(self._u, n)
         if j:
             self.meas = self.plant.measurement

@@ -1,0 +1,133 @@
+"""Spans (``SimulatedSession.run``'s steady ticks in compiled calls) at their edges: what a
+user reads with spans must be what the tick-by-tick session (``session.spans = False``)
+gives, to the bit, also where a Python tick falls inside a span (a judgement, its
+``on_done``), where the machine is a subclass with its own step, where the operator has
+no compiled twin, and for the trials that carry what a subject learned from trial to trial.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import pytest
+
+import hydrohaptic as hh
+from hydrohaptic.closedloop import ClosedLoop
+
+TRACE = ("t", "x_m", "x_des", "f_fb", "stiffness", "f_est", "f_true", "p_tip", "u",
+         "in_contact")
+FT = {"scheme": "rate-stiffness", "operator": "force-target", "env": "wall", "seed": 0}
+
+
+def _seen(loop: ClosedLoop) -> dict[str, Any]:
+    """What a user reads after a run: traces, the stop (time, true and estimated force),
+    events, link counters, the summary, the station's outputs."""
+    s = loop.session
+    st = s.operator
+    out: dict[str, Any] = {k: np.asarray(getattr(loop.trace, k), dtype=float) for k in TRACE}
+    out.update(
+        stop=(loop.done_at, loop.f_true_at_stop, loop.f_est_at_stop),
+        events=[[re.sub(r"session \d+", "session N", str(e)) for e in evs]
+                for evs in (st.events, s.machine.events, loop.plant.events)],
+        links=loop.link_stats(),
+        summary={k: v for k, v in loop.summary().items()
+                 if k not in ("wall_time_s", "real_time_factor")},
+        station=(list(st.command), list(st.f_out), st._now, list(st.device.state.x),
+                 st.device._t, s.machine._now, loop.device.meas.t))
+    return out
+
+
+def _both(make: Callable[[], ClosedLoop], durations: tuple[float, ...]
+          ) -> tuple[dict[str, Any], dict[str, Any]]:
+    runs = []
+    for spans in (True, False):
+        loop = make()
+        loop.session.spans = spans
+        for d in durations:
+            loop.run(d)
+        runs.append(_seen(loop))
+        loop.close()
+    return runs[0], runs[1]
+
+
+def _assert_same(fast: dict[str, Any], ref: dict[str, Any]) -> None:
+    for key in ref:
+        if isinstance(ref[key], np.ndarray):
+            np.testing.assert_array_equal(fast[key], ref[key], err_msg=key)
+        else:
+            assert fast[key] == ref[key], key
+
+
+@pytest.mark.parametrize(("options", "duration"), [
+    ({}, 6.5),                      # move-and-wait: judged at 6.274 s, in a span
+    ({"subject": "novice"}, 3.0),   # the continuous law (no twin): judged at 2.453 s
+])
+def test_a_judgement_inside_a_span_sees_the_machine_of_its_tick(options: dict[str, Any],
+                                                                duration: float) -> None:
+    """The operator's "stop" (``ClosedLoop``'s ``on_done``: the time, the true and the
+    estimated force at that tick) reads the machine as the tick-by-tick order leaves it:
+    stepped up to the tick before, not up to the span's end."""
+    m = hh.load_machine("excavator-20t")
+    fast, ref = _both(lambda: ClosedLoop(m, **{**FT, **options}), (duration,))
+    assert ref["stop"][0] is not None  # the trial was judged in the run
+    _assert_same(fast, ref)
+
+
+def test_trials_are_the_same_with_and_without_spans() -> None:
+    """``run_subject`` (the trials of ``hydrohaptic trials`` and ``hydrohaptic demo``):
+    each trial's achieved force and stop time, and so the belief carried to the next."""
+    from hydrohaptic.experiments.trials import run_subject
+
+    def off(loop: ClosedLoop) -> None:
+        loop.session.spans = False
+
+    runs = [run_subject("excavator-20t", "rate-stiffness", "expert", [6000.0], 2, seed=1,
+                        trial_time=6.0, setup=setup) for setup in (None, off)]
+    fast, ref = runs
+    assert [t["stop_reason"] for t in ref] == ["judged", "judged"]  # at 4.138, 5.166 s
+    for a, b in zip(fast, ref, strict=True):
+        assert a.keys() == b.keys()
+        for k in b:
+            same = a[k] == b[k] or (isinstance(b[k], float) and math.isnan(b[k])
+                                    and math.isnan(a[k]))
+            assert same, (k, a[k], b[k])
+
+
+def test_a_machine_with_its_own_step_steps_one_at_a_time() -> None:
+    """A :class:`SimMachine` subclass that overrides ``step`` (the harness's recorder of
+    every valve command reaching the plant) has every step through it with spans."""
+    from hydrohaptic.runtime.harness import StationPair
+
+    applied = []
+    for spans in (True, False):
+        pair = StationPair(link="memory")
+        pair.spans = spans
+        pair.run(0.6)
+        applied.append(pair.recorder.applied)
+        pair.close()
+    fast, ref = applied
+    assert len(ref) == 600
+    assert len(fast) == len(ref)
+    for (ta, ua), (tb, ub) in zip(fast, ref, strict=True):
+        assert ta == tb
+        np.testing.assert_array_equal(ua, ub)
+
+
+@pytest.mark.parametrize(("options", "durations"), [
+    ({"scheme": "rate-force", "operator": "reach", "env": "block"}, (2.0,)),
+    ({"master": "gimbal"}, (2.0,)),                      # two axes: no operator spans
+    ({"scheme": "position-force"}, (2.0,)),              # a position command: none either
+    ({"delay": 0.0005, "jitter": 0.002}, (2.0,)),        # datagrams in flight at times
+    ({}, (1.0, *(0.0013,) * 30, *(0.0047,) * 30, 0.5)),  # short runs, ending mid-span
+])
+def test_machine_spans_without_operator_spans_change_nothing(
+        options: dict[str, Any], durations: tuple[float, ...]) -> None:
+    """The machine's steps in one call where the operator runs tick by tick in Python (no
+    twin), with impairments, and in many short runs: the same run."""
+    m = hh.load_machine("excavator-20t")
+    fast, ref = _both(lambda: ClosedLoop(m, **{**FT, **options}), durations)
+    _assert_same(fast, ref)
