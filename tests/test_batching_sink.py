@@ -189,3 +189,47 @@ def test_closed_loop_ros2_log_same_with_and_without_batching(tmp_path, monkeypat
     plain = _run(tmp_path, "plain.mcap", monkeypatch, False, "ros2", duration=0.5)
     batched = _run(tmp_path, "batched.mcap", monkeypatch, True, "ros2", duration=0.5)
     _same_topics(read_ros2_log(plain), read_ros2_log(batched))
+
+
+def test_a_recorder_writes_what_write_would():
+    """``recorder(log, topic, *names)``: on a BatchingSink the values go straight into the
+    topic's rows, and the writer receives exactly the calls that ``write`` with the same
+    fields gives (the first message direct, blocks, a changed length and a bad value passed
+    on as write passes them); on any other sink it is ``write`` itself."""
+    from hydrohaptic.datalog.sink import Recorders, recorder
+
+    msgs = [(i * 1e-3, [float(i), 2.0 * i], float(-i)) for i in range(9)]
+    msgs.insert(5, (0.0045, [1.0, 2.0, 3.0], 0.5))  # another length: passed on, rebuffered
+    msgs.insert(7, (0.0055, [np.nan, 1.0], 7))  # NaN and an int are numbers
+    msgs.insert(8, (0.0058, [1.0, 1.0], "x"))  # not a number: passed on to the writer
+    results = []
+    for use_recorder in (True, False):
+        rec = Recorder()
+        s = BatchingSink(rec, block=3, max_age_s=60.0)
+        write = recorder(s, "/x", "u", "k")
+        for t, u, k in msgs:
+            if use_recorder:
+                write(t, np.array(u), k)
+            else:
+                s.write("/x", t, u=np.array(u), k=k)
+        assert ("write", "/x") in [c[:2] for c in rec.calls[1:]]  # the string went on
+        s.close()
+        results.append(([(c[0], c[1], len(c[2][0]) if c[0] == "block" else 1)
+                         for c in rec.calls], rec.rows("/x")))
+    assert results[0][0] == results[1][0]
+    a, b = results[0][1], results[1][1]
+    assert len(a) == len(b) == len(msgs)
+    for (ta, fa), (tb, fb) in zip(a, b, strict=True):
+        assert ta == tb
+        np.testing.assert_array_equal(fa["u"], fb["u"])
+        assert fa["k"] == fb["k"]
+        assert type(fa["k"]) is type(fb["k"])
+    # any other sink: the recorder is its write
+    plain = Recorder()
+    recorder(plain, "/y", "f")(0.25, [1.0, 2.0])
+    assert plain.rows("/y") == [(0.25, {"f": [1.0, 2.0]})]
+    # Recorders: one recorder a topic, made again for another log
+    recs = Recorders()
+    s1, s2 = BatchingSink(Recorder()), BatchingSink(Recorder())
+    r1 = recs.get(s1, "/z", "f")
+    assert recs.get(s1, "/z", "f") is r1 and recs.get(s2, "/z", "f") is not r1

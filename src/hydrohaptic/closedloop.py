@@ -443,7 +443,7 @@ class ClosedLoop:
         log = None
         if log_path is not None:
             from hydrohaptic.datalog.ros2_log import open_log_writer
-            from hydrohaptic.datalog.sink import BatchingSink
+            from hydrohaptic.datalog.sink import BatchingSink, recorder
             from hydrohaptic.sim.run import run_metadata
 
             # blocks of messages per topic, one numpy encoding each (half the loop's
@@ -485,6 +485,11 @@ class ClosedLoop:
             if progress is not None:
                 progress(device.meas.t)
 
+        if log is not None:
+            rec_q = recorder(log, "/truth/joint_state", "q", "qd")
+            rec_f = recorder(log, "/truth/endpoint_force", "f")
+            rec_i = recorder(log, "/operator/intent", "x_des", "target_force")
+
         def log_sample(t: float) -> None:
             nonlocal n_events
             assert log is not None
@@ -492,14 +497,13 @@ class ClosedLoop:
             # what Plant.truth() gives of these, without its joint torques and net
             # cylinder forces (1-2 ms in contact: half the loop's time at 200 Hz)
             F_end_B, q_true, _ = self._endpoint_truth()
-            log.write("/truth/joint_state", tm, q=q_true, qd=plant.joint_velocity)
-            log.write("/truth/endpoint_force", tm, f=F_end_B)
+            rec_q(tm, q_true, plant.joint_velocity)
+            rec_f(tm, F_end_B)
             intent = handle.intent
             if intent is not None:
                 # no target (a reach task, between trials): NaN, the log's fields are numbers
-                log.write("/operator/intent", tm, x_des=intent.x_des,
-                          target_force=math.nan if intent.target_force is None
-                          else intent.target_force)
+                rec_i(tm, intent.x_des,
+                      math.nan if intent.target_force is None else intent.target_force)
             if len(plant.events) > n_events:
                 for e in plant.events[n_events:]:
                     log.write("/runtime/events", e.t, kind=e.kind, detail=e.detail)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 import time
 from array import array
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import IO, Any, Self
 
@@ -181,7 +181,7 @@ class _TopicBuffer:
     that does not fit is refused at its call, as a numpy row assignment would; copying a
     message costs about half of that assignment."""
 
-    __slots__ = ("n", "n_fields", "row_width", "rows", "spec", "widths")
+    __slots__ = ("keys", "n", "n_fields", "row_width", "rows", "spec", "widths")
 
     def __init__(self, widths: dict[str, int]) -> None:
         self.widths = widths
@@ -189,6 +189,7 @@ class _TopicBuffer:
         # (field, its length or 0 for a number, its array shape), for the one loop of
         # BatchingSink.write that appends a message
         self.spec = tuple((k, w, (w,)) for k, w in widths.items())
+        self.keys = tuple(widths)
         self.row_width = 1 + sum(w or 1 for w in widths.values())
         self.n = 0
         self.rows = array("d")
@@ -264,43 +265,9 @@ class BatchingSink:
     def write(self, topic: str, t: float, **fields: Any) -> None:
         """Buffer (or pass on) one message on ``topic`` at time ``t`` (s)."""
         buf = self._bufs.get(topic)  # none once closed
-        if buf is not None and len(fields) == buf.n_fields:
-            # append the message to its topic's rows; refused (nothing kept) when a field's
-            # length differs or a value is not a number
-            rows = buf.rows
-            try:
-                rows.append(t)
-                for key, w, shape in buf.spec:
-                    v = fields[key]  # same count and every key present: the same fields
-                    if w:
-                        if type(v) is _NDARRAY:
-                            if v.shape != shape:
-                                raise ValueError
-                            dt = v.dtype
-                            if dt is _F8 or dt == _F8:  # native float64: its bytes (C order)
-                                rows.frombytes(v.tobytes())
-                            else:
-                                rows.extend(v.tolist())
-                        elif len(v) != w:
-                            raise ValueError
-                        else:
-                            rows.extend(v)
-                    elif type(v) in _SCALAR_TYPES:
-                        rows.append(v)
-                    else:
-                        raise TypeError
-            except (KeyError, TypeError, ValueError, OverflowError):  # the writer's to name
-                del rows[buf.n * buf.row_width:]
-            else:
-                buf.n += 1
-                if buf.n >= self.block:
-                    self._drain(topic, buf)
-                now = _monotonic()
-                if self._deadline == math.inf:
-                    self._deadline = now + self.max_age_s
-                elif now >= self._deadline:
-                    self.flush()
-                return
+        if (buf is not None and len(fields) == buf.n_fields
+                and self._append(topic, buf, t, fields, None)):
+            return
         if buf is not None:
             self._drain(topic, buf)
             del self._bufs[topic]
@@ -311,6 +278,63 @@ class BatchingSink:
                 self._bufs[topic] = _TopicBuffer(widths)
             if _monotonic() >= self._deadline:
                 self.flush()
+
+    def _append(self, topic: str, buf: _TopicBuffer, t: float, fields: dict[str, Any] | None,
+                values: tuple[Any, ...] | None) -> bool:
+        """Append one message to its topic's rows, its fields by name (``fields``) or in
+        the buffer's order (``values``); False, nothing kept, when a field is missing,
+        its length differs or a value is not a number (the writer's to name)."""
+        rows = buf.rows
+        try:
+            rows.append(t)
+            i = 0
+            for key, w, shape in buf.spec:
+                # same count and every key present: the same fields
+                v = fields[key] if values is None else values[i]  # type: ignore[index]
+                i += 1
+                if w:
+                    if type(v) is _NDARRAY:
+                        if v.shape != shape:
+                            raise ValueError
+                        dt = v.dtype
+                        if dt is _F8 or dt == _F8:  # native float64: its bytes (C order)
+                            rows.frombytes(v.tobytes())
+                        else:
+                            rows.extend(v.tolist())
+                    elif len(v) != w:
+                        raise ValueError
+                    else:
+                        rows.extend(v)
+                elif type(v) in _SCALAR_TYPES:
+                    rows.append(v)
+                else:
+                    raise TypeError
+        except (KeyError, TypeError, ValueError, OverflowError):
+            del rows[buf.n * buf.row_width:]
+            return False
+        buf.n += 1
+        if buf.n >= self.block:
+            self._drain(topic, buf)
+        now = _monotonic()
+        if self._deadline == math.inf:
+            self._deadline = now + self.max_age_s
+        elif now >= self._deadline:
+            self.flush()
+        return True
+
+    def recorder(self, topic: str, names: tuple[str, ...]) -> Callable[..., None]:
+        """``rec(t, v1, v2, ...)``: :meth:`write` of ``topic`` with the fields ``names``
+        in that order, without building the message when it fits the topic's buffer
+        (the same rows, the same checks; anything else goes through :meth:`write`)."""
+        bufs, append, write = self._bufs, self._append, self.write
+
+        def rec(t: float, *values: Any) -> None:
+            buf = bufs.get(topic)
+            if (buf is None or buf.keys != names or len(values) != buf.n_fields
+                    or not append(topic, buf, t, None, values)):
+                write(topic, t, **dict(zip(names, values, strict=True)))
+
+        return rec
 
     def write_block(self, topic: str, t: NDArray[np.float64], **fields: Any) -> None:
         """Pass N messages on ``topic`` to the writer (after its buffered ones)."""
@@ -356,3 +380,39 @@ class BatchingSink:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def recorder(log: Any, topic: str, *names: str) -> Callable[..., None]:
+    """A writer of ``topic``'s messages on ``log`` with the fields ``names`` in order:
+    ``rec(t, v1, v2, ...)`` is ``log.write(topic, t, name1=v1, name2=v2, ...)``, faster
+    on a sink that has its own (:meth:`BatchingSink.recorder`: the values appended to the
+    topic's rows, no message built); on any other sink that call itself."""
+    rec = getattr(log, "recorder", None)
+    if rec is not None:  # a sink's own (BatchingSink.recorder)
+        return rec(topic, names)
+
+    def write(t: float, *values: Any) -> None:
+        log.write(topic, t, **dict(zip(names, values, strict=True)))
+
+    return write
+
+
+class Recorders:
+    """A station's recorders (:func:`recorder`), one a topic, made again whenever the
+    station's log is another object."""
+
+    __slots__ = ("_log", "_recs")
+
+    def __init__(self) -> None:
+        self._log: Any = None
+        self._recs: dict[str, Callable[..., None]] = {}
+
+    def get(self, log: Any, topic: str, *names: str) -> Callable[..., None]:
+        """The recorder of ``topic`` (fields ``names``) on ``log``."""
+        if log is not self._log:
+            self._log = log
+            self._recs = {}
+        rec = self._recs.get(topic)
+        if rec is None:
+            rec = self._recs[topic] = recorder(log, topic, *names)
+        return rec

@@ -35,6 +35,7 @@ from typing import Any
 
 import numpy as np
 
+from hydrohaptic.datalog.sink import Recorders
 from hydrohaptic.devices.base import MachineDevice, MachineReading
 from hydrohaptic.estimation.force import ForceEstimator, QuasiStaticForce
 from hydrohaptic.estimation.identified_force import IdentifiedForce
@@ -237,6 +238,7 @@ class MachineStation:
         self.cfg = config
         self.device = device if device is not None else make_machine_device(config)
         self.log = log
+        self._recs = Recorders()  # the log's writers of this station's topics
         self._user_event = on_event
         self.echo = False
         self.events: deque[tuple[float, str, str]] = deque(maxlen=10000)
@@ -472,8 +474,9 @@ class MachineStation:
             self.neutral_since = None
         elif self.neutral_since is None:
             self.neutral_since = t
-        if self.log is not None:
-            self.log.write("/machine/valve_cmd", t, u=self.u)
+        log = self.log
+        if log is not None:
+            self._recs.get(log, "/machine/valve_cmd", "u")(t, self.u)
 
     def feedback_tick(self, t: float) -> None:
         """Endpoint force, feedback to the operator, log (half a period after control)."""
@@ -503,13 +506,15 @@ class MachineStation:
         self._send(make_feedback(self.safety.state_flags(), (f0, f1, f2),
                                  self.force_source.code, (p0, p1, p2), tuple(ql),
                                  tuple(self.u.tolist()), self.last_cmd_t))
-        if self.log is not None:
+        log = self.log
+        if log is not None:
             qd = self._qd_none
             if qd.size != q.size:
                 qd = self._qd_none = np.zeros(q.size)
-            self.log.write("/machine/joint_state", t, q=q, qd=qd)
-            self.log.write("/machine/pressures", t, p_head=r.p_head, p_rod=r.p_rod)
-            self.log.write("/estimate/endpoint_force", t, f=self.f_e_C)
+            recs = self._recs
+            recs.get(log, "/machine/joint_state", "q", "qd")(t, q, qd)
+            recs.get(log, "/machine/pressures", "p_head", "p_rod")(t, r.p_head, r.p_rod)
+            recs.get(log, "/estimate/endpoint_force", "f")(t, self.f_e_C)
 
     def heartbeat_tick(self, t: float) -> None:
         """Heartbeat to the paired operator."""

@@ -23,6 +23,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+from hydrohaptic.datalog.sink import Recorders
 from hydrohaptic.devices.base import HandleDevice, HandleReading
 from hydrohaptic.runtime.link import Address, DatagramLink, Impairment, UdpLink, is_loopback
 from hydrohaptic.runtime.loop import LoopStats, MultiRateLoop, Task, compute_n_ticks, run_ticks
@@ -134,6 +135,7 @@ class OperatorStation:
         self.cfg = config
         self.device = device
         self.log = log
+        self._recs = Recorders()  # the log's writers of this station's topics
         from hydrohaptic.teleop.axes import AxisMap
 
         axes = None if config.axes is None else AxisMap(tuple(config.axes))
@@ -421,12 +423,13 @@ class OperatorStation:
 
     def log_tick(self, t: float) -> None:
         """Log the master state."""
-        if self.log is not None:
+        log = self.log
+        if log is not None:
             xr = self.cfg.x_range
             K = self.stiffness if self.stiffness is not None else [0.0] * self.scheme.n
-            self.log.write("/master/state", t, x=[v * xr for v in self.reading.x],
-                           xd=[v * xr for v in self.reading.xd], f_cmd=self.f_out,
-                           stiffness=K)
+            self._recs.get(log, "/master/state", "x", "xd", "f_cmd", "stiffness")(
+                t, [v * xr for v in self.reading.x], [v * xr for v in self.reading.xd],
+                self.f_out, K)
 
     @property
     def machine_active(self) -> bool:
