@@ -131,3 +131,31 @@ def test_machine_spans_without_operator_spans_change_nothing(
     m = hh.load_machine("excavator-20t")
     fast, ref = _both(lambda: ClosedLoop(m, **{**FT, **options}), durations)
     _assert_same(fast, ref)
+
+
+def test_an_event_sink_sees_the_machine_of_its_tick() -> None:
+    """The operator station's event sink (``on_operator_event``) at a span's first tick
+    (``link_up``: the frame received before the kernel) and inside one (``link_lost``:
+    the feedback's age passes the link time-out) reads the machine at the tick before."""
+    m = hh.load_machine("excavator-20t")
+    runs = []
+    for spans in (True, False):
+        loop = ClosedLoop(m, **FT)
+        s = loop.session
+        s.spans = spans
+        seen: list[tuple[float, str, float, float]] = []
+
+        def sink(t: float, kind: str, detail: str, loop: ClosedLoop = loop,
+                 seen: list[tuple[float, str, float, float]] = seen) -> None:
+            if kind.startswith("link_"):
+                seen.append((t, kind, loop.device.meas.t, loop.session.machine._now))
+
+        s.operator._user_event = sink
+        loop.run(1.5)
+        s.links[1].blackout(0.5)  # the machine's frames dropped: the link is lost
+        loop.run(1.0)
+        runs.append(seen)
+        loop.close()
+    fast, ref = runs
+    assert [k for _, k, _, _ in ref] == ["link_up", "link_lost", "link_up"]
+    assert fast == ref
