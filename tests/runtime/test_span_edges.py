@@ -159,3 +159,36 @@ def test_an_event_sink_sees_the_machine_of_its_tick() -> None:
     fast, ref = runs
     assert [k for _, k, _, _ in ref] == ["link_up", "link_lost", "link_up"]
     assert fast == ref
+
+
+@pytest.mark.xfail(strict=True, reason="a machine tick that runs in Python inside a span "
+                   "(the watchdog's trip, the valves to neutral) comes after the operator's "
+                   "ticks of the span, which the arrays hold unsynced: its event sink reads "
+                   "the operator one tick behind (op.t) and the handle's clock ahead "
+                   "(1.695 against 1.691 s); to the lead: no span where the machine's "
+                   "base_span would refuse a tick of it")
+def test_a_machine_event_sink_sees_the_operator_of_its_tick() -> None:
+    """The machine station's event sink (``on_machine_event``) at the watchdog's trip
+    reads the operator as tick by tick leaves it: stepped through the same tick."""
+    m = hh.load_machine("excavator-20t")
+    runs = []
+    for spans in (True, False):
+        loop = ClosedLoop(m, **{**FT, "seed": 4})
+        s = loop.session
+        s.spans = spans
+        seen: list[tuple[float, str, float, float]] = []
+
+        def sink(t: float, kind: str, detail: str, loop: ClosedLoop = loop,
+                 seen: list[tuple[float, str, float, float]] = seen) -> None:
+            if kind in ("watchdog", "valves_neutral"):
+                seen.append((t, kind, loop.op.t, loop.session.operator.device._t))
+
+        s.machine._user_event = sink
+        loop.run(1.5)
+        s.operator.sending = False  # no command reaches the machine: its watchdog trips
+        loop.run(0.5)
+        runs.append(seen)
+        loop.close()
+    fast, ref = runs
+    assert [k for _, k, _, _ in ref] == ["watchdog", "valves_neutral"]
+    assert fast == ref
