@@ -115,6 +115,23 @@ def test_a_machine_with_its_own_step_steps_one_at_a_time() -> None:
     for (ta, ua), (tb, ub) in zip(fast, ref, strict=True):
         assert ta == tb
         np.testing.assert_array_equal(ua, ub)
+    # a step set on the instance (a test's fault injection) likewise
+    from hydrohaptic.devices.virtual import SimMachine, VirtualHandle
+    from hydrohaptic.runtime.session import SimulatedSession
+
+    dev = SimMachine("excavator-20t", env="none")
+    plain_step, calls = dev.step, []
+
+    def step() -> None:
+        calls.append(dev.meas.t)
+        plain_step()
+
+    dev.step = step  # type: ignore[method-assign]
+    s = SimulatedSession(dev, VirtualHandle(), scheme="rate-force")
+    assert s.spans
+    s.run(0.4)
+    s.close()
+    assert len(calls) == 400
 
 
 @pytest.mark.parametrize(("options", "durations"), [
@@ -161,15 +178,11 @@ def test_an_event_sink_sees_the_machine_of_its_tick() -> None:
     assert fast == ref
 
 
-@pytest.mark.xfail(strict=True, reason="a machine tick that runs in Python inside a span "
-                   "(the watchdog's trip, the valves to neutral) comes after the operator's "
-                   "ticks of the span, which the arrays hold unsynced: its event sink reads "
-                   "the operator one tick behind (op.t) and the handle's clock ahead "
-                   "(1.695 against 1.691 s); to the lead: no span where the machine's "
-                   "base_span would refuse a tick of it")
 def test_a_machine_event_sink_sees_the_operator_of_its_tick() -> None:
     """The machine station's event sink (``on_machine_event``) at the watchdog's trip
-    reads the operator as tick by tick leaves it: stepped through the same tick."""
+    reads the operator as tick by tick leaves it: stepped through the same tick (a session
+    with an event sink runs no spans: the sink is user code that may read either station;
+    with spans inside, it read the operator's clock 4 ms ahead, 1.695 against 1.691 s)."""
     m = hh.load_machine("excavator-20t")
     runs = []
     for spans in (True, False):

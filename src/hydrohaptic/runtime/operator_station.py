@@ -322,15 +322,7 @@ class OperatorStation:
         are received here, then as many ticks run compiled as need no Python
         (:mod:`hydrohaptic.runtime.operator_span`). Returns that number; 0: tick ``k`` is
         to run by :meth:`base_tick` (its datagrams already taken)."""
-        span = self._span
-        op = getattr(self.device, "op", None)
-        if span is None or span[0] is not self.compiled or span[1] is not op:
-            # (re)built for this compiled path and simulated operator
-            from hydrohaptic.runtime.operator_span import OperatorSpan
-
-            self.span_sync()
-            span = self._span = (self.compiled, op, OperatorSpan.build(self))
-        runner = span[2]
+        runner = self.span_runner()
         if runner is None:
             return 0
         t = k * base
@@ -339,6 +331,19 @@ class OperatorStation:
         if link is not None and link.maybe_pending():
             self._receive(t)
         return int(runner.run(k, m, base))
+
+    def span_runner(self) -> Any:
+        """The :class:`~hydrohaptic.runtime.operator_span.OperatorSpan` of this station's
+        compiled path and simulated operator (made again when either changes), or None
+        where a block has no twin (then :meth:`base_span` runs nothing)."""
+        span = self._span
+        op = getattr(self.device, "op", None)
+        if span is None or span[0] is not self.compiled or span[1] is not op:
+            from hydrohaptic.runtime.operator_span import OperatorSpan
+
+            self.span_sync()
+            span = self._span = (self.compiled, op, OperatorSpan.build(self))
+        return span[2]
 
     def span_sync(self) -> None:
         """Bring the Python objects up to date after :meth:`base_span` (its spans leave

@@ -185,8 +185,15 @@ class SimulatedSession:
         """
         schedule, period = self._schedule(self._checked(list(observers)))
         k_end = self.k + int(round(duration / self.base))
+        # Spans only where nothing but the stations' own code runs inside them: no
+        # callback each tick, no fault injection, no event sink (user code may read
+        # either station at any tick); and only with the operator's compiled spans
+        # (without them the machine's cannot batch either: a Python operator tick may
+        # read the machine, so it is stepped up to each one)
         spans = (self._span_lengths(schedule, period)
-                 if self.spans and each is None and before_machine is None else None)
+                 if self.spans and each is None and before_machine is None
+                 and self.machine._user_event is None and self.operator._user_event is None
+                 and self.operator.span_runner() is not None else None)
         quiet = {task.fn for task in observers if not task.reads_stations}
         try:
             self._run(schedule, period, spans, k_end, each, before_machine, quiet)
