@@ -196,9 +196,10 @@ class SimMachine(MachineDevice):
     def step_n(self, n: int) -> int:
         """Up to ``n`` plant steps with the last valve command in one call
         (:meth:`Plant.step_n <hydrohaptic.sim.Plant.step_n>`: the same as :meth:`step`
-        that many times); returns the steps taken (0: step one at a time, always for a
-        subclass with its own :meth:`step`, e.g. a recorder of the commands)."""
-        if type(self).step is not SimMachine.step:
+        that many times); returns the steps taken (0: step one at a time, always where
+        :meth:`step` is another: a subclass's, e.g. a recorder of the commands, or one
+        set on the instance)."""
+        if type(self).step is not SimMachine.step or "step" in self.__dict__:
             return 0
         j = self.plant.step_n(self._u, n)
         if j:
