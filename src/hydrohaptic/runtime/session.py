@@ -238,16 +238,18 @@ class SimulatedSession:
                             op_base(i * base)
                             j = 1
                         i += j
-                    # the machine's up to the last: the plant's steps in one call
-                    self._machine_ticks(i_m, last, m_span, m_base)
+                    # the machine's up to the last (and the last's base tick too where the
+                    # operator sends nothing in it): the plant's steps in one call
+                    op_fns, fns = schedule[last % period]
+                    with_last = len(op_fns) == 1
+                    self._machine_ticks(i_m, last + 1 if with_last else last, m_span, m_base)
                     self.k = last  # the last tick's other tasks, the machine's, observers
                     t = last * base
-                    op_fns, fns = schedule[last % period]
                     if reads[last % period]:
                         span_sync()
                     for fn in op_fns[1:]:
                         fn(t)
-                    for fn in fns:
+                    for fn in fns[1:] if with_last else fns:
                         fn(t)
                     self.k = last + 1
                     continue
@@ -360,8 +362,9 @@ class SimulatedSession:
         op_base, m_base = [self.operator.base_tick], [self.machine.base_tick]
         plain = [schedule[p][0] == op_base and schedule[p][1] == m_base
                  for p in range(period)]
-        if not all(schedule[p][0][:1] == op_base for p in range(period)):
-            return [0] * period  # the operator's base tick is not every tick's first
+        if not all(schedule[p][0][:1] == op_base and schedule[p][1][:1] == m_base
+                   for p in range(period)):
+            return [0] * period  # a station's base tick is not each tick's first
         out = []
         for p in range(period):
             n = 1
