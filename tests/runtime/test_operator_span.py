@@ -65,6 +65,15 @@ def _state(loop: ClosedLoop) -> dict[str, Any]:
     return out
 
 
+def _assert_same(fast: dict[str, Any], ref: dict[str, Any]) -> None:
+    """Every item of :func:`_state` equal (arrays to the bit)."""
+    for key in ref:
+        if isinstance(ref[key], np.ndarray):
+            np.testing.assert_array_equal(fast[key], ref[key], err_msg=key)
+        else:
+            assert fast[key] == ref[key], key
+
+
 @pytest.mark.parametrize(("scheme", "env", "seed", "options"), [
     ("rate-stiffness", "wall", 0, {}),               # bench/loop.py's configuration
     ("rate-force", "block", 1, {}),                  # the force felt, with its feedforward
@@ -89,11 +98,7 @@ def test_spans_change_nothing(scheme: str, env: str, seed: int,
             assert runner.spans > 100
         loop.close()
     fast, ref = runs
-    for key in ref:
-        if isinstance(ref[key], np.ndarray):
-            np.testing.assert_array_equal(fast[key], ref[key], err_msg=key)
-        else:
-            assert fast[key] == ref[key], key
+    _assert_same(fast, ref)
     assert len(ref["op"][6]) > 0  # the operator moved: judgements ran in between
 
 
@@ -207,9 +212,5 @@ def test_the_watchdog_trips_at_the_same_tick_within_spans() -> None:
         assert len(trips) == 1, loop.session.machine.events
         loop.close()
     fast, ref = runs
-    for key in ref:
-        if isinstance(ref[key], np.ndarray):
-            np.testing.assert_array_equal(fast[key], ref[key], err_msg=key)
-        else:
-            assert fast[key] == ref[key], key
+    _assert_same(fast, ref)
     assert np.all(ref["u"][-50:] == 0.0)  # neutral at the end

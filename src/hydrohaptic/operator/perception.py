@@ -141,29 +141,13 @@ class ReactionDelay(Generic[_P]):
 
 
 class FloatDelay:
-    """:class:`ReactionDelay` for scalar percepts: the same pushes and pops, on a ring of
-    ``steps`` floats (NaN: nothing perceived) instead of a queue of objects.
-
-    A percept pushed now comes out ``round(delay / dt)`` pushes later; None goes in for
-    nothing perceived and comes out as None (a NaN percept, never produced by the
-    operators, would come out as None too). The ring is an ``array('d')`` with a numpy view
-    (:attr:`ring_view`) over the same memory, so that a compiled step
-    (:mod:`hydrohaptic.operator.force_target_kernel`) pushes into the same line.
-
-    Parameters
-    ----------
-    delay : float
-        Reaction delay, s.
-    dt : float
-        Step, s.
-
-    Attributes
-    ----------
-    steps : int
-        The delay in steps (>= 0).
-    head : int
-        Index of the oldest percept in the ring (the next to come out).
-    """
+    """:class:`ReactionDelay` (the same parameters, ``steps`` and pushes) for scalar
+    percepts, on a ring of ``steps`` floats (NaN: nothing perceived) instead of a queue of
+    objects: None goes in for nothing perceived and comes out as None (a NaN percept, never
+    produced by the operators, would come out as None too). The ring is an ``array('d')``
+    with a numpy view (:attr:`ring_view`) over the same memory, so that a compiled step
+    (:mod:`hydrohaptic.operator.force_target_kernel`) pushes into the same line;
+    :attr:`head` is the index of the oldest percept in it (the next to come out)."""
 
     __slots__ = ("steps", "head", "_ring")
 

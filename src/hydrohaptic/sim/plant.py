@@ -471,15 +471,8 @@ class Plant:
                 _mj_step(self.model, self.data)
                 _read_sensors_packed(packed[4], packed[5], packed[6], k, packed[7])
             meas.t = self.data.time
-        if meas.t < t_before:  # MuJoCo reset its data inside the step (unstable state)
-            self._mujoco_reset(t_before)
-        if flags:
-            if flags & 1:
-                self.rejected_commands += 1
-                self.events.append(Event(t_before, "command_rejected",
-                                         _describe(valve_cmd, self.hyd.n)))
-            if flags & 2:
-                self._report_hydraulic_events(t_before)
+        if meas.t < t_before or flags:
+            self._step_events(t_before, meas.t < t_before, flags, valve_cmd)
         if self._load_cell:
             meas.load_cell = self.sensors.load_cell(self.truth().F_end_B)
         return meas
@@ -508,16 +501,20 @@ class Plant:
         meas = self.measurement
         meas.t = self.data.time
         if j and (out[0] or out[2]):  # the last step's events, as step() records them
-            t_before, flags = float(out[1]), int(out[0])
-            if out[2]:
-                self._mujoco_reset(t_before)
-            if flags & 1:
-                self.rejected_commands += 1
-                self.events.append(Event(t_before, "command_rejected",
-                                         _describe(valve_cmd, self.hyd.n)))
-            if flags & 2:
-                self._report_hydraulic_events(t_before)
+            self._step_events(float(out[1]), bool(out[2]), int(out[0]), valve_cmd)
         return j
+
+    def _step_events(self, t_before: float, reset: bool, flags: int, valve_cmd: Any) -> None:
+        """The events of the step started at ``t_before`` (s): MuJoCo's reset of its data
+        inside it, then the command rejected and the hydraulic events of its flags."""
+        if reset:  # (an unstable state)
+            self._mujoco_reset(t_before)
+        if flags & 1:
+            self.rejected_commands += 1
+            self.events.append(Event(t_before, "command_rejected",
+                                     _describe(valve_cmd, self.hyd.n)))
+        if flags & 2:
+            self._report_hydraulic_events(t_before)
 
     _steps_out = np.zeros(0)
 
