@@ -97,41 +97,54 @@ def test_trials_are_the_same_with_and_without_spans() -> None:
             assert same, (k, a[k], b[k])
 
 
-def test_a_machine_with_its_own_step_steps_one_at_a_time() -> None:
-    """A :class:`SimMachine` subclass that overrides ``step`` (the harness's recorder of
-    every valve command reaching the plant) has every step through it with spans."""
-    from hydrohaptic.runtime.harness import StationPair
+def test_a_machine_with_its_own_step_steps_one_at_a_time(monkeypatch: pytest.MonkeyPatch
+                                                          ) -> None:
+    """A :class:`SimMachine` subclass that overrides ``step`` (like the harness's
+    :class:`RecordingMachine`), or an instance with ``step`` set on it (a test's fault
+    injection), has every step through it in a session with spans (the force-target
+    operator's: the plant's steps are batched there otherwise)."""
+    import hydrohaptic.closedloop as closedloop
+    from hydrohaptic.devices.virtual import SimMachine
 
-    applied = []
-    for spans in (True, False):
-        pair = StationPair(link="memory")
-        pair.spans = spans
-        pair.run(0.6)
-        applied.append(pair.recorder.applied)
-        pair.close()
+    class Recording(SimMachine):
+        def __init__(self, *args: Any, **kwargs: Any) -> None:
+            super().__init__(*args, **kwargs)
+            self.applied: list[tuple[float, list[float]]] = []
+
+        def step(self) -> None:
+            self.applied.append((self.meas.t, self._u.tolist()))
+            super().step()
+
+    m = hh.load_machine("excavator-20t")
+    with monkeypatch.context() as mp:
+        mp.setattr(closedloop, "SimMachine", Recording)
+        applied = []
+        for spans in (True, False):
+            loop = ClosedLoop(m, **FT)
+            loop.session.spans = spans
+            loop.run(1.5)
+            if spans:
+                runner = loop.session.operator._span[2]
+                assert runner is not None and runner.ticks > 500
+            assert isinstance(loop.device, Recording)
+            applied.append(loop.device.applied)
+            loop.close()
     fast, ref = applied
-    assert len(ref) == 600
-    assert len(fast) == len(ref)
-    for (ta, ua), (tb, ub) in zip(fast, ref, strict=True):
-        assert ta == tb
-        np.testing.assert_array_equal(ua, ub)
-    # a step set on the instance (a test's fault injection) likewise
-    from hydrohaptic.devices.virtual import SimMachine, VirtualHandle
-    from hydrohaptic.runtime.session import SimulatedSession
-
-    dev = SimMachine("excavator-20t", env="none")
-    plain_step, calls = dev.step, []
+    assert len(ref) == 1500 and fast == ref
+    # a step set on the instance
+    loop = ClosedLoop(m, **FT)
+    plain_step, calls = loop.device.step, []
 
     def step() -> None:
-        calls.append(dev.meas.t)
+        calls.append(loop.device.meas.t)
         plain_step()
 
-    dev.step = step  # type: ignore[method-assign]
-    s = SimulatedSession(dev, VirtualHandle(), scheme="rate-force")
-    assert s.spans
-    s.run(0.4)
-    s.close()
-    assert len(calls) == 400
+    loop.device.step = step  # type: ignore[method-assign]
+    loop.run(1.5)
+    runner = loop.session.operator._span[2]
+    assert runner is not None and runner.ticks > 500
+    loop.close()
+    assert len(calls) == 1500
 
 
 @pytest.mark.parametrize(("options", "durations"), [
@@ -141,10 +154,10 @@ def test_a_machine_with_its_own_step_steps_one_at_a_time() -> None:
     ({"delay": 0.0005, "jitter": 0.002}, (2.0,)),        # datagrams in flight at times
     ({}, (1.0, *(0.0013,) * 30, *(0.0047,) * 30, 0.5)),  # short runs, ending mid-span
 ])
-def test_machine_spans_without_operator_spans_change_nothing(
+def test_sessions_with_and_without_operator_spans_change_nothing(
         options: dict[str, Any], durations: tuple[float, ...]) -> None:
-    """The machine's steps in one call where the operator runs tick by tick in Python (no
-    twin), with impairments, and in many short runs: the same run."""
+    """Operators without a compiled twin (a session then runs no spans: a Python operator
+    tick may read the machine), impairments, many short runs: the same run."""
     m = hh.load_machine("excavator-20t")
     fast, ref = _both(lambda: ClosedLoop(m, **{**FT, **options}), durations)
     _assert_same(fast, ref)
@@ -153,7 +166,9 @@ def test_machine_spans_without_operator_spans_change_nothing(
 def test_an_event_sink_sees_the_machine_of_its_tick() -> None:
     """The operator station's event sink (``on_operator_event``) at a span's first tick
     (``link_up``: the frame received before the kernel) and inside one (``link_lost``:
-    the feedback's age passes the link time-out) reads the machine at the tick before."""
+    the feedback's age passes the link time-out) reads the machine at the tick before (a
+    session with an event sink now runs no spans; with them, the machine-first order read
+    it 4 ticks ahead: 0.010 against 0.006 s)."""
     m = hh.load_machine("excavator-20t")
     runs = []
     for spans in (True, False):
