@@ -240,7 +240,7 @@ class OperatorSpan:
             _, self._stiff, self._intent = fast.pack(fast._zeros, fast._zeros, f_e, 0.0)
             if self._channel == CH_FORCE:  # the force felt: the last tick's output
                 W[self._fout:self._fout + 3] = dev.f_fb
-            self._used = self._j = 0
+            self._j = 0
         else:  # what a frame received since may have changed
             S[S_LAST_FB] = st.last_feedback
             if st.f_e_C is not self._fe:
@@ -254,12 +254,11 @@ class OperatorSpan:
             else:
                 S[S_HAS_DISPLAY] = 0.0
         j = int(operator_span_kernel(W, fast.L, self.O, op._delay.ring_view, block,
-                                     block.shape[0] - len(rows) + self._used, S, m, k, base))
+                                     block.shape[0] - len(rows) + self._j, S, m, k, base))
         if j == 0:
             self.sync()
             return 0
         self._hot = True
-        self._used += j
         self._j += j
         self._t_last = t_last = (k + j - 1) * base
         dev._t = st._now = t_last  # (the time a frame received next is seen at)
@@ -272,7 +271,9 @@ class OperatorSpan:
         return j
 
     _hot = False
-    _used = _j = 0
+    #: Ticks run since the arrays were packed: the rows of the noise block used (the list
+    #: of rows drops them at the write-back) and the ticks the write-back counts.
+    _j = 0
     _t_last = 0.0
 
     def sync(self) -> None:
