@@ -177,3 +177,33 @@ class FloatDelay:
         """Empty the line (a new trial: nothing perceived yet)."""
         self.ring_view[:] = math.nan
         self.head = 0
+
+
+class VectorDelay(FloatDelay):
+    """:class:`FloatDelay` for percepts of ``width`` numbers (a tuple, or None for nothing
+    perceived): ``width`` floats a step on the ring, the first NaN for nothing; a pushed
+    tuple comes out as a tuple of the same floats."""
+
+    __slots__ = ("width",)
+
+    def __init__(self, delay: float, dt: float, width: int) -> None:
+        super().__init__(delay, dt)
+        self.width = int(width)
+        self._ring = array("d", [math.nan]) * (max(self.steps, 1) * self.width)
+
+    def push(self, percept: tuple[float, ...] | None  # type: ignore[override]
+             ) -> tuple[float, ...] | None:
+        """Push this instant's percept (None: nothing perceived), pop the one from the
+        delay ago (None while the line fills)."""
+        s = self.steps
+        if s == 0:
+            return percept
+        ring, i, w = self._ring, self.head, self.width
+        a = i * w
+        out = tuple(ring[a:a + w])
+        if percept is None:
+            ring[a] = math.nan
+        else:
+            ring[a:a + w] = array("d", percept)
+        self.head = i + 1 if i + 1 < s else 0
+        return None if out[0] != out[0] else out

@@ -7,7 +7,7 @@ from collections.abc import Sequence
 
 from hydrohaptic.operator.action import Intent
 from hydrohaptic.operator.base import _Operator
-from hydrohaptic.operator.perception import Observation, PerceptNoise
+from hydrohaptic.operator.perception import Observation, PerceptNoise, VectorDelay
 from hydrohaptic.operator.subjects import Subject
 
 
@@ -68,6 +68,9 @@ class ReachOperator(_Operator):
             raise ValueError(f"target must be 3 finite values, got {target}")
         # noise a step: the seen error's (3 components), then the motor noise per axis
         super().__init__(subject, len(axes), x_max, seed, dt, 3 + len(axes))
+        # the seen error, three numbers: the same delay line on a ring of floats (a
+        # compiled step of the station pushes into it: hydrohaptic.operator.reach_kernel)
+        self._delay = VectorDelay(subject.reaction_delay, self.dt, 3)  # type: ignore[assignment]
         self.target = [float(v) for v in target]
         self.axes = tuple(axes)
         self.mode = mode
