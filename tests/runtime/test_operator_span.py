@@ -214,3 +214,40 @@ def test_the_watchdog_trips_at_the_same_tick_within_spans() -> None:
     fast, ref = runs
     _assert_same(fast, ref)
     assert np.all(ref["u"][-50:] == 0.0)  # neutral at the end
+
+
+@pytest.mark.parametrize(("scheme", "env", "seed", "duration"), [
+    ("rate-force", "block", 0, 5.0),      # issue 14's command: simulate --operator reach
+    ("rate-stiffness", "wall", 3, 15.0),  # the reach ends at 13.3 s
+])
+def test_spans_of_the_reach_operator_change_nothing(scheme: str, env: str, seed: int,
+                                                    duration: float) -> None:
+    """The rate-mode reach operator's compiled step in spans (operator/reach_kernel.py):
+    the same traces, counters, events and operator state as tick by tick, through the
+    reach's end (in Python) and after it."""
+    m = hh.load_machine("excavator-20t")
+    runs = []
+    for spans in (True, False):
+        loop = ClosedLoop(m, scheme=scheme, operator="reach", env=env, seed=seed)
+        loop.session.spans = spans
+        loop.run(2.0)
+        loop.run(duration - 2.0)
+        op, st = loop.op, loop.session.operator
+        state = {k: np.asarray(getattr(loop.trace, k), dtype=float) for k in TRACE}
+        state.update(
+            op=(op.t, op.distance, op._inside, op.rejected, op.done, list(op._i),
+                list(op._lag.x), list(op._lag.xd), [n.value for n in op._noise],
+                len(op._noise_rows), op._delay.head),
+            station=(list(st.command), list(st.f_out), st.scheme.rejected, st.guard.limited,
+                     st.compiled.ticks, st.device.state.t, list(st.device.state.x), st._now),
+            events=[[re.sub(r"session \d+", "session N", str(e)) for e in evs]
+                    for evs in (st.events, loop.session.machine.events, loop.plant.events)],
+            summary={k: v for k, v in loop.summary().items()
+                     if k not in ("wall_time_s", "real_time_factor")})
+        runs.append(state)
+        if spans:
+            runner = st._span[2]
+            assert runner is not None and runner.ticks > 0.5 * loop.tick
+        loop.close()
+    _assert_same(*runs)
+    assert runs[1]["op"][4] == (duration > 10.0)  # done: the end ran in Python

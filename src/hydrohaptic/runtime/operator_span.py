@@ -51,6 +51,14 @@ from hydrohaptic.operator.force_target_kernel import (
     pack_mw,
     unpack_mw,
 )
+from hydrohaptic.operator.reach_kernel import (
+    R_FULL,
+    R_LAG_X,
+    pack_reach,
+    reach_step_kernel,
+    reach_step_needs_python,
+    unpack_reach,
+)
 from hydrohaptic.runtime.operator_kernel import (
     CMD_POSITION,
     L_AGE,
@@ -76,20 +84,25 @@ IntArray = NDArray[np.int64]
 #: link time-out (s); the handle's inverse half-ranges (1/m, 3); the master state's time
 #: and step (s); the span's sums of the counters (the scheme's rejected inputs, the
 #: guard's limited axes and rejected forces, the master's rejected steps); the display's
-#: force on the operator's axes (N, 3) and whether there is one.
+#: force on the operator's axes (N, 3) and whether there is one; the tip seen (cabin, m,
+#: 3) and whether there is one.
 (S_LAST_FB, S_LINK_TIMEOUT, S_INV, S_ST_T, S_MDT, S_R_SCHEME, S_LIMITED, S_R_GUARD,
- S_R_MASTER, S_DISPLAY, S_HAS_DISPLAY) = (0, 1, 2, 5, 6, 7, 8, 9, 10, 11, 14)
-S_SIZE = 15
+ S_R_MASTER, S_DISPLAY, S_HAS_DISPLAY, S_TIP, S_HAS_TIP) = (0, 1, 2, 5, 6, 7, 8, 9, 10, 11,
+                                                           14, 15, 18)
+S_SIZE = 19
+#: The simulated operators with a compiled step: move-and-wait force target, rate reach.
+KIND_FORCE_TARGET, KIND_REACH = 0, 1
 
 
 @_jit
 def operator_span_kernel(W: FloatArray, L: IntArray, O: FloatArray, ring: FloatArray,
                          normals: FloatArray, i_noise: int, S: FloatArray, m: int, k0: int,
-                         base: float) -> int:
+                         base: float, kind: int) -> int:
     """Base ticks ``k0 .. k0 + m - 1`` (at ``k * base`` s) of the operator station over
-    the path's array ``W`` (layout ``L``), the operator's ``O``, its delay ring, its block
-    of normals from row ``i_noise`` and the station's ``S`` (see the module docstring);
-    returns the ticks run (the next one needs Python)."""
+    the path's array ``W`` (layout ``L``), the operator's ``O`` (of ``kind``:
+    :data:`KIND_FORCE_TARGET` or :data:`KIND_REACH`), its delay ring, its block of normals
+    from row ``i_noise`` and the station's ``S`` (see the module docstring); returns the
+    ticks run (the next one needs Python)."""
     n = L[L_N]
     mx = W[L[L_MX]:L[L_MX] + n]
     mxd = W[L[L_MXD]:L[L_MXD] + n]
@@ -100,14 +113,18 @@ def operator_span_kernel(W: FloatArray, L: IntArray, O: FloatArray, ring: FloatA
     x_des = W[L[L_XDES]:L[L_XDES] + n]
     xd_des = W[L[L_XDDES]:L[L_XDDES] + n]
     flags = W[L[L_FLAGS]:L[L_FLAGS] + 4]
-    lag_x = O[O_LAG_X:O_LAG_X + 3]
-    lag_xd = O[O_LAG_X + 3:O_LAG_X + 6]
-    axis = int(O[O_AXIS])
-    channel = int(O[O_CHANNEL])
+    reach = kind == KIND_REACH
+    at = R_LAG_X if reach else O_LAG_X
+    lag_x = O[at:at + 3]
+    lag_xd = O[at + 3:at + 6]
+    axis = 0 if reach else int(O[O_AXIS])
+    channel = 0 if reach else int(O[O_CHANNEL])
+    tip = S[S_TIP:S_TIP + 3]
+    has_tip = S[S_HAS_TIP] != 0.0
     inv0, inv1, inv2 = S[S_INV], S[S_INV + 1], S[S_INV + 2]
     avail = normals.shape[0] - i_noise
     for j in range(m):
-        if j >= avail or mw_step_needs_python(O):
+        if j >= avail or (reach_step_needs_python(O) if reach else mw_step_needs_python(O)):
             return j
         t = (k0 + j) * base
         age = t - S[S_LAST_FB]
@@ -119,13 +136,16 @@ def operator_span_kernel(W: FloatArray, L: IntArray, O: FloatArray, ring: FloatA
         chk = x0 + x1 + x2 + v0 + v1 + v2
         if not (chk - chk == 0.0):
             return j
-        if channel == CH_STIFFNESS:
-            cue, has = km[axis], True
-        elif channel == CH_FORCE:
-            cue, has = f_out[axis], True  # the force felt: the last tick's output
+        if reach:
+            reach_step_kernel(O, lag_x, lag_xd, ring, normals[i_noise + j], tip, has_tip, mx)
         else:
-            cue, has = S[S_DISPLAY + axis], S[S_HAS_DISPLAY] != 0.0
-        mw_step_kernel(O, lag_x, lag_xd, ring, normals[i_noise + j], cue, has, mx[axis])
+            if channel == CH_STIFFNESS:
+                cue, has = km[axis], True
+            elif channel == CH_FORCE:
+                cue, has = f_out[axis], True  # the force felt: the last tick's output
+            else:
+                cue, has = S[S_DISPLAY + axis], S[S_HAS_DISPLAY] != 0.0
+            mw_step_kernel(O, lag_x, lag_xd, ring, normals[i_noise + j], cue, has, mx[axis])
         xf[0], xf[1], xf[2] = x0, x1, x2
         xdf[0], xdf[1], xdf[2] = v0, v1, v2
         W[L[L_AGE]] = age
@@ -145,6 +165,7 @@ def operator_span_kernel(W: FloatArray, L: IntArray, O: FloatArray, ring: FloatA
 
 flush_if_callees_changed(operator_span_kernel,
                           (sys.modules[mw_step_kernel.__module__],
+                           sys.modules[reach_step_kernel.__module__],
                            sys.modules[operator_tick_kernel.__module__]))
 
 _S_FMT = struct.Struct(f"={S_SIZE}d")
@@ -157,8 +178,16 @@ class OperatorSpan:
     def __init__(self, station: Any, fast: CompiledOperatorPath) -> None:
         dev = station.device
         self.station, self.fast, self.device = station, fast, dev
-        self.op = dev.op
-        self.O = np.zeros(O_LAG_X + 6)
+        self.op = op = dev.op
+        from hydrohaptic.operator import ReachOperator
+
+        #: The operator's kind (KIND_*), where its lag's state is in O, how it is packed.
+        self.kind = KIND_REACH if isinstance(op, ReachOperator) else KIND_FORCE_TARGET
+        reach = self.kind == KIND_REACH
+        self._lag_at = R_LAG_X if reach else O_LAG_X
+        self._pack, self._unpack = (pack_reach, unpack_reach) if reach else (pack_mw,
+                                                                              unpack_mw)
+        self.O = np.zeros(max(R_FULL, O_LAG_X + 6))
         self._o_buf = memoryview(self.O.data).cast("B")
         self.S = np.zeros(S_SIZE)
         self._s_buf = memoryview(self.S.data).cast("B")
@@ -167,7 +196,8 @@ class OperatorSpan:
         self._xf = (int(L[L_XF]), int(L[L_XDF]))
         self._fout = int(L[L_FOUT])
         self._fe_at = int(L[L_FE])
-        self._channel = CHANNELS[self.op.channel]
+        # (the reach sees the tip; its cue channel none of these)
+        self._channel = -1 if reach else CHANNELS[op.channel]
         #: Spans run, and the ticks in them.
         self.spans = 0
         self.ticks = 0
@@ -178,7 +208,7 @@ class OperatorSpan:
         a twin: another operator or strategy, another handle, not three axes, a
         position command)."""
         from hydrohaptic.devices.operator_model import OperatorModelHandle
-        from hydrohaptic.operator import ForceTargetOperator
+        from hydrohaptic.operator import ForceTargetOperator, ReachOperator, reach_kernel
         from hydrohaptic.operator.perception import FloatDelay
 
         fast = station.compiled
@@ -188,6 +218,8 @@ class OperatorSpan:
         if type(dev) is not OperatorModelHandle or len(dev._inv_range) != 3:
             return None
         op = dev.op
+        if type(op) is ReachOperator:
+            return cls(station, fast) if reach_kernel.supported(op) else None
         if (type(op) is not ForceTargetOperator or op.n != 3 or not 0 <= op.axis < 3
                 or type(op._delay) is not FloatDelay):
             return None
@@ -197,8 +229,12 @@ class OperatorSpan:
         """Whether the blocks are still the ones built from and the state is a steady one
         (the machine active, a move-and-wait trial running, the link up)."""
         st, dev, op = self.station, self.device, self.op
+        if self.kind == KIND_REACH:
+            steady = op.mode == "rate"
+        else:
+            steady = op._mw and op.target is not None
         if not (st.compiled is self.fast and self.fast.current() and dev.op is op
-                and op._mw and op.target is not None and not op.done
+                and steady and not op.done
                 and dev.machine_active and dev.intent is op._intent
                 and not st.link_lost and op._intent.clutch == st._clutch
                 and not dev._reading.quit and op._noise_rows):
@@ -231,11 +267,11 @@ class OperatorSpan:
         assert block is not None
         W, S = fast.W, self.S
         if not self._hot:
-            pack_mw(op, self._o_buf)
+            self._pack(op, self._o_buf)
             inv = self._inv
             _S_FMT.pack_into(self._s_buf, 0, st.last_feedback, st._link_timeout, inv[0],
                              inv[1], inv[2], fast.state.t, fast._dt, 0.0, 0.0, 0.0, 0.0,
-                             0.0, 0.0, 0.0, 0.0)
+                             0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
             self._fe = f_e = st.f_e_C
             _, self._stiff, self._intent = fast.pack(fast._zeros, fast._zeros, f_e, 0.0)
             if self._channel == CH_FORCE:  # the force felt: the last tick's output
@@ -246,7 +282,14 @@ class OperatorSpan:
             if st.f_e_C is not self._fe:
                 self._fe = st.f_e_C
                 W[self._fe_at:self._fe_at + 3] = st.f_e_C
-        if self._channel == CH_DISPLAY:
+        if self.kind == KIND_REACH:  # the tip seen (a frame received may change it)
+            p = dev.obs.p_tip
+            if p is not None and len(p) == 3:
+                S[S_TIP:S_TIP + 3] = p
+                S[S_HAS_TIP] = 1.0
+            else:
+                S[S_HAS_TIP] = 0.0
+        elif self._channel == CH_DISPLAY:
             display = dev.obs.display_force
             if display is not None and op.axis < len(display):
                 S[S_DISPLAY + op.axis] = display[op.axis]
@@ -254,7 +297,8 @@ class OperatorSpan:
             else:
                 S[S_HAS_DISPLAY] = 0.0
         j = int(operator_span_kernel(W, fast.L, self.O, op._delay.ring_view, block,
-                                     block.shape[0] - len(rows) + self._j, S, m, k, base))
+                                     block.shape[0] - len(rows) + self._j, S, m, k, base,
+                                     self.kind))
         if j == 0:
             self.sync()
             return 0
@@ -265,7 +309,8 @@ class OperatorSpan:
         # the operator's intent (handle.intent's lists) kept current: an observer that
         # reads only it needs no sync (runtime.loop.Task.reads_stations)
         X, XD = op._lag.x, op._lag.xd
-        X[0], X[1], X[2], XD[0], XD[1], XD[2] = self.O[O_LAG_X:O_LAG_X + 6].tolist()
+        a = self._lag_at
+        X[0], X[1], X[2], XD[0], XD[1], XD[2] = self.O[a:a + 6].tolist()
         self.spans += 1
         self.ticks += j
         return j
@@ -288,7 +333,7 @@ class OperatorSpan:
         the operator's, the handle's reading, the station's and the compiled path's (its
         write-back of the last tick, then the counters of the others)."""
         st, dev, op, fast = self.station, self.device, self.op, self.fast
-        unpack_mw(op, self._o_buf, j)
+        self._unpack(op, self._o_buf, j)
         # the handle's reading at the last tick (the master's state before its step)
         r = dev._reading
         a, b = self._xf
