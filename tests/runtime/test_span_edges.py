@@ -220,3 +220,32 @@ def test_a_machine_event_sink_sees_the_operator_of_its_tick() -> None:
     fast, ref = runs
     assert [k for _, k, _, _ in ref] == ["watchdog", "valves_neutral"]
     assert fast == ref
+
+
+def test_a_new_trial_s_intent_is_current_in_spans(tmp_path: Any) -> None:
+    """After ``end_trial`` / ``begin_trial`` between runs (as the trials do on one
+    operator), the operator's intent (``handle.intent``: its target and ``done``, which
+    the Python step sets every tick) is the new trial's from the first tick: in the log's
+    ``/operator/intent`` (its 200 Hz observer reads the intent without a write-back) and
+    for user code after the run."""
+    from hydrohaptic.datalog import read_log
+
+    m = hh.load_machine("excavator-20t")
+    runs = []
+    for spans in (True, False):
+        loop = ClosedLoop(m, **FT)
+        loop.session.spans = spans
+        loop.run(7.0023)  # judged at 6.274 s; the next run starts mid-period, in a span
+        assert loop.op.done and loop.handle.intent is not None and loop.handle.intent.done
+        loop.op.end_trial(-5000.0)
+        loop.op.begin_trial(-7000.0)
+        loop.run(0.0025)
+        intent = loop.handle.intent
+        after = (intent.done, intent.target_force)
+        path = tmp_path / f"{spans}.mcap"
+        loop.run(0.02, log_path=path)
+        loop.close()
+        runs.append((after, read_log(path).topic("/operator/intent")["target_force"].tolist()))
+    fast, ref = runs
+    assert ref[0] == (False, -7000.0) and ref[1] == [-7000.0] * 4
+    assert fast == ref

@@ -276,6 +276,11 @@ class OperatorSpan:
             _, self._stiff, self._intent = fast.pack(fast._zeros, fast._zeros, f_e, 0.0)
             if self._channel == CH_FORCE:  # the force felt: the last tick's output
                 W[self._fout:self._fout + 3] = dev.f_fb
+            # the intent's fields the Python step sets every tick (a trial begun since
+            # the last one must show from the first tick): the target, not done
+            it = op._intent
+            it.target_force = None if self.kind == KIND_REACH else op.target
+            it.done = False
             self._j = 0
         else:  # what a frame received since may have changed
             S[S_LAST_FB] = st.last_feedback
