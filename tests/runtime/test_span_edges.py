@@ -249,3 +249,29 @@ def test_a_new_trial_s_intent_is_current_in_spans(tmp_path: Any) -> None:
     fast, ref = runs
     assert ref[0] == (False, -7000.0) and ref[1] == [-7000.0] * 4
     assert fast == ref
+
+
+def test_a_feedback_hook_that_reads_the_plant_sees_its_tick() -> None:
+    """A handle's ``feedback`` replaced by one that shows the true force (the ideal
+    perceiver of ``bench/fig7_diagnosis.py``: it reads the plant when a frame arrives, at
+    a span's first tick): the plant as tick by tick leaves it, so the same trial (the old
+    machine-first order showed the force of up to 4 ticks later: the stop at 3.140
+    against 3.138 s in that bench's trial)."""
+    m = hh.load_machine("excavator-20t")
+
+    def make() -> ClosedLoop:
+        loop = ClosedLoop(m, **FT)  # (judged at 3.138 s)
+        op = loop.op
+        op.sigma, op.channel, op._src = 0.0, "display", "display_force"
+        op.cue_zero, op.gain_belief = 0.0, 1.0
+        handle, plain = loop.handle, loop.handle.feedback
+
+        def feedback(p_tip: Any, f_e: Any) -> None:
+            plain(p_tip, loop._f_true_C()[0])
+
+        handle.feedback = feedback  # type: ignore[method-assign]
+        return loop
+
+    fast, ref = _both(make, (4.0,))
+    assert ref["stop"][0] is not None
+    _assert_same(fast, ref)
