@@ -275,3 +275,29 @@ def test_a_feedback_hook_that_reads_the_plant_sees_its_tick() -> None:
     fast, ref = _both(make, (4.0,))
     assert ref["stop"][0] is not None
     _assert_same(fast, ref)
+
+
+def test_an_operator_s_channel_set_between_runs() -> None:
+    """The cue's channel set on the operator after its span runner was built (as
+    ``bench/fig7_diagnosis.py``'s ideal perceiver sets it, here between two runs): the
+    spans read the new channel (before, 1997 of its cues were rejected in 2 s: the
+    display went unpacked)."""
+    m = hh.load_machine("excavator-20t")
+
+    def to_display(loop: ClosedLoop) -> None:
+        op = loop.op
+        op.channel, op._src = "display", "display_force"
+        op.cue_zero, op.gain_belief = 0.0, 1.0
+
+    runs = []
+    for spans in (True, False):
+        loop = ClosedLoop(m, **FT)
+        loop.session.spans = spans
+        loop.run(1.0)
+        to_display(loop)
+        loop.run(2.0)
+        runs.append((_seen(loop), loop.op.rejected, loop.op._cue_n, loop.op.f_believed))
+        loop.close()
+    fast, ref = runs
+    _assert_same(fast[0], ref[0])
+    assert fast[1:] == ref[1:]

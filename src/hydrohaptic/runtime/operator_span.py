@@ -168,6 +168,9 @@ flush_if_callees_changed(operator_span_kernel,
                            sys.modules[reach_step_kernel.__module__],
                            sys.modules[operator_tick_kernel.__module__]))
 
+#: The Observation field of each channel code's cue (ForceTargetOperator._src).
+_CUE_SOURCES = {CH_STIFFNESS: "stiffness_felt", CH_FORCE: "f_felt", CH_DISPLAY: "display_force"}
+
 _S_FMT = struct.Struct(f"={S_SIZE}d")
 
 
@@ -233,6 +236,9 @@ class OperatorSpan:
             steady = op.mode == "rate"
         else:
             steady = op._mw and op.target is not None
+            if not self._hot:  # the channel as the packing finds it (set since the build)
+                self._channel = ch = CHANNELS[op.channel]
+                steady = steady and op._src == _CUE_SOURCES[ch]
         if not (st.compiled is self.fast and self.fast.current() and dev.op is op
                 and steady and not op.done
                 and dev.machine_active and dev.intent is op._intent
