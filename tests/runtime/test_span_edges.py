@@ -301,3 +301,27 @@ def test_an_operator_s_channel_set_between_runs() -> None:
     fast, ref = runs
     _assert_same(fast[0], ref[0])
     assert fast[1:] == ref[1:]
+
+
+def test_two_loops_in_turns_and_an_estop_between_runs() -> None:
+    """Two closed loops run in turns in one process (each its own arrays and tables) and
+    the machine's e-stop latched between runs (the valves to neutral first, tick by
+    tick): each the run it gives alone without spans."""
+    m = hh.load_machine("excavator-20t")
+    a = ClosedLoop(m, **FT)
+    b = ClosedLoop(m, **{**FT, "scheme": "rate-force", "seed": 3})
+    for _ in range(3):
+        a.run(0.8)
+        b.run(0.8)
+    a.session.machine.safety.estop_latched = True
+    a.run(0.5)
+    ref = ClosedLoop(m, **FT)
+    ref.session.spans = False
+    for _ in range(3):
+        ref.run(0.8)
+    ref.session.machine.safety.estop_latched = True
+    ref.run(0.5)
+    _assert_same(_seen(a), _seen(ref))
+    assert ref.trace.u[-1] == [0.0] * len(ref.trace.u[-1])  # neutral after the e-stop
+    for loop in (a, b, ref):
+        loop.close()
