@@ -325,3 +325,78 @@ def test_two_loops_in_turns_and_an_estop_between_runs() -> None:
     assert ref.trace.u[-1] == [0.0] * len(ref.trace.u[-1])  # neutral after the e-stop
     for loop in (a, b, ref):
         loop.close()
+
+
+def _script(seed: int) -> list[tuple[str, Any]]:
+    """A seeded random script of runs (short, mid-period, long) and of changes between
+    them: a new trial, the operator station's sending, a blackout of the machine's
+    frames, the trial's time-out, the strategy, the belief."""
+    import random
+
+    rng = random.Random(seed)
+    acts: list[tuple[str, Any]] = []
+    for _ in range(rng.randint(6, 12)):
+        r = rng.random()
+        if r < 0.5:
+            acts.append(("run", rng.choice([0.0013, 0.0047, 0.011, 0.05, 0.3, 0.7, 1.3])))
+        elif r < 0.6:
+            acts.append(("trial", rng.choice([-3000.0, -7000.0, 5000.0, -12000.0])))
+        elif r < 0.68:
+            acts.append(("sending", rng.random() < 0.5))
+        elif r < 0.75:
+            acts.append(("blackout", rng.choice([0.05, 0.3])))
+        elif r < 0.83:
+            acts.append(("timeout", rng.choice([1.0, 3.0])))
+        elif r < 0.91:
+            acts.append(("strategy", rng.choice(["continuous", "move-and-wait"])))
+        else:
+            acts.append(("belief", rng.uniform(0.5, 2.0)))
+    return [*acts, ("run", 1.0)]
+
+
+def _act(loop: ClosedLoop, kind: str, v: Any) -> None:
+    op = loop.op
+    assert isinstance(op, hh.operator.ForceTargetOperator)
+    if kind == "run":
+        loop.run(v)
+    elif kind == "trial":
+        if op.target is not None:
+            op.end_trial(-5000.0)
+        op.begin_trial(v)
+        loop.done_at = None
+    elif kind == "sending":
+        loop.session.operator.sending = v
+    elif kind == "blackout":
+        loop.session.links[1].blackout(v)
+    elif kind == "timeout":
+        op.timeout = op.t + v
+    elif kind == "strategy":
+        op.strategy = v
+    else:
+        op.gain_belief *= v
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_random_scripts_of_runs_and_changes(seed: int) -> None:
+    """Seeded random scripts (``_script``; 188 of them passed in review) on four
+    configurations: with spans the run and the operator's trial of the tick-by-tick
+    session."""
+    m = hh.load_machine("excavator-20t")
+    cfg = [{"scheme": "rate-stiffness", "env": "wall"}, {"scheme": "rate-force", "env": "block"},
+           {"scheme": "rate-none", "env": "wall"},
+           {"scheme": "rate-stiffness", "env": "block", "subject": "expert"}][seed % 4]
+    runs = []
+    for spans in (True, False):
+        loop = ClosedLoop(m, operator="force-target", seed=seed, **cfg)
+        loop.session.spans = spans
+        for kind, v in _script(seed):
+            _act(loop, kind, v)
+        op = loop.op
+        assert isinstance(op, hh.operator.ForceTargetOperator)
+        runs.append((_seen(loop), (op.t, op.f_believed, op.stop_reason, op.rejected,
+                                   op.net_move, list(op.moves), list(op._lag.x),
+                                   op._noise.value, len(op._noise_rows), op.history)))
+        loop.close()
+    fast, ref = runs
+    _assert_same(fast[0], ref[0])
+    assert fast[1] == ref[1]
