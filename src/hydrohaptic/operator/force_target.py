@@ -24,6 +24,9 @@ from hydrohaptic.operator.perception import (
 )
 from hydrohaptic.operator.subjects import MOVE_MIN_S, Subject, resolve_strategy
 
+#: The Observation field each channel's cue is read from.
+_CUE_FIELDS = {"stiffness": "stiffness_felt", "force": "f_felt", "display": "display_force"}
+
 
 class ForceTargetOperator(_Operator):
     """Applies a target endpoint force along one master axis, by one feedback channel.
@@ -161,8 +164,6 @@ class ForceTargetOperator(_Operator):
         #: JND of the channel (a difference they cannot feel is no reason to go on).
         self.stop_band = max(subject.tolerance, w)
         self._noise = PerceptNoise(float(self.rng.standard_normal()), subject.percept_tau, dt)
-        self._src = {"stiffness": "stiffness_felt", "force": "f_felt",
-                     "display": "display_force"}[channel]
         self.target: float | None = None
         self.history: list[tuple[float, float, float]] = []
         #: Move-and-wait: believed force rate of a full-excursion move, N/s (learned from
@@ -177,6 +178,21 @@ class ForceTargetOperator(_Operator):
         self._mw = False
         self.strategy = subject.strategy if strategy is None else strategy
         self._reset_trial()
+
+    @property
+    def channel(self) -> str:
+        """The only information used: ``"stiffness"``, ``"force"`` or ``"display"``.
+        Setting it also sets the observation's field the cue is read from (the Weber
+        sigma and stop band stay as built: set them too for another subject's channel)."""
+        return self._channel
+
+    @channel.setter
+    def channel(self, value: str) -> None:
+        if value not in _CUE_FIELDS:
+            raise ValueError(f"channel must be 'stiffness', 'force' or 'display', got "
+                             f"{value!r}")
+        self._channel = value
+        self._src = _CUE_FIELDS[value]
 
     @property
     def strategy(self) -> str:

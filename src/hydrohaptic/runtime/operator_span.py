@@ -38,6 +38,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hydrohaptic.hydraulics import _jit, flush_if_callees_changed
+from hydrohaptic.operator import reach_kernel
 from hydrohaptic.operator.force_target_kernel import (
     CH_DISPLAY,
     CH_FORCE,
@@ -211,7 +212,7 @@ class OperatorSpan:
         a twin: another operator or strategy, another handle, not three axes, a
         position command)."""
         from hydrohaptic.devices.operator_model import OperatorModelHandle
-        from hydrohaptic.operator import ForceTargetOperator, ReachOperator, reach_kernel
+        from hydrohaptic.operator import ForceTargetOperator, ReachOperator
         from hydrohaptic.operator.perception import FloatDelay
 
         fast = station.compiled
@@ -233,7 +234,8 @@ class OperatorSpan:
         (the machine active, a move-and-wait trial running, the link up)."""
         st, dev, op = self.station, self.device, self.op
         if self.kind == KIND_REACH:
-            steady = op.mode == "rate"
+            # (its mode, axes and delay line as the packing finds them)
+            steady = self._hot or reach_kernel.supported(op)
         else:
             steady = op._mw and op.target is not None
             if not self._hot:  # the channel as the packing finds it (set since the build)
