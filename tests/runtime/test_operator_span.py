@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from span_state import assert_same  # tests/runtime/span_state.py
 
 import hydrohaptic as hh
 from hydrohaptic.closedloop import ClosedLoop
@@ -65,15 +66,6 @@ def _state(loop: ClosedLoop) -> dict[str, Any]:
     return out
 
 
-def _assert_same(fast: dict[str, Any], ref: dict[str, Any]) -> None:
-    """Every item of :func:`_state` equal (arrays to the bit)."""
-    for key in ref:
-        if isinstance(ref[key], np.ndarray):
-            np.testing.assert_array_equal(fast[key], ref[key], err_msg=key)
-        else:
-            assert fast[key] == ref[key], key
-
-
 @pytest.mark.parametrize(("scheme", "env", "seed", "options"), [
     ("rate-stiffness", "wall", 0, {}),               # bench/loop.py's configuration
     ("rate-force", "block", 1, {}),                  # the force felt, with its feedforward
@@ -98,7 +90,7 @@ def test_spans_change_nothing(scheme: str, env: str, seed: int,
             assert runner.spans > 100
         loop.close()
     fast, ref = runs
-    _assert_same(fast, ref)
+    assert_same(fast, ref)
     assert len(ref["op"][6]) > 0  # the operator moved: judgements ran in between
 
 
@@ -212,7 +204,7 @@ def test_the_watchdog_trips_at_the_same_tick_within_spans() -> None:
         assert len(trips) == 1, loop.session.machine.events
         loop.close()
     fast, ref = runs
-    _assert_same(fast, ref)
+    assert_same(fast, ref)
     assert np.all(ref["u"][-50:] == 0.0)  # neutral at the end
 
 
@@ -249,5 +241,5 @@ def test_spans_of_the_reach_operator_change_nothing(scheme: str, env: str, seed:
             runner = st._span[2]
             assert runner is not None and runner.ticks > 0.5 * loop.tick
         loop.close()
-    _assert_same(*runs)
+    assert_same(*runs)
     assert runs[1]["op"][4] == (duration > 10.0)  # done: the end ran in Python

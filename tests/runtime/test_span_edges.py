@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from span_state import assert_same  # tests/runtime/span_state.py
 
 import hydrohaptic as hh
 from hydrohaptic.closedloop import ClosedLoop
@@ -54,14 +55,6 @@ def _both(make: Callable[[], ClosedLoop], durations: tuple[float, ...]
     return runs[0], runs[1]
 
 
-def _assert_same(fast: dict[str, Any], ref: dict[str, Any]) -> None:
-    for key in ref:
-        if isinstance(ref[key], np.ndarray):
-            np.testing.assert_array_equal(fast[key], ref[key], err_msg=key)
-        else:
-            assert fast[key] == ref[key], key
-
-
 @pytest.mark.parametrize(("options", "duration"), [
     ({}, 6.5),                      # move-and-wait: judged at 6.274 s, in a span
     ({"subject": "novice"}, 3.0),   # the continuous law (no twin): judged at 2.453 s
@@ -74,7 +67,7 @@ def test_a_judgement_inside_a_span_sees_the_machine_of_its_tick(options: dict[st
     m = hh.load_machine("excavator-20t")
     fast, ref = _both(lambda: ClosedLoop(m, **{**FT, **options}), (duration,))
     assert ref["stop"][0] is not None  # the trial was judged in the run
-    _assert_same(fast, ref)
+    assert_same(fast, ref)
 
 
 def test_trials_are_the_same_with_and_without_spans() -> None:
@@ -160,7 +153,7 @@ def test_sessions_with_and_without_operator_spans_change_nothing(
     tick may read the machine), impairments, many short runs: the same run."""
     m = hh.load_machine("excavator-20t")
     fast, ref = _both(lambda: ClosedLoop(m, **{**FT, **options}), durations)
-    _assert_same(fast, ref)
+    assert_same(fast, ref)
 
 
 def test_an_event_sink_sees_the_machine_of_its_tick() -> None:
@@ -274,7 +267,7 @@ def test_a_feedback_hook_that_reads_the_plant_sees_its_tick() -> None:
 
     fast, ref = _both(make, (4.0,))
     assert ref["stop"][0] is not None
-    _assert_same(fast, ref)
+    assert_same(fast, ref)
 
 
 def test_an_operator_s_channel_set_between_runs() -> None:
@@ -299,7 +292,7 @@ def test_an_operator_s_channel_set_between_runs() -> None:
         runs.append((_seen(loop), loop.op.rejected, loop.op._cue_n, loop.op.f_believed))
         loop.close()
     fast, ref = runs
-    _assert_same(fast[0], ref[0])
+    assert_same(fast[0], ref[0])
     assert fast[1:] == ref[1:]
 
 
@@ -321,7 +314,7 @@ def test_two_loops_in_turns_and_an_estop_between_runs() -> None:
         ref.run(0.8)
     ref.session.machine.safety.estop_latched = True
     ref.run(0.5)
-    _assert_same(_seen(a), _seen(ref))
+    assert_same(_seen(a), _seen(ref))
     assert ref.trace.u[-1] == [0.0] * len(ref.trace.u[-1])  # neutral after the e-stop
     for loop in (a, b, ref):
         loop.close()
@@ -398,5 +391,5 @@ def test_random_scripts_of_runs_and_changes(seed: int) -> None:
                                    op._noise.value, len(op._noise_rows), op.history)))
         loop.close()
     fast, ref = runs
-    _assert_same(fast[0], ref[0])
+    assert_same(fast[0], ref[0])
     assert fast[1] == ref[1]

@@ -28,7 +28,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from hydrohaptic.hydraulics import _jit
+from hydrohaptic.hydraulics import _jit, flush_if_callees_changed
+from hydrohaptic.operator import action_kernel
+from hydrohaptic.operator.action_kernel import lag_step_kernel
 
 FloatArray = NDArray[np.float64]
 
@@ -130,26 +132,15 @@ def mw_step_kernel(O: FloatArray, lag_x: FloatArray, lag_xd: FloatArray, ring: F
             goal_axis = d * O[O_MOVE_SIGN] * O[O_MOVE_AMP] * x_max + ff
     O[O_TIMER] = timer
     # action: the lag towards the goal (the centre but on the task axis), motor noise
-    k = O[O_LAG_K]
-    xm = O[O_LAG_XM]
-    sdk = O[O_LAG_SDK]
-    noisy = O[O_LAG_NOISY] != 0.0
-    lag_dt = O[O_LAG_DT]
-    axis = int(O[O_AXIS])
-    for i in range(lag_x.size):
-        g = goal_axis if i == axis else 0.0
-        g = xm if g > xm else -xm if g < -xm else g
-        prev = lag_x[i]
-        if g == prev:
-            lag_xd[i] = 0.0
-        else:
-            dg = g - prev
-            new = prev + k * dg
-            if noisy:
-                new += sdk * abs(dg) * z[1 + i]
-            lag_xd[i] = (new - prev) / lag_dt
-            lag_x[i] = new
+    goal = np.zeros(lag_x.size)
+    goal[int(O[O_AXIS])] = goal_axis
+    lag_step_kernel(lag_x, lag_xd, goal, z, 1, O[O_LAG_K], O[O_LAG_XM], O[O_LAG_SDK],
+                    O[O_LAG_NOISY] != 0.0, O[O_LAG_DT])
 
+
+# the step inlines the lag's twin from action_kernel.py (numba's cache sees only this
+# file's changes)
+flush_if_callees_changed(mw_step_kernel, (action_kernel,))
 
 _O_FMT = struct.Struct(f"={O_FULL}d")
 #: Channel names to codes.

@@ -29,7 +29,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from hydrohaptic.hydraulics import _jit
+from hydrohaptic.hydraulics import _jit, flush_if_callees_changed
+from hydrohaptic.operator import action_kernel
+from hydrohaptic.operator.action_kernel import lag_step_kernel
 
 FloatArray = NDArray[np.float64]
 
@@ -147,24 +149,15 @@ def reach_step_kernel(O: FloatArray, lag_x: FloatArray, lag_xd: FloatArray,
                 goal2 = g
     # the lag towards the goal (the centre when nothing was seen: a rate-mode
     # operator's _goal), with motor noise
-    k = O[R_LAG_K]
-    lxm = O[R_LAG_XM]
-    sdk = O[R_LAG_SDK]
-    noisy = O[R_LAG_NOISY] != 0.0
-    lag_dt = O[R_LAG_DT]
-    for i in range(3):
-        g = goal0 if i == 0 else goal1 if i == 1 else goal2
-        g = lxm if g > lxm else -lxm if g < -lxm else g
-        prev = lag_x[i]
-        if g == prev:
-            lag_xd[i] = 0.0
-        else:
-            dg = g - prev
-            new = prev + k * dg
-            if noisy:
-                new += sdk * abs(dg) * z[3 + i]
-            lag_xd[i] = (new - prev) / lag_dt
-            lag_x[i] = new
+    goal = np.empty(3)
+    goal[0], goal[1], goal[2] = goal0, goal1, goal2
+    lag_step_kernel(lag_x, lag_xd, goal, z, 3, O[R_LAG_K], O[R_LAG_XM], O[R_LAG_SDK],
+                    O[R_LAG_NOISY] != 0.0, O[R_LAG_DT])
+
+
+# the step inlines the lag's twin from action_kernel.py (numba's cache sees only this
+# file's changes)
+flush_if_callees_changed(reach_step_kernel, (action_kernel,))
 
 
 def pack_reach(op: Any, buf: memoryview) -> None:

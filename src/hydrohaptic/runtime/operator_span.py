@@ -39,6 +39,7 @@ from numpy.typing import NDArray
 
 from hydrohaptic.hydraulics import _jit, flush_if_callees_changed
 from hydrohaptic.operator import reach_kernel
+from hydrohaptic.operator.action_kernel import lag_step_kernel
 from hydrohaptic.operator.force_target_kernel import (
     CH_DISPLAY,
     CH_FORCE,
@@ -167,6 +168,7 @@ def operator_span_kernel(W: FloatArray, L: IntArray, O: FloatArray, ring: FloatA
 flush_if_callees_changed(operator_span_kernel,
                           (sys.modules[mw_step_kernel.__module__],
                            sys.modules[reach_step_kernel.__module__],
+                           sys.modules[lag_step_kernel.__module__],
                            sys.modules[operator_tick_kernel.__module__]))
 
 #: The Observation field of each channel code's cue (ForceTargetOperator._src).
