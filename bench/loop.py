@@ -15,6 +15,11 @@ only figures of one run):
 - ``control_call_us``, ``feedback_call_us``: one call of its 100 Hz control task
   (sensors, coordinated control) and of its feedback task (force estimate, feedback frame).
 
+These per-task timings wrap the stations' tasks, which turns the session's compiled spans
+off (``SimulatedSession.run`` runs spans only where the schedule holds the stations' own
+base ticks): they time the tick-by-tick path. The real-time factors (and ``--against``)
+time the loop as users run it, spans included.
+
 ``operator_path`` times the operator station's two paths of the same loop in one run,
 alternating: its compiled 1 kHz kernel (``compiled``, the default:
 ``hydrohaptic.runtime.operator_kernel``) and the Python blocks (``python``): the base tick's
