@@ -132,8 +132,10 @@ LOOP_OPTIONS: dict[str, Any] = {
     "freeze_gc": True,             # gc.freeze() before the run: the collector skips the
                                    # objects that exist at the start (p99 of the 1 kHz step)
     "compiled": True,              # the operator station's 1 kHz path as one compiled
-                                   # kernel where it has twins (runtime.operator_kernel;
-                                   # equal to the bit); False: the Python blocks
+                                   # kernel where it has twins (runtime.operator_kernel),
+                                   # and on the memory link the session's spans of ticks
+                                   # in compiled calls (runtime.operator_span; both equal
+                                   # to the bit); False: the Python blocks, tick by tick
 }
 
 
