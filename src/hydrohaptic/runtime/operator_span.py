@@ -38,6 +38,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hydrohaptic.hydraulics import _jit, flush_if_callees_changed
+from hydrohaptic.master.step_kernel import master_step_kernel
 from hydrohaptic.operator import reach_kernel
 from hydrohaptic.operator.action_kernel import lag_step_kernel
 from hydrohaptic.operator.force_target_kernel import (
@@ -78,6 +79,7 @@ from hydrohaptic.runtime.operator_kernel import (
     CompiledOperatorPath,
     operator_tick_kernel,
 )
+from hydrohaptic.teleop.scheme_kernel import scheme_update_kernel
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -165,11 +167,15 @@ def operator_span_kernel(W: FloatArray, L: IntArray, O: FloatArray, ring: FloatA
     return m
 
 
+# every module whose kernels this one inlines, the operator tick's own callees included
+# (numba's cache sees only this file's changes)
 flush_if_callees_changed(operator_span_kernel,
                           (sys.modules[mw_step_kernel.__module__],
                            sys.modules[reach_step_kernel.__module__],
                            sys.modules[lag_step_kernel.__module__],
-                           sys.modules[operator_tick_kernel.__module__]))
+                           sys.modules[operator_tick_kernel.__module__],
+                           sys.modules[master_step_kernel.__module__],
+                           sys.modules[scheme_update_kernel.__module__]))
 
 #: The Observation field of each channel code's cue (ForceTargetOperator._src).
 _CUE_SOURCES = {CH_STIFFNESS: "stiffness_felt", CH_FORCE: "f_felt", CH_DISPLAY: "display_force"}
