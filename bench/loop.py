@@ -20,6 +20,11 @@ off (``SimulatedSession.run`` runs spans only where the schedule holds the stati
 base ticks): they time the tick-by-tick path. The real-time factors (and ``--against``)
 time the loop as users run it, spans included.
 
+``spans`` times the loop with the session's compiled spans and tick by tick
+(``session.spans = False``), alternating run by run: both CPU real-time factors, their
+ratio, and the share of the operator station's ticks that ran in spans
+(docs/architecture.md, "Spans").
+
 ``operator_path`` times the operator station's two paths of the same loop in one run,
 alternating: its compiled 1 kHz kernel (``compiled``, the default:
 ``hydrohaptic.runtime.operator_kernel``) and the Python blocks (``python``): the base tick's
@@ -127,6 +132,32 @@ def operator_paths(m: hh.Machine, kw: dict[str, Any], duration: float,
             for name in ticks}
 
 
+def spans(m: hh.Machine, kw: dict[str, Any], duration: float, runs: int) -> dict[str, Any]:
+    """The loop's CPU real-time factor with the session's compiled spans and tick by tick
+    (``session.spans = False``; the same results to the bit), alternating run by run, and
+    the share of the operator station's ticks that ran in spans."""
+    cpu: dict[str, list[float]] = {"on": [], "off": []}
+    share: list[float] = []
+    for seed in range(runs):
+        for name in (("on", "off") if seed % 2 == 0 else ("off", "on")):
+            loop = ClosedLoop(m, **kw, seed=seed)
+            loop.session.spans = name == "on"
+            loop.run(0.2)
+            runner = loop.session.operator.span_runner()
+            t0 = runner.ticks if runner is not None else 0
+            k0 = loop.tick
+            c0 = time.process_time()
+            loop.run(duration)
+            cpu[name].append(duration / (time.process_time() - c0))
+            if name == "on":
+                ticks = (runner.ticks if runner is not None else 0) - t0
+                share.append(ticks / max(loop.tick - k0, 1))
+            loop.close()
+    on, off = statistics.median(cpu["on"]), statistics.median(cpu["off"])
+    return {"on": {"cpu_real_time_factor": on, "operator_ticks_in_spans": statistics.median(share)},
+            "off": {"cpu_real_time_factor": off}, "ratio_on_over_off": on / off}
+
+
 def against(ref: str, kw: dict[str, Any], duration: float, runs: int) -> dict[str, Any]:
     """Real-time factors of the current tree and of revision ``ref``, alternating."""
     root = Path(__file__).resolve().parent.parent
@@ -198,6 +229,7 @@ def main() -> None:
     for key, ns in sinks.items():
         out[f"{key}_us"] = {"p50": _pct(ns, 50), "p99": _pct(ns, 99), "calls": len(ns)}
     out["operator_path"] = operator_paths(m, kw, min(args.duration, 5.0), args.runs)
+    out["spans"] = spans(m, kw, min(args.duration, 5.0), args.runs)
     if args.against:
         out["against"] = against(args.against, kw, args.duration, args.runs)
     out["load_average_end"] = list(os.getloadavg())
