@@ -47,3 +47,74 @@ def test_an_edited_callee_reaches_a_cached_caller_only_with_the_flush(tmp_path: 
                       "    return 20.0  # edited\n")
     # without the flush numba keeps the caller's machine code with the old callee inlined
     assert _run(tmp_path) == ("20.5" if flush else "1.5")
+
+
+def _callees(disp: object, seen: set[int]) -> set[str]:
+    """Files of the compiled kernels ``disp`` calls, directly or through its callees (a
+    name in its code that is a numba dispatcher, or an attribute of a module it names)."""
+    import types
+
+    from numba.core.registry import CPUDispatcher
+
+    out: set[str] = set()
+    fn = disp.py_func  # type: ignore[attr-defined]
+    names = set(fn.__code__.co_names)
+    for const in fn.__code__.co_consts:  # nested code (comprehensions)
+        if isinstance(const, types.CodeType):
+            names |= set(const.co_names)
+    g = fn.__globals__
+    found = []
+    for name in names:
+        v = g.get(name)
+        if isinstance(v, CPUDispatcher):
+            found.append(v)
+        elif isinstance(v, types.ModuleType):
+            found.extend(a for a in (getattr(v, n, None) for n in names)
+                         if isinstance(a, CPUDispatcher))
+    for callee in found:
+        if id(callee) in seen:
+            continue
+        seen.add(id(callee))
+        out.add(sys.modules[callee.py_func.__module__].__file__)
+        out |= _callees(callee, seen)
+    return out
+
+
+def test_every_kernel_that_inlines_another_file_s_kernels_flushes_on_their_change() -> None:
+    """For every cached kernel of the package that calls compiled kernels of other files
+    (directly or through its callees), ``flush_if_callees_changed`` records those files
+    beside its cache: otherwise an edit to one of them would leave the old machine code in
+    place (the test above). Found by reading each kernel's code for the dispatchers it
+    names."""
+    import importlib
+    import os
+    import pkgutil
+
+    from numba.core.registry import CPUDispatcher
+
+    import hydrohaptic
+
+    kernels = {}
+    for info in pkgutil.walk_packages(hydrohaptic.__path__, "hydrohaptic."):
+        if info.name.endswith(".cli") or ".view" in info.name:
+            continue
+        mod = importlib.import_module(info.name)
+        for v in vars(mod).values():
+            if isinstance(v, CPUDispatcher) and v.py_func.__module__ == info.name:
+                kernels[id(v)] = v
+    missing = []
+    checked = 0
+    for k in kernels.values():
+        own = sys.modules[k.py_func.__module__].__file__
+        others = {os.path.basename(f) for f in _callees(k, set()) if f != own}
+        path = getattr(getattr(k, "_cache", None), "_cache_path", None)
+        if not others or not getattr(k, "_cache", None) or path is None:
+            continue
+        record = Path(path) / f"{k.__name__}.callees"
+        recorded = record.read_text() if record.exists() else ""
+        names = {part.split(":")[0] for part in recorded.split(";") if part}
+        checked += 1
+        if not others <= names:
+            missing.append((k.py_func.__module__, k.__name__, sorted(others - names)))
+    assert checked >= 5
+    assert not missing, missing

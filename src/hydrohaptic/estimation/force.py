@@ -165,6 +165,8 @@ def _estimate_into(R_origin: FloatArray, p_origin: FloatArray, axis: FloatArray,
 
 
 _estimate = _jit(_estimate_into)
+# it inlines the kinematics' kernels of other files (numba's cache sees only this one)
+flush_if_callees_changed(_estimate, (kinematics, kinematics_fast))
 
 _estimate_packed: Any = None
 if kernel_table.AVAILABLE:

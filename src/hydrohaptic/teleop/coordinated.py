@@ -331,6 +331,9 @@ def _coordinated_into(
 
 
 coordinated_into = _jit(_coordinated_into)
+# it inlines the kinematics' and the valve model's kernels of other files (numba's cache
+# sees only this one)
+flush_if_callees_changed(coordinated_into, (kinematics, valve_flow))
 
 #: :class:`FastCoordinated`'s fixed arrays in its kernel table: (attribute, dtype, ndim),
 #: in the order of :func:`_coordinated_into`'s arguments.
