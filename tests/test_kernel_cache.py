@@ -85,7 +85,7 @@ def test_every_kernel_that_inlines_another_file_s_kernels_flushes_on_their_chang
     (directly or through its callees), ``flush_if_callees_changed`` records those files
     beside its cache: otherwise an edit to one of them would leave the old machine code in
     place (the test above). Found by reading each kernel's code for the dispatchers it
-    names."""
+    names; checked against what this process registered."""
     import importlib
     import os
     import pkgutil
@@ -102,19 +102,18 @@ def test_every_kernel_that_inlines_another_file_s_kernels_flushes_on_their_chang
         for v in vars(mod).values():
             if isinstance(v, CPUDispatcher) and v.py_func.__module__ == info.name:
                 kernels[id(v)] = v
+    from hydrohaptic.hydraulics import CALLEE_FILES
+
     missing = []
     checked = 0
     for k in kernels.values():
         own = sys.modules[k.py_func.__module__].__file__
         others = {os.path.basename(f) for f in _callees(k, set()) if f != own}
-        path = getattr(getattr(k, "_cache", None), "_cache_path", None)
-        if not others or not getattr(k, "_cache", None) or path is None:
+        if not others or not getattr(k, "_cache", None):
             continue
-        record = Path(path) / f"{k.__name__}.callees"
-        recorded = record.read_text() if record.exists() else ""
-        names = {part.split(":")[0] for part in recorded.split(";") if part}
         checked += 1
-        if not others <= names:
-            missing.append((k.py_func.__module__, k.__name__, sorted(others - names)))
+        registered = set(CALLEE_FILES.get(f"{k.py_func.__module__}.{k.__name__}", ()))
+        if not others <= registered:
+            missing.append((k.py_func.__module__, k.__name__, sorted(others - registered)))
     assert checked >= 5
     assert not missing, missing

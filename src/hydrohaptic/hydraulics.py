@@ -68,6 +68,12 @@ except ImportError:  # pragma: no cover - exercised only where numba is missing
         return fn
 
 
+#: The callee files each kernel was registered with, by its module and name (what
+#: :func:`flush_if_callees_changed` was told this process: tests/test_kernel_cache.py
+#: checks it against the kernels' code).
+CALLEE_FILES: dict[str, tuple[str, ...]] = {}
+
+
 def flush_if_callees_changed(kernel: Any, modules: tuple[Any, ...]) -> None:
     """Drop ``kernel``'s numba cache when a module whose kernels it calls has changed.
 
@@ -76,6 +82,9 @@ def flush_if_callees_changed(kernel: Any, modules: tuple[Any, ...]) -> None:
     kernel's old machine code in place. The callees' stamps are kept beside the cache; when they
     differ, the kernel's index is emptied and it compiles afresh.
     """
+    fn = getattr(kernel, "py_func", kernel)
+    CALLEE_FILES[f"{fn.__module__}.{fn.__name__}"] = tuple(
+        os.path.basename(m.__file__) for m in modules)
     cache = getattr(kernel, "_cache", None)
     path = getattr(cache, "_cache_path", None)
     if cache is None or path is None:  # plain Python (no numba) or no cache
