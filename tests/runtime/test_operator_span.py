@@ -139,7 +139,7 @@ def test_operator_step_twin(channel: str, delay: float) -> None:
     rng = random.Random(3)
     O = np.zeros(O_FULL)
     buf = memoryview(O.data).cast("B")
-    kernel_steps = trials = moves = 0
+    kernel_steps = trials = moves = stopped = 0
     f = 0.0
     for k in range(6500):
         # a machine that answers the handle: 1 kN/s a mm, with noise
@@ -156,9 +156,9 @@ def test_operator_step_twin(channel: str, delay: float) -> None:
                           display_force=cue if channel == "display" else None)
         ref.update(obs)
         pack_mw(twin, buf)
-        if twin.done or mw_step_needs_python(O) or not twin._noise_rows:
+        if mw_step_needs_python(O) or not twin._noise_rows:
             twin.update(obs)
-        else:
+        else:  # (a stopped operator's steps too: it holds the handle)
             block = twin._noise_block
             assert block is not None
             i = block.shape[0] - len(twin._noise_rows)
@@ -175,7 +175,9 @@ def test_operator_step_twin(channel: str, delay: float) -> None:
         assert twin._noise.value == ref._noise.value, k
         assert len(twin._noise_rows) == len(ref._noise_rows), k
         assert twin._delay.head == ref._delay.head, k
-        if ref.done:  # told the result, the next trial
+        stopped = stopped + 1 if ref.done else 0
+        if stopped > 400:  # stopped for 0.4 s, told the result: the next trial
+            stopped = 0
             trials += 1
             for op in (ref, twin):
                 op.end_trial(f)
@@ -183,7 +185,8 @@ def test_operator_step_twin(channel: str, delay: float) -> None:
             moves += len(ref.moves)
             f = 0.0
     assert kernel_steps > 3000
-    assert ref.rejected > 30 and moves + len(ref.moves) + trials >= 1
+    # a trial ended (judged or timed out) and its stopped steps ran compiled
+    assert ref.rejected > 30 and trials >= 1
 
 
 def test_the_watchdog_trips_at_the_same_tick_within_spans() -> None:

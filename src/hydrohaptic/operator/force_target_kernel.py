@@ -42,14 +42,15 @@ FloatArray = NDArray[np.float64]
 #: timer (s), the cue's sum and count in it; the hold offset (m); the move's sign,
 #: excursion fraction and duration (s); x_max (m); the net move (full-excursion s); the
 #: hold time constant (s); the lag's k, x_max (m), sd*k, noisy (1/0) and step (s); the
-#: step's rejected cues (count); the delay ring's head and length.
+#: step's rejected cues (count); the delay ring's head and length; whether the operator
+#: has stopped (1/0: then it holds the handle at the centre).
 (O_T, O_DT, O_TIMEOUT, O_NOISE, O_OU_A, O_OU_B, O_SIGMA, O_AXIS, O_CHANNEL, O_D, O_GB,
  O_CUE0, O_FF_GAIN, O_FF, O_F_BELIEVED, O_SETTLE, O_DWELL, O_PHASE_WAIT, O_TIMER,
  O_CUE_SUM, O_CUE_N, O_HOLD, O_MOVE_SIGN, O_MOVE_AMP, O_MOVE_T, O_X_MAX, O_NET_MOVE,
  O_HOLD_TAU, O_LAG_K, O_LAG_XM, O_LAG_SDK, O_LAG_NOISY, O_LAG_DT, O_REJECTED, O_HEAD,
- O_STEPS) = range(36)
+ O_STEPS, O_DONE) = range(37)
 #: Size of the scalars; the lag's position and velocity (three axes) follow them.
-O_SIZE = 36
+O_SIZE = 37
 O_LAG_X = O_SIZE
 #: Size of ``O``.
 O_FULL = O_SIZE + 6
@@ -61,11 +62,29 @@ CH_STIFFNESS, CH_FORCE, CH_DISPLAY = 0, 1, 2
 def mw_step_needs_python(O: FloatArray) -> bool:
     """Whether the next step may judge (a wait's settling and dwell are over) or reach
     the time-out: both run in Python (the judgement plans moves, the end of a trial calls
-    back)."""
+    back). A stopped operator only holds the handle: never."""
+    if O[O_DONE] != 0.0:
+        return False
     dt = O[O_DT]
     if O[O_T] + dt >= O[O_TIMEOUT]:
         return True
     return O[O_PHASE_WAIT] != 0.0 and O[O_TIMER] + dt >= O[O_SETTLE] + O[O_DWELL]
+
+
+@_jit
+def _hold_step(O: FloatArray, lag_x: FloatArray, x_m_axis: float, dt: float, ff: float,
+               x_max: float) -> float:
+    """``_track(0.0, hold)``: the hold offset (m) after one step of integrating the
+    handle's offset once the intent is held (written to ``O`` and returned)."""
+    hold = O[O_HOLD]
+    axis = int(O[O_AXIS])
+    if abs(lag_x[axis] - (0.0 + hold + ff)) < 0.05 * x_max:
+        xa = x_m_axis
+        if xa - xa == 0.0:
+            hold += dt * (0.0 - xa) / O[O_HOLD_TAU]
+            hold = x_max if hold > x_max else -x_max if hold < -x_max else hold
+    O[O_HOLD] = hold
+    return hold
 
 
 @_jit
@@ -103,22 +122,17 @@ def mw_step_kernel(O: FloatArray, lag_x: FloatArray, lag_xd: FloatArray, ring: F
             O[O_FF] = seen * O[O_FF_GAIN]
     ff = O[O_FF]
     x_max = O[O_X_MAX]
-    timer = O[O_TIMER] + dt
-    if O[O_PHASE_WAIT] != 0.0:
+    if O[O_DONE] != 0.0:  # stopped: the handle held at the centre, no timer
+        goal_axis = _hold_step(O, lag_x, x_m_axis, dt, ff, x_max) + ff
+    elif O[O_PHASE_WAIT] != 0.0:
+        timer = O[O_TIMER] + dt
         if timer > O[O_SETTLE] and has_seen:
             O[O_CUE_SUM] += seen
             O[O_CUE_N] += 1.0
-        # _track(0.0, hold): integrate the handle's offset once the intent is held
-        hold = O[O_HOLD]
-        axis = int(O[O_AXIS])
-        if abs(lag_x[axis] - (0.0 + hold + ff)) < 0.05 * x_max:
-            xa = x_m_axis
-            if xa - xa == 0.0:
-                hold += dt * (0.0 - xa) / O[O_HOLD_TAU]
-                hold = x_max if hold > x_max else -x_max if hold < -x_max else hold
-        O[O_HOLD] = hold
-        goal_axis = hold + ff
+        O[O_TIMER] = timer
+        goal_axis = _hold_step(O, lag_x, x_m_axis, dt, ff, x_max) + ff
     else:
+        timer = O[O_TIMER] + dt
         xa = x_m_axis
         if xa - xa == 0.0:
             O[O_NET_MOVE] += dt * d * xa / x_max
@@ -130,7 +144,7 @@ def mw_step_kernel(O: FloatArray, lag_x: FloatArray, lag_xd: FloatArray, ring: F
             goal_axis = O[O_HOLD] + ff
         else:
             goal_axis = d * O[O_MOVE_SIGN] * O[O_MOVE_AMP] * x_max + ff
-    O[O_TIMER] = timer
+        O[O_TIMER] = timer
     # action: the lag towards the goal (the centre but on the task axis), motor noise
     goal = np.zeros(lag_x.size)
     goal[int(O[O_AXIS])] = goal_axis
@@ -149,7 +163,8 @@ CHANNELS = {"stiffness": CH_STIFFNESS, "force": CH_FORCE, "display": CH_DISPLAY}
 
 def pack_mw(op: Any, buf: memoryview) -> None:
     """A move-and-wait :class:`~hydrohaptic.operator.ForceTargetOperator`'s state (three
-    axes, a trial running) into ``buf`` (the bytes of ``O``), the rejected count at 0."""
+    axes, a trial running or stopped) into ``buf`` (the bytes of ``O``), the rejected
+    count at 0."""
     lag, ou, delay, subj = op._lag, op._noise, op._delay, op.subject
     lag_k, lag_xm, _, noisy, sdk, lag_dt = lag._step_consts[1:]
     _O_FMT.pack_into(
@@ -159,7 +174,7 @@ def pack_mw(op: Any, buf: memoryview) -> None:
         1.0 if op._phase_wait else 0.0, op._timer, op._cue_sum, float(op._cue_n),
         op._hold, op._move_sign, op._move_amp, op._move_T, op.x_max, op.net_move,
         op.HOLD_TAU, lag_k, lag_xm, sdk, 1.0 if noisy else 0.0, lag_dt, 0.0,
-        float(delay.head), float(delay.steps), *lag.x, *lag.xd)
+        float(delay.head), float(delay.steps), 1.0 if op.done else 0.0, *lag.x, *lag.xd)
 
 
 def unpack_mw(op: Any, buf: memoryview, steps: int) -> None:

@@ -239,19 +239,21 @@ class OperatorSpan:
 
     def _ready(self) -> bool:
         """Whether the blocks are still the ones built from and the state is a steady one
-        (the machine active, a move-and-wait trial running, the link up)."""
+        (the machine active, a move-and-wait trial running or stopped, a reach running,
+        the link up)."""
         st, dev, op = self.station, self.device, self.op
         if self.kind == KIND_REACH:
             # (its mode, axes and delay line as the packing finds them)
-            steady = self._hot or reach_kernel.supported(op)
+            steady = (self._hot or reach_kernel.supported(op)) and not op.done
         else:
-            steady = op._mw and op.target is not None
+            # running, or stopped once its stop has been seen (on_done called)
+            steady = (op._mw and op.target is not None
+                      and (not op.done or dev.t_done is not None))
             if not self._hot:  # the channel as the packing finds it (set since the build)
                 self._channel = ch = CHANNELS[op.channel]
                 steady = steady and op._src == _CUE_SOURCES[ch]
         if not (st.compiled is self.fast and self.fast.current() and dev.op is op
-                and steady and not op.done
-                and dev.machine_active and dev.intent is op._intent
+                and steady and dev.machine_active and dev.intent is op._intent
                 and not st.link_lost and op._intent.clutch == st._clutch
                 and not dev._reading.quit and op._noise_rows):
             return False
@@ -293,10 +295,10 @@ class OperatorSpan:
             if self._channel == CH_FORCE:  # the force felt: the last tick's output
                 W[self._fout:self._fout + 3] = dev.f_fb
             # the intent's fields the Python step sets every tick (a trial begun since
-            # the last one must show from the first tick): the target, not done
+            # the last one must show from the first tick): the target, done
             it = op._intent
             it.target_force = None if self.kind == KIND_REACH else op.target
-            it.done = False
+            it.done = op.done
             self._j = 0
         else:  # what a frame received since may have changed
             S[S_LAST_FB] = st.last_feedback
