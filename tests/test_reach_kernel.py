@@ -43,8 +43,8 @@ def test_reach_step_twin(delay: float, axes: tuple[tuple[int, float], ...]) -> N
     O = np.zeros(R_FULL)
     buf = memoryview(O.data).cast("B")
     tip = [0.5, 0.3, 0.1]
-    kernel_steps = python_steps = reached = 0
-    for k in range(5000):
+    kernel_steps = python_steps = reached = stopped = 0
+    for k in range(7000):
         # the tip moves with the intent (2 m/s at full excursion), plus noise
         for i, (j, s) in enumerate(axes):
             tip[j] += 1e-3 * 2.0 * s * ref._lag.x[i] / ref.x_max + rng.gauss(0.0, 2e-5)
@@ -59,7 +59,7 @@ def test_reach_step_twin(delay: float, axes: tuple[tuple[int, float], ...]) -> N
         obs = Observation(x_m, [0.0] * 3, p_tip=p)
         ref.update(obs)
         pack_reach(twin, buf)
-        if twin.done or reach_step_needs_python(O) or not twin._noise_rows:
+        if reach_step_needs_python(O) or not twin._noise_rows:
             twin.update(obs)
             python_steps += 1
         else:
@@ -79,12 +79,14 @@ def test_reach_step_twin(delay: float, axes: tuple[tuple[int, float], ...]) -> N
         assert [n.value for n in twin._noise] == [n.value for n in ref._noise], k
         assert len(twin._noise_rows) == len(ref._noise_rows), k
         assert twin._delay.head == ref._delay.head, k
-        if ref.done:  # a new target: the reach goes on
+        stopped = stopped + 1 if ref.done else 0
+        if stopped > 300:  # done for 0.3 s (compiled: to the centre), then a new target
+            stopped = 0
             reached += 1
             for op in (ref, twin):
                 op.target = [-tip[0], tip[1] + 0.5, tip[2] - 0.3]
                 op.done = False
                 op._inside = 0.0
     assert kernel_steps > 3000 and python_steps > 0
-    assert reached >= 1, ref.distance  # the reach's end ran (in Python)
+    assert reached >= 1, ref.distance  # the reach ended (in Python), then went on done
     assert ref.rejected > 50

@@ -39,12 +39,13 @@ FloatArray = NDArray[np.float64]
 #: ``b``; the visual noise, the tolerance (m), the time inside it (s), the dwell (s); the
 #: gain, d_ref (m), the integral gain (1/s), x_max (m); the target (m, 3); the distance
 #: seen (m); the step's rejected samples (count); the delay ring's head and length; the
-#: lag's k, x_max (m), sd*k, noisy (1/0), step (s). Then per axis (three): the integral,
-#: the cabin component driven, its sign; the lag's position and velocity.
+#: lag's k, x_max (m), sd*k, noisy (1/0), step (s); whether the reach is done (1/0: then
+#: the handle goes to the centre). Then per axis (three): the integral, the cabin component
+#: driven, its sign; the lag's position and velocity.
 (R_T, R_DT, R_N0, R_N1, R_N2, R_A0, R_A1, R_A2, R_B0, R_B1, R_B2, R_VN, R_TOL, R_INSIDE,
  R_DWELL, R_GAIN, R_DREF, R_INTEGRAL, R_XMAX, R_TG, _, _, R_DIST, R_REJECTED, R_HEAD,
- R_STEPS, R_LAG_K, R_LAG_XM, R_LAG_SDK, R_LAG_NOISY, R_LAG_DT) = range(31)
-R_ACC = 31
+ R_STEPS, R_LAG_K, R_LAG_XM, R_LAG_SDK, R_LAG_NOISY, R_LAG_DT, R_DONE) = range(32)
+R_ACC = 32
 R_AXJ = R_ACC + 3
 R_AXS = R_AXJ + 3
 R_LAG_X = R_AXS + 3
@@ -68,8 +69,9 @@ def supported(op: Any) -> bool:
 @_jit
 def reach_step_needs_python(O: FloatArray) -> bool:
     """Whether the next step may end the reach (its time inside the tolerance reaches
-    the dwell): that step runs in Python (the end of a task calls back)."""
-    return O[R_INSIDE] + O[R_DT] >= O[R_DWELL]
+    the dwell): that step runs in Python (the end of a task calls back). A reach already
+    done only goes to the centre: never."""
+    return O[R_DONE] == 0.0 and O[R_INSIDE] + O[R_DT] >= O[R_DWELL]
 
 
 @_jit
@@ -117,7 +119,7 @@ def reach_step_kernel(O: FloatArray, lag_x: FloatArray, lag_xd: FloatArray,
         h = int(O[R_HEAD]) + 1
         O[R_HEAD] = h if h < steps else 0
     goal0 = goal1 = goal2 = 0.0
-    if e0 == e0:  # something seen (reach_step_needs_python keeps done away)
+    if e0 == e0:  # something seen (the reach's end itself runs in Python)
         vn = O[R_VN]
         e0 = e0 * (1.0 + vn * n0)
         e1 = e1 * (1.0 + vn * n1)
@@ -126,6 +128,7 @@ def reach_step_kernel(O: FloatArray, lag_x: FloatArray, lag_xd: FloatArray,
         distance = math.sqrt(0.0 + e0 * e0 + e1 * e1 + e2 * e2)
         O[R_DIST] = distance
         O[R_INSIDE] = O[R_INSIDE] + dt if distance < O[R_TOL] else 0.0
+    if e0 == e0 and O[R_DONE] == 0.0:  # the rate law (done: the centre)
         g_d = O[R_GAIN]
         d_ref = O[R_DREF]
         k_i = dt * O[R_INTEGRAL]
@@ -172,8 +175,8 @@ def pack_reach(op: Any, buf: memoryview) -> None:
         ou1.b, ou2.b, op.visual_noise, op.tolerance, op._inside, subj.dwell, subj.gain,
         op.d_ref, subj.integral, op.x_max, tg[0], tg[1], tg[2], op.distance, 0.0,
         float(delay.head), float(delay.steps), lag_k, lag_xm, sdk, 1.0 if noisy else 0.0,
-        lag_dt, *op._i, *(float(j) for j, _ in op.axes), *(float(s) for _, s in op.axes),
-        *lag.x, *lag.xd)
+        lag_dt, 1.0 if op.done else 0.0, *op._i, *(float(j) for j, _ in op.axes),
+        *(float(s) for _, s in op.axes), *lag.x, *lag.xd)
 
 
 def unpack_reach(op: Any, buf: memoryview, steps: int) -> None:

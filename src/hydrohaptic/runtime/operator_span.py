@@ -244,7 +244,9 @@ class OperatorSpan:
         st, dev, op = self.station, self.device, self.op
         if self.kind == KIND_REACH:
             # (its mode, axes and delay line as the packing finds them)
-            steady = (self._hot or reach_kernel.supported(op)) and not op.done
+            # running, or done once its end has been seen (on_done called)
+            steady = ((self._hot or reach_kernel.supported(op))
+                      and (not op.done or dev.t_done is not None))
         else:
             # running, or stopped once its stop has been seen (on_done called)
             steady = (op._mw and op.target is not None
