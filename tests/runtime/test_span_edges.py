@@ -208,6 +208,8 @@ def test_a_machine_event_sink_sees_the_operator_of_its_tick() -> None:
         loop.run(1.5)
         s.operator.sending = False  # no command reaches the machine: its watchdog trips
         loop.run(0.5)
+        runner = s.operator.span_runner()
+        assert runner is not None and runner.ticks == 0  # with a sink: no span ran
         runs.append(seen)
         loop.close()
     fast, ref = runs

@@ -25,7 +25,7 @@ from hydrohaptic.operator.perception import (
 from hydrohaptic.operator.subjects import MOVE_MIN_S, Subject, resolve_strategy
 
 #: The Observation field each channel's cue is read from.
-_CUE_FIELDS = {"stiffness": "stiffness_felt", "force": "f_felt", "display": "display_force"}
+CUE_FIELDS = {"stiffness": "stiffness_felt", "force": "f_felt", "display": "display_force"}
 
 
 class ForceTargetOperator(_Operator):
@@ -188,11 +188,11 @@ class ForceTargetOperator(_Operator):
 
     @channel.setter
     def channel(self, value: str) -> None:
-        if value not in _CUE_FIELDS:
+        if value not in CUE_FIELDS:
             raise ValueError(f"channel must be 'stiffness', 'force' or 'display', got "
                              f"{value!r}")
         self._channel = value
-        self._src = _CUE_FIELDS[value]
+        self._src = CUE_FIELDS[value]
 
     @property
     def strategy(self) -> str:

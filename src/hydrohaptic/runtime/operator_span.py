@@ -41,6 +41,7 @@ from hydrohaptic.hydraulics import _jit, flush_if_callees_changed
 from hydrohaptic.master.step_kernel import master_step_kernel
 from hydrohaptic.operator import reach_kernel
 from hydrohaptic.operator.action_kernel import lag_step_kernel
+from hydrohaptic.operator.force_target import CUE_FIELDS
 from hydrohaptic.operator.force_target_kernel import (
     CH_DISPLAY,
     CH_FORCE,
@@ -177,8 +178,6 @@ flush_if_callees_changed(operator_span_kernel,
                            sys.modules[master_step_kernel.__module__],
                            sys.modules[scheme_update_kernel.__module__]))
 
-#: The Observation field of each channel code's cue (ForceTargetOperator._src).
-_CUE_SOURCES = {CH_STIFFNESS: "stiffness_felt", CH_FORCE: "f_felt", CH_DISPLAY: "display_force"}
 
 _S_FMT = struct.Struct(f"={S_SIZE}d")
 
@@ -252,8 +251,8 @@ class OperatorSpan:
             steady = (op._mw and op.target is not None
                       and (not op.done or dev.t_done is not None))
             if not self._hot:  # the channel as the packing finds it (set since the build)
-                self._channel = ch = CHANNELS[op.channel]
-                steady = steady and op._src == _CUE_SOURCES[ch]
+                self._channel = CHANNELS[op.channel]
+                steady = steady and op._src == CUE_FIELDS[op.channel]
         if not (st.compiled is self.fast and self.fast.current() and dev.op is op
                 and steady and dev.machine_active and dev.intent is op._intent
                 and not st.link_lost and op._intent.clutch == st._clutch
@@ -347,16 +346,14 @@ class OperatorSpan:
     _t_last = 0.0
 
     def sync(self) -> None:
-        """The state the spans since the last sync left, from the arrays into the Python
-        objects (nothing to do when they are up to date)."""
-        if self._hot:
-            self._hot = False
-            self._write_back(self._j, self._stiff, self._intent, self._t_last)
-
-    def _write_back(self, j: int, stiff: bool, intent: Any, t_last: float) -> None:
-        """The state after ``j`` ticks, the last at ``t_last`` s, into the Python objects:
-        the operator's, the handle's reading, the station's and the compiled path's (its
-        write-back of the last tick, then the counters of the others)."""
+        """The state the spans since the last sync left (``_j`` ticks, the last at
+        ``_t_last`` s), from the arrays into the Python objects: the operator's, the
+        handle's reading, the station's and the compiled path's (its write-back of the last
+        tick, then the counters of the others). Nothing to do when they are up to date."""
+        if not self._hot:
+            return
+        self._hot = False
+        j, t_last = self._j, self._t_last
         st, dev, op, fast = self.station, self.device, self.op, self.fast
         self._unpack(op, self._o_buf, j)
         # the handle's reading at the last tick (the master's state before its step)
@@ -374,7 +371,7 @@ class OperatorSpan:
         st.reading = r
         # the compiled path's write-back counts the last tick; the others are added
         flags = W[fast.L[L_FLAGS]:fast.L[L_FLAGS] + 4].tolist()
-        fast.write_back(False, stiff, intent)
+        fast.write_back(False, self._stiff, self._intent)
         s = _S_FMT.unpack_from(self._s_buf, 0)
         scheme, guard = fast.scheme, fast.guard
         scheme.rejected += int(s[S_R_SCHEME]) - (1 if flags[0] else 0)
