@@ -69,7 +69,7 @@ def test_reach_step_twin(delay: float, axes: tuple[tuple[int, float], ...]) -> N
             reach_step_kernel(O, O[R_LAG_X:R_LAG_X + 3], O[R_LAG_X + 3:R_LAG_X + 6],
                               twin._delay.ring_view, block[i],
                               np.array(p if p is not None else [0.0] * 3), p is not None,
-                              np.array(x_m))
+                              np.array(x_m), np.empty(3))
             unpack_reach(twin, buf, 1)
             kernel_steps += 1
         for name in ("t", "distance", "_inside", "rejected", "done", "clutch"):

@@ -165,7 +165,7 @@ def test_operator_step_twin(channel: str, delay: float) -> None:
             has = cue is not None
             mw_step_kernel(O, O[O_LAG_X:O_LAG_X + 3], O[O_LAG_X + 3:O_LAG_X + 6],
                            twin._delay.ring_view, block[i], cue[1] if has else 0.0, has,
-                           x_m[1])
+                           x_m[1], np.empty(3))
             unpack_mw(twin, buf, 1)
             kernel_steps += 1
         for name in ("t", "f_believed", "_ff", "_phase_wait", "_timer", "_cue_sum",

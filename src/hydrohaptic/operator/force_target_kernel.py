@@ -89,11 +89,12 @@ def _hold_step(O: FloatArray, lag_x: FloatArray, x_m_axis: float, dt: float, ff:
 
 @_jit
 def mw_step_kernel(O: FloatArray, lag_x: FloatArray, lag_xd: FloatArray, ring: FloatArray,
-                   z: FloatArray, cue: float, has_cue: bool, x_m_axis: float) -> None:
+                   z: FloatArray, cue: float, has_cue: bool, x_m_axis: float,
+                   goal: FloatArray) -> None:
     """One move-and-wait step (see the module docstring) with this step's standard
     normals ``z`` (the percept's, then one per axis), the channel's cue at the task axis
     (``has_cue`` False: no such channel) and the handle's position on the task axis
-    ``x_m_axis`` (m; proprioception)."""
+    ``x_m_axis`` (m; proprioception); ``goal`` is scratch space of the lag's size."""
     dt = O[O_DT]
     t = O[O_T] + dt
     O[O_T] = t
@@ -146,7 +147,8 @@ def mw_step_kernel(O: FloatArray, lag_x: FloatArray, lag_xd: FloatArray, ring: F
             goal_axis = d * O[O_MOVE_SIGN] * O[O_MOVE_AMP] * x_max + ff
         O[O_TIMER] = timer
     # action: the lag towards the goal (the centre but on the task axis), motor noise
-    goal = np.zeros(lag_x.size)
+    for i in range(goal.size):  # (the caller's scratch array: no allocation a step)
+        goal[i] = 0.0
     goal[int(O[O_AXIS])] = goal_axis
     lag_step_kernel(lag_x, lag_xd, goal, z, 1, O[O_LAG_K], O[O_LAG_XM], O[O_LAG_SDK],
                     O[O_LAG_NOISY] != 0.0, O[O_LAG_DT])

@@ -77,10 +77,11 @@ def reach_step_needs_python(O: FloatArray) -> bool:
 @_jit
 def reach_step_kernel(O: FloatArray, lag_x: FloatArray, lag_xd: FloatArray,
                       ring: FloatArray, z: FloatArray, p_tip: FloatArray, has_tip: bool,
-                      x_m: FloatArray) -> None:
+                      x_m: FloatArray, goal: FloatArray) -> None:
     """One rate-mode step (see the module docstring) with this step's standard normals
     ``z`` (the three noises', then one per axis), the tip position seen (cabin, m;
-    ``has_tip`` False: none) and the handle's position (m per axis)."""
+    ``has_tip`` False: none) and the handle's position (m per axis); ``goal`` is scratch
+    space of three."""
     dt = O[R_DT]
     O[R_T] += dt
     n0 = O[R_A0] * O[R_N0] + O[R_B0] * z[0]
@@ -152,8 +153,7 @@ def reach_step_kernel(O: FloatArray, lag_x: FloatArray, lag_xd: FloatArray,
                 goal2 = g
     # the lag towards the goal (the centre when nothing was seen: a rate-mode
     # operator's _goal), with motor noise
-    goal = np.empty(3)
-    goal[0], goal[1], goal[2] = goal0, goal1, goal2
+    goal[0], goal[1], goal[2] = goal0, goal1, goal2  # (no allocation a step)
     lag_step_kernel(lag_x, lag_xd, goal, z, 3, O[R_LAG_K], O[R_LAG_XM], O[R_LAG_SDK],
                     O[R_LAG_NOISY] != 0.0, O[R_LAG_DT])
 

@@ -128,6 +128,7 @@ def operator_span_kernel(W: FloatArray, L: IntArray, O: FloatArray, ring: FloatA
     has_tip = S[S_HAS_TIP] != 0.0
     inv0, inv1, inv2 = S[S_INV], S[S_INV + 1], S[S_INV + 2]
     avail = normals.shape[0] - i_noise
+    goal = np.empty(3)  # the operators' scratch (once a span, not a tick)
     for j in range(m):
         if j >= avail or (reach_step_needs_python(O) if reach else mw_step_needs_python(O)):
             return j
@@ -142,7 +143,8 @@ def operator_span_kernel(W: FloatArray, L: IntArray, O: FloatArray, ring: FloatA
         if not (chk - chk == 0.0):
             return j
         if reach:
-            reach_step_kernel(O, lag_x, lag_xd, ring, normals[i_noise + j], tip, has_tip, mx)
+            reach_step_kernel(O, lag_x, lag_xd, ring, normals[i_noise + j], tip, has_tip, mx,
+                              goal)
         else:
             if channel == CH_STIFFNESS:
                 cue, has = km[axis], True
@@ -150,7 +152,8 @@ def operator_span_kernel(W: FloatArray, L: IntArray, O: FloatArray, ring: FloatA
                 cue, has = f_out[axis], True  # the force felt: the last tick's output
             else:
                 cue, has = S[S_DISPLAY + axis], S[S_HAS_DISPLAY] != 0.0
-            mw_step_kernel(O, lag_x, lag_xd, ring, normals[i_noise + j], cue, has, mx[axis])
+            mw_step_kernel(O, lag_x, lag_xd, ring, normals[i_noise + j], cue, has, mx[axis],
+                           goal)
         xf[0], xf[1], xf[2] = x0, x1, x2
         xdf[0], xdf[1], xdf[2] = v0, v1, v2
         W[L[L_AGE]] = age
