@@ -13,12 +13,22 @@ subject ``nominal``, target -10 kN). Three sections (``--only NAME ...``):
   :class:`KnownResponse`, :class:`PartialInContact`; none of them is a model of the
   package);
 * ``seeds`` - rate-none, rate-force and rate-stiffness on the block, seeds 0-3, 20 s: stop,
-  force at the stop, the last 3 s, lift-offs.
+  force at the stop, the last 3 s, lift-offs;
+* ``estimator`` - rate-force, seeds 0-3, 20 s, on the block and the wall: the station's
+  quasi-static estimate against two diagnostic force sources (:func:`truth_source`, the
+  contact force itself; :func:`inertia_source`, the estimate plus the model's inertial and
+  velocity torques at the plant's exact rates and accelerations; neither is a model of the
+  package), at K_for 1e-4 (the default) and at the largest K_for the full-machine grid
+  calls stable (docs/closedloop.md, "Over plate stiffness x link delay"): the estimate's
+  RMS error in free air after the first contact, the valve-command reversals a second
+  there, and the outcome.
 
 Prints one JSON line per row and writes all to ``--out``; ``--table`` prints markdown::
 
     .venv/bin/python bench/force_task_block.py --out docs/figures/experiments_force_task_block.json
     .venv/bin/python bench/force_task_block.py --only seeds --table
+    .venv/bin/python bench/force_task_block.py --only estimator --table \
+        --out docs/figures/closedloop_rate_force_estimator.json   # 80 s
 
 Every run is seeded; the figures do not depend on the load (about 1.5 s of CPU a 20 s run).
 """
@@ -303,6 +313,99 @@ ABLATIONS: list[tuple[str, float, dict[str, Any]]] = [
 ]
 
 
+def truth_source(loop: ClosedLoop) -> None:
+    """Feed back the true contact force (the machine's force on the environment, cabin
+    frame) instead of the estimate: an ideal force sensor at the tool."""
+    ms = loop.session.machine
+    station = ms.force_source
+
+    class Truth:
+        code = station.code
+
+        def __call__(self, q: Any, p_head: Any, p_rod: Any, u: Any = None) -> list[float]:
+            return list(loop._f_true_C()[0])
+
+        def __getattr__(self, name: str) -> Any:
+            return getattr(station, name)
+
+    ms.force_source = Truth()
+
+
+def inertia_source(loop: ClosedLoop) -> None:
+    """The station's quasi-static estimate plus what it leaves out in motion: the model's
+    ``M(q) qdd + c(q, qd)`` (``inverse_dynamics - gravity_torque``) at the plant's exact
+    angles, rates and accelerations (no differentiator lag), mapped to the tool point by
+    ``J^-T``: the best an estimator with the full rigid-body model could do."""
+    from hydrohaptic.estimation.force import cabin_force
+
+    ms = loop.session.machine
+    station = ms.force_source
+    plant = loop.plant
+    m = loop.machine
+
+    class Inertia:
+        code = station.code
+
+        def __call__(self, q: Any, p_head: Any, p_rod: Any, u: Any = None) -> list[float]:
+            f = list(station(q, p_head, p_rod, u))
+            d = plant.data
+            qt = d.qpos[plant._qpos_adr].copy()
+            qd = d.qvel[plant._dof_adr].copy()
+            qdd = d.qacc[plant._dof_adr].copy()
+            tau = m.inverse_dynamics(qt, qd, qdd) - m.gravity_torque(qt)
+            F_B = np.asarray(np.linalg.lstsq(m.jacobian(qt).T, tau, rcond=1e-10)[0], dtype=float)
+            c = cabin_force(loop.pose, F_B, qt)
+            return [f[0] + c[0], f[1] + c[1], f[2] + c[2]]
+
+        def __getattr__(self, name: str) -> Any:
+            return getattr(station, name)
+
+    ms.force_source = Inertia()
+
+
+#: (name, force source patch); the K_for of the grid per environment: wall (K_e 2e5 N/m)
+#: 7e-5, block (rigid: the grid's stiff plates, 2e7 N/m) 3e-5.
+ESTIMATORS: list[tuple[str, Callable[[ClosedLoop], None] | None]] = [
+    ("station (quasi-static)", None), ("truth (contact force)", truth_source),
+    ("quasi-static + exact inertia", inertia_source)]
+GRID_K_FOR = {"wall": 7.0e-5, "block": 3.0e-5}
+
+
+def run_estimator_case(env: str, seed: int, K_for: float, name: str,
+                       patch: Callable[[ClosedLoop], None] | None,
+                       duration: float = 20.0) -> dict[str, Any]:
+    """rate-force on ``env`` with one force source: the outcome and what happens in air."""
+    loop = ClosedLoop(_machine(), scheme="rate-force", operator="force-target", env=env,
+                      seed=seed, target_force=TARGET_N, K_for=K_for)
+    if patch is not None:
+        patch(loop)
+        loop.session.spans = False  # a Python force source: every tick in Python anyway
+    loop.run(duration)
+    s = loop.summary()
+    o = s["force_oscillation"]
+    tr = loop.trace
+    t = tr.array("t")
+    c = tr.array("in_contact").astype(bool)
+    f_est = tr.array("f_est")[:, 2]
+    u = tr.array("u")[:, 1]  # the boom's valve
+    air = ~c
+    if c.any():
+        air[: int(np.argmax(c))] = False  # the approach is not a lift-off
+    air_s = float(air.sum()) / float(loop.options["trace_rate"])
+    err = float(np.sqrt(np.mean(f_est[air] ** 2))) if air.any() else 0.0
+    flips = np.count_nonzero(np.diff(np.sign(u))[air[1:]] != 0) if air.any() else 0
+    op = loop.op
+    assert isinstance(op, ForceTargetOperator)
+    return {"env": env, "seed": seed, "K_for": K_for, "source": name,
+            "stop": op.stop_reason, "t_stop_s": loop.done_at,
+            "f_stop_kN": (s["task"]["achieved_force_N"] / 1e3
+                          if "achieved_force_N" in s["task"] else None),
+            "mean_last_kN": o["mean_last_N"] / 1e3, "p2p_last_kN": o["p2p_last_N"] / 1e3,
+            "air_after_contact_s": air_s, "estimate_rms_in_air_kN": err / 1e3,
+            "boom_valve_reversals_per_s_in_air": flips / air_s if air_s > 0 else 0.0,
+            "t_end_s": float(t[-1])}
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--only", nargs="*", default=["response", "ablations", "seeds"])
@@ -326,6 +429,17 @@ def main(argv: list[str] | None = None) -> int:
                 r = run_case(scheme, seed)
                 rows["seeds"].append(r)
                 print(json.dumps(r), flush=True)
+    if "estimator" in a.only:
+        rows["estimator"] = []
+        for env in ("block", "wall"):
+            for K_for in (1.0e-4, GRID_K_FOR[env]):
+                for name, patch in ESTIMATORS:
+                    if K_for != 1.0e-4 and patch is not None:
+                        continue  # at the grid's gain the station's estimate only
+                    for seed in SEEDS:
+                        r = run_estimator_case(env, seed, K_for, name, patch)
+                        rows["estimator"].append(r)
+                        print(json.dumps(r), flush=True)
     if a.out is not None:
         a.out.write_text(json.dumps(rows, indent=1) + "\n")
     if a.table:
@@ -343,6 +457,15 @@ def main(argv: list[str] | None = None) -> int:
         for r in rows.get("seeds", []):
             print(f"| {r['scheme']} | {r['seed']} | {_outcome(r)} | {r['mean_last_kN']:.2f} | "
                   f"{r['p2p_last_kN']:.2f} | {r['growth']:.2f} | {r['lift_offs']} |")
+        est: dict[tuple[str, float, str], list[dict[str, Any]]] = {}
+        for r in rows.get("estimator", []):
+            est.setdefault((r["env"], r["K_for"], r["source"]), []).append(r)
+        for (env, K_for, name), rs in est.items():
+            print(f"| {env} | {K_for:g} | {name} | "
+                  f"{sum(r['stop'] == 'judged' for r in rs)}/{len(rs)} | "
+                  + " / ".join(_outcome(r) for r in rs) + " | "
+                  + " / ".join(f"{r['air_after_contact_s']:.1f}" for r in rs) + " | "
+                  + " / ".join(f"{r['estimate_rms_in_air_kN']:.1f}" for r in rs) + " |")
     return 0
 
 

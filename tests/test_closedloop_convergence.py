@@ -89,11 +89,30 @@ CONVERGES = [
     pytest.param("rate-force", "block", 3, {}, 20.0, BAND_FORCE, P2P,
                  id="rate-force-block-seed3", marks=[pytest.mark.slow, pytest.mark.xfail(
                      strict=True, reason=(
-                         "a 0.25 s release from 13.9 kN lifts the tool off; in the air the "
-                         "quasi-static estimate swings by 10-27 kN at about 2.5 Hz and the "
-                         "subject's feedforward of the felt force, 0.2 s late (half a period), "
-                         "drives the handle from stop to stop (docs/experiments.md, 'The force "
-                         "task on the rigid block')"))]),
+                         "K_for 1e-4 is above the full machine's stability limit for stiff "
+                         "contact (3e-5, docs/closedloop.md grid): a release lifts the tool "
+                         "off, the boom's oil column rings at ~2 Hz in the air, the "
+                         "quasi-static estimate reads it as 20-30 kN and the feedback throws "
+                         "the handle stop to stop; the true contact force fed back does no "
+                         "better on the block (1 of 4 seeds), and at 3e-5 the subject's moves "
+                         "lift the tool off as in rate-none (docs/closedloop.md, 'rate-force: "
+                         "which part fails')"))]),
+    # the wall at the largest K_for the full-machine grid calls stable for its 2e5 N/m
+    # plate (7e-5): every seed judged at 3.1-6.0 s (seed 0: rate-force-5e-5-wall above and
+    # tests/test_closedloop.py); at the default 1e-4 seed 3 does not stop
+    pytest.param("rate-force", "wall", 1, {"K_for": 7.0e-5}, 7.0, BAND_FORCE, P2P,
+                 id="rate-force-7e-5-wall-seed1", marks=pytest.mark.slow),
+    pytest.param("rate-force", "wall", 2, {"K_for": 7.0e-5}, 7.0, BAND_FORCE, P2P,
+                 id="rate-force-7e-5-wall-seed2", marks=pytest.mark.slow),
+    pytest.param("rate-force", "wall", 3, {"K_for": 7.0e-5}, 7.0, BAND_FORCE, P2P,
+                 id="rate-force-7e-5-wall-seed3", marks=pytest.mark.slow),
+    pytest.param("rate-force", "wall", 3, {}, 20.0, BAND_FORCE, P2P,
+                 id="rate-force-wall-seed3", marks=[pytest.mark.slow, pytest.mark.xfail(
+                     strict=True, reason=(
+                         "K_for 1e-4 is above the full machine's limit for the 2e5 N/m plate "
+                         "(7e-5; first unstable 1e-4, docs/closedloop.md grid): last 3 s "
+                         "p2p 6.1 kN; with the true contact force fed back it stops at 3.1 s, "
+                         "and at 7e-5 at 3.1 s"))]),
     pytest.param("rate-stiffness", "block", 1, {}, 10.0, BAND_STIFFNESS, P2P_STIFFNESS,
                  id="rate-stiffness-block-seed1", marks=pytest.mark.slow),
     pytest.param("rate-stiffness", "block", 2, {}, 13.0, BAND_STIFFNESS, P2P_STIFFNESS,
