@@ -39,6 +39,7 @@ import argparse
 import json
 import math
 import sys
+from collections import deque
 from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
@@ -227,6 +228,61 @@ class PartialInContact(ForceTargetOperator):
         return out
 
 
+class SeesContact(ForceTargetOperator):
+    """Also sees whether the tool touches (the plant's truth, ``reaction_delay`` late: seed
+    000's subjects watched the machine on a display): a move towards less force ends when
+    the tool is seen to leave the surface; a judgement made with the tool seen in the air
+    (after the first contact) starts an approach, a full-excursion move that ends when
+    contact is seen, and learns no force rate from it. Set up by :func:`_sees_contact`."""
+
+    _loop: ClosedLoop
+    _seen: deque[bool]
+    _ever: bool
+    _approach: bool
+    _contact_seen: bool
+    vision_ends: int
+
+    def _see(self) -> bool:
+        old = self._seen[0]
+        self._seen.append(bool(self._loop._f_true_C()[1]))
+        return old
+
+    def _update_mw(self, obs: Any) -> Any:
+        contact = self._contact_seen = self._see()
+        self._ever = self._ever or contact
+        if not self.done and not self._phase_wait:
+            if (self._approach and contact) or (self._ever and self._move_sign < 0
+                                                and not contact):
+                self._move_T = min(self._move_T, self._timer + 0.5 * self.dt)
+                self._approach = False
+                self.vision_ends += 1
+        return super()._update_mw(obs)
+
+    def _judge(self, t: float, d: float, stiff: bool) -> float:
+        if not (self._ever and not self._contact_seen):
+            return super()._judge(t, d, stiff)
+        self._f_before = math.nan  # the cue says ~0 in the air: no rate to learn
+        out = super()._judge(t, d, stiff)
+        if not self._phase_wait and self._move_sign > 0:
+            self._move_T = 3.0 * self.subject.move_max
+            self._move_amp = 1.0
+            self._approach = True
+        return out
+
+
+def _sees_contact(loop: ClosedLoop) -> None:
+    op = loop.op
+    assert isinstance(op, ForceTargetOperator)
+    op.__class__ = SeesContact
+    assert isinstance(op, SeesContact)
+    n = max(1, round(op.subject.reaction_delay / op.dt))
+    op._loop = loop
+    op._seen = deque([False] * n, maxlen=n)
+    op._ever = op._approach = op._contact_seen = False
+    op.vision_ends = 0
+    loop.session.spans = False  # the truth is read every operator tick
+
+
 # ------------------------------------------------------------------------ runs
 
 
@@ -310,6 +366,8 @@ ABLATIONS: list[tuple[str, float, dict[str, Any]]] = [
     ("moves sized with the measured response (0.15 s + dF / 20 or 45 kN/s)", 30.0,
      {"patch": _swap(KnownResponse)}),
     ("0.55 of the excursion in contact", 30.0, {"patch": _swap(PartialInContact)}),
+    ("sees the tool touch (truth, 0.2 s late): releases end at a lift-off, approaches at "
+     "contact", 25.0, {"patch": _sees_contact}),
 ]
 
 
