@@ -21,7 +21,11 @@ subject ``nominal``, target -10 kN). Three sections (``--only NAME ...``):
   package), at K_for 1e-4 (the default) and at the largest K_for the full-machine grid
   calls stable (docs/closedloop.md, "Over plate stiffness x link delay"): the estimate's
   RMS error in free air after the first contact, the valve-command reversals a second
-  there, and the outcome.
+  there, and the outcome;
+* ``stiffness`` - what the 1-D analysis should take for K_e: the machine's own stiffness at
+  the tool (valves neutral, in free air, a vertical force of 10 and 20 kN applied at the
+  tool point: its deflection 0.2-1.5 s later) and the block's contact stiffness (its
+  penetration against the contact force in a rate-stiffness run).
 
 Prints one JSON line per row and writes all to ``--out``; ``--table`` prints markdown::
 
@@ -464,6 +468,61 @@ def run_estimator_case(env: str, seed: int, K_for: float, name: str,
             "t_end_s": float(t[-1])}
 
 
+def tool_stiffness() -> list[dict[str, Any]]:
+    """The machine's vertical stiffness at the tool point, valves neutral (its oil columns,
+    hoses and linkage), and the block's contact stiffness; one row per measurement."""
+    import mujoco
+
+    from hydrohaptic.sim.plant import Plant
+
+    m = _machine()
+    plant = Plant(m, env="none")
+    u = np.zeros(m.n)
+    for _ in range(3000):  # settle at the working pose
+        plant.step(u)
+    d, b, site = plant.data, plant.tool_body, plant.tool_site
+    rows: list[dict[str, Any]] = []
+    for F in (-1.0e4, -2.0e4):
+        z0 = float(plant.tool_point_state()[0][2])
+        for k in range(1500):
+            r = d.site_xpos[site] - d.xipos[b]  # the force at the tool point: its moment
+            d.xfrc_applied[b, :3] = (0.0, 0.0, F)
+            d.xfrc_applied[b, 3:] = np.cross(r, (0.0, 0.0, F))
+            plant.step(u)
+            if k + 1 in (200, 500, 1000, 1500):
+                dz = float(plant.tool_point_state()[0][2]) - z0
+                rows.append({"what": "machine at the tool, valves neutral", "F_N": F,
+                             "t_s": (k + 1) * plant.dt, "deflection_mm": dz * 1e3,
+                             "stiffness_N_m": F / dz})
+        d.xfrc_applied[:] = 0.0
+        for _ in range(2000):
+            plant.step(u)
+    loop = ClosedLoop(m, scheme="rate-stiffness", operator="force-target", env="block",
+                      seed=0, target_force=TARGET_N)
+    prev: tuple[float, float] | None = None
+    for _ in range(8):
+        loop.run(0.5)
+        pl = loop.plant
+        f = np.zeros(6)
+        total, depth = 0.0, 0.0
+        for i in range(pl.data.ncon):
+            con = pl.data.contact[i]
+            names = {mujoco.mj_id2name(pl.model, mujoco.mjtObj.mjOBJ_GEOM, g)
+                     for g in (con.geom1, con.geom2)}
+            if "block" in names:
+                mujoco.mj_contactForce(pl.model, pl.data, i, f)
+                total += float(f[0])
+                depth = min(depth, float(con.dist))
+        if total > 1.0e3:
+            row = {"what": "block contact", "F_N": total, "t_s": pl.time,
+                   "deflection_mm": depth * 1e3, "stiffness_N_m": total / -depth}
+            if prev is not None and abs(depth - prev[1]) > 1e-6:
+                row["incremental_N_m"] = (total - prev[0]) / (prev[1] - depth)
+            rows.append(row)
+            prev = (total, depth)
+    return rows
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--only", nargs="*", default=["response", "ablations", "seeds"])
@@ -498,6 +557,10 @@ def main(argv: list[str] | None = None) -> int:
                         r = run_estimator_case(env, seed, K_for, name, patch)
                         rows["estimator"].append(r)
                         print(json.dumps(r), flush=True)
+    if "stiffness" in a.only:
+        rows["stiffness"] = tool_stiffness()
+        for r in rows["stiffness"]:
+            print(json.dumps(r), flush=True)
     if a.out is not None:
         a.out.write_text(json.dumps(rows, indent=1) + "\n")
     if a.table:
