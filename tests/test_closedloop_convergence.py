@@ -101,7 +101,7 @@ CONVERGES = [
                          "which part fails')"))]),
     # the wall at the largest K_for the full-machine grid calls stable for its 2e5 N/m
     # plate (7e-5): every seed judged at 3.1-6.0 s (seed 0: rate-force-5e-5-wall above and
-    # tests/test_closedloop.py); at the default 1e-4 seed 3 does not stop
+    # tests/test_closedloop.py); at the default 1e-4 seed 3's moves hunt
     pytest.param("rate-force", "wall", 1, {"K_for": 7.0e-5}, 7.0, BAND_FORCE, P2P,
                  id="rate-force-7e-5-wall-seed1", marks=pytest.mark.slow),
     pytest.param("rate-force", "wall", 2, {"K_for": 7.0e-5}, 7.0, BAND_FORCE, P2P,
@@ -111,10 +111,13 @@ CONVERGES = [
     pytest.param("rate-force", "wall", 3, {}, 20.0, BAND_FORCE, P2P,
                  id="rate-force-wall-seed3", marks=[pytest.mark.slow, pytest.mark.xfail(
                      strict=True, reason=(
-                         "K_for 1e-4 is above the full machine's limit for the 2e5 N/m plate "
-                         "(7e-5; first unstable 1e-4, docs/closedloop.md grid): last 3 s "
-                         "p2p 6.1 kN; with the true contact force fed back it stops at 3.1 s, "
-                         "and at 7e-5 at 3.1 s"))]),
+                         "the subject's moves hunt (not a loop oscillation: between moves the "
+                         "force holds within 3-300 N): judged 9.26 kN at 3.1 s, just outside "
+                         "the 7 % band; moves of 0.13 and 0.29 s fall inside the ~0.25 s press "
+                         "dead time and double; the 0.78 s move ends at 14.4 kN, and the moves "
+                         "then swing the force between 5.0 and 14.4 kN (docs/closedloop.md, "
+                         "'rate-force: which part fails'); the true force fed back or K_for "
+                         "7e-5 stop at 3.1 s"))]),
     pytest.param("rate-stiffness", "block", 1, {}, 10.0, BAND_STIFFNESS, P2P_STIFFNESS,
                  id="rate-stiffness-block-seed1", marks=pytest.mark.slow),
     pytest.param("rate-stiffness", "block", 2, {}, 13.0, BAND_STIFFNESS, P2P_STIFFNESS,
@@ -144,10 +147,10 @@ def test_force_task_converges(exc: hh.Machine, scheme: str, env: str, seed: int,
 @pytest.mark.parametrize("env", ["wall", "block"])
 def test_rate_derivative_gives_no_cue_of_a_steady_force(exc: hh.Machine, env: str) -> None:
     """rate-derivative (1-D analysis: K_vel K_for_d 0.002 1/s against bounds of 0.13 1/s
-    without delay and 0.0099 / 0.0057 with the 0.22 s delay, wall / block) feeds back the filtered force
-    *derivative*: once the force stops changing the cue is zero, so a force target is not
-    observable to the operator. Each judgement reads ~0 N, the subject keeps moving
-    towards more force and never stops; the true force ends at 5x the target."""
+    without delay and 0.0099 / 0.0057 with the 0.22 s delay, wall / block) feeds back the
+    filtered force *derivative*: once the force stops changing the cue is zero, so a force
+    target is not observable to the operator. Each judgement reads ~0 N, the subject keeps
+    moving towards more force and never stops; the true force ends at 5x the target."""
     loop = _run(exc, "rate-derivative", env, 10.0)
     s = loop.summary()
     t = loop.trace.array("t")
