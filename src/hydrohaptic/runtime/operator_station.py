@@ -258,6 +258,12 @@ class OperatorStation:
             except ProtocolError as exc:
                 self._reject(t, exc.reason)
                 continue
+            if fr.type not in (T_HELLO_ACK, T_FEEDBACK, T_HEARTBEAT):
+                # before any state: the operator's own hello (the pairing key, its own
+                # session id) sent back to it would move the sequence number ahead of the
+                # machine's and refuse its answers as reordered
+                self._reject(t, "unexpected_type")
+                continue
             if fr.session != self.session:
                 self._reject(t, "wrong_session")
                 continue
