@@ -1,5 +1,6 @@
-"""Adversarial review of the live link (H8): frames reflected back to their sender.
-Each test failed on the code before its fix (the commit that adds it says what it allowed)."""
+"""Adversarial review of the live link (H8): replays across a restart, a sniffed hello
+raced from another address, frames reflected back to their sender. Each test failed on
+the code before its fix (the commit that adds it says what it allowed)."""
 
 from __future__ import annotations
 
@@ -9,8 +10,10 @@ import numpy as np
 
 from hydrohaptic.devices.virtual import VirtualHandle
 from hydrohaptic.runtime.harness import RecordingMachine
-from hydrohaptic.runtime.protocol import T_HELLO
-from hydrohaptic.runtime.secure import generate_key
+from hydrohaptic.runtime.link import UdpLink
+from hydrohaptic.runtime.protocol import T_HELLO, Command, Hello, HelloAck
+from hydrohaptic.runtime.safety import MachineSafety
+from hydrohaptic.runtime.secure import SecureChannel, generate_key
 from hydrohaptic.runtime.session import SimulatedSession
 
 
@@ -47,6 +50,56 @@ def _genuine_drives(s: SimulatedSession) -> bool:
             and any(float(np.abs(u).max()) > 0.0 for _, u in s.device.applied))  # type: ignore[attr-defined]
 
 
+def test_hello_of_an_earlier_run_does_not_pair_after_a_restart() -> None:
+    """The machine station restarts (same key file): a hello sniffed in the earlier run,
+    replayed from the attacker's port before the operator's, must not take the pairing.
+    Before: the machine paired with the attacker's address and refused the genuine
+    operator (``pairing_refused``) for ``unpair_after`` (2 s) per stored hello."""
+    key = generate_key()
+    old: list[bytes] = []
+    first = _session(key)
+    try:
+        _tap_hellos(first, old)
+        first.run(0.3)
+        assert old and first.machine.safety.session == first.operator.session
+    finally:
+        first.close()
+    second = _session(key)  # both stations restarted, a new operator session
+    evil = UdpLink()
+    try:
+        ms = second.machine
+        assert ms.link is not None
+        evil.send(old[0], ms.link.address)  # waits in the socket before the operator's
+        second.run(1.5)
+        assert ms.safety.peer != evil.address
+        assert _genuine_drives(second)
+        assert ms.safety.counts.get("rejected:pairing_refused", 0) == 0
+    finally:
+        evil.close()
+        second.close()
+
+
+def test_sniffed_hello_raced_from_another_address_does_not_lock_out_the_operator() -> None:
+    """The operator's hello (the same nonce until it is answered) copied by an on-path
+    attacker and delivered from another address just before the genuine one. Before: the
+    machine paired with the attacker's address, refused the operator for 2 s, and then
+    answered its hellos ``replayed`` for good (its nonce was spent): the operator's
+    session never paired."""
+    s = _session(generate_key())
+    evil = UdpLink()
+    try:
+        raced: list[bytes] = []
+        _tap_hellos(s, [], before=lambda data, addr: (raced.append(data),
+                                                      evil.send(data, addr)))
+        s.run(3.0)
+        assert raced
+        assert s.machine.safety.peer != evil.address
+        assert _genuine_drives(s)
+    finally:
+        evil.close()
+        s.close()
+
+
 def test_operator_hello_reflected_back_does_not_delay_pairing() -> None:
     """The operator's own hello (sealed under the pairing key, its own session id) sent
     back to it from the machine's port. Before: the operator took it for a machine frame,
@@ -69,3 +122,77 @@ def test_operator_hello_reflected_back_does_not_delay_pairing() -> None:
         assert op.counts.get("rejected:unexpected_type", 0) == 1
     finally:
         s.close()
+
+
+class _Op:
+    """A key holder's operator end speaking straight to a :class:`MachineSafety`."""
+
+    def __init__(self, key: bytes, session: int, addr: tuple[str, int]) -> None:
+        self.ch = SecureChannel(key, "operator")
+        self.session, self.addr, self.seq, self.counter = session, addr, 0, 0
+        self.hello_raw = b""
+
+    def hello(self, m: MachineSafety, t: float) -> bool:
+        """Say hello and take the machine's answer (what the station sends back)."""
+        self.seq += 1
+        self.hello_raw = self.ch.seal(Hello("operator", self.ch.start_pairing()),
+                                      session=self.session, seq=self.seq, t=t, counter=0)
+        acc = m.receive(self.hello_raw, self.addr, t)
+        if acc is None or acc.reply is None:
+            return False
+        session, to, nonce_o, nonce_m = acc.reply
+        assert (session, to) == (self.session, self.addr)
+        self.ch.finish_pairing(HelloAck("m", 4, 100.0, nonce_o, nonce_m))
+        return True
+
+    def cmd(self, m: MachineSafety, t: float, **kw: object) -> bool:
+        self.seq += 1
+        self.counter = (self.counter + 1) & 0xFF
+        raw = self.ch.seal(Command(**kw), session=self.session, seq=self.seq,  # type: ignore[arg-type]
+                           t=t, counter=self.counter)
+        return m.receive(raw, self.addr, t) is not None
+
+
+def _armed(m: MachineSafety, op: _Op, t: float) -> None:
+    assert op.hello(m, t)
+    assert op.cmd(m, t + 0.01, enable=False)
+    assert op.cmd(m, t + 0.02, enable=True, v=(0.1, 0.0, 0.0))
+    assert m.active and m.session == op.session and not m.provisional
+
+
+def test_hello_of_an_earlier_run_does_not_end_a_session_whose_link_was_lost() -> None:
+    """After a restart of the machine station, the confirmed operator's link lost for
+    2.5 s (watchdog, machine still): a hello of the earlier run, replayed from another
+    address, must not replace the session. Before: it paired the attacker's address and
+    every frame of the returning operator was refused (``bad_auth``: the session keys
+    were the replayed hello's)."""
+    key = generate_key()
+    earlier = _Op(key, 11, ("10.0.0.2", 5000))
+    assert earlier.hello(MachineSafety(channel=SecureChannel(key, "machine")), 0.0)
+    m = MachineSafety(channel=SecureChannel(key, "machine"))  # restarted
+    op = _Op(key, 22, ("10.0.0.2", 5001))
+    _armed(m, op, 10.0)
+    assert not m.tick(10.3) and m.watchdog_tripped  # the link lost, valves neutral
+    evil = ("10.0.0.66", 6666)
+    m.receive(earlier.hello_raw, evil, 12.6)  # lost for 2.58 s > unpair_after
+    assert m.session == op.session and m.peer == op.addr
+    assert op.cmd(m, 12.61, enable=False) and op.cmd(m, 12.62, enable=True, v=(0.1, 0, 0))
+    assert m.motion(12.62) == ("rate", (0.1, 0.0, 0.0))
+
+
+def test_another_operator_still_pairs_after_the_link_was_lost() -> None:
+    """What must still work: a second key holder pairs once the first operator's link has
+    been lost for ``unpair_after`` with the machine still, at its first command; the first
+    operator's frames are then refused; before the loss it was refused."""
+    key = generate_key()
+    m = MachineSafety(channel=SecureChannel(key, "machine"))
+    a, b = _Op(key, 1, ("10.0.0.2", 5000)), _Op(key, 2, ("10.0.0.3", 5000))
+    _armed(m, a, 0.0)
+    assert not b.hello(m, 0.05) and m.counts["rejected:pairing_refused"] == 1
+    m.tick(0.3)
+    assert b.hello(m, 2.5)  # answered; a's session stands until b proves the key
+    assert m.session == a.session
+    assert b.cmd(m, 2.51, enable=False)
+    assert m.session == b.session and m.peer == b.addr and not m.provisional
+    assert not a.cmd(m, 2.52, enable=True, v=(0.1, 0, 0))
+    assert b.cmd(m, 2.53, enable=True, v=(0.1, 0, 0)) and m.motion(2.53) is not None

@@ -344,13 +344,16 @@ class MachineStation:
                 self.link.close()
                 self.link = None
 
-    def _send(self, msg: Message) -> None:
-        if self.link is None or self.safety.peer is None or self.safety.session is None:
+    def _send(self, msg: Message, session: int | None = None,
+              to: Address | None = None) -> None:
+        """Seal and send ``msg`` to ``to`` in ``session`` (default the paired operator's)."""
+        if to is None:
+            session, to = self.safety.session, self.safety.peer
+        if self.link is None or to is None or session is None:
             return
         self.seq += 1
-        self.link.send(self.safety.channel.seal(msg, session=self.safety.session, seq=self.seq,
-                                                t=self._now, counter=self.counter),
-                       self.safety.peer)
+        self.link.send(self.safety.channel.seal(msg, session=session, seq=self.seq,
+                                                t=self._now, counter=self.counter), to)
 
     _now = 0.0
 
@@ -373,11 +376,11 @@ class MachineStation:
             for raw, addr in link.receive():
                 acc = self.safety.receive(raw, addr, t)
                 if acc is not None:
-                    if acc.reply_hello:
-                        ch = self.safety.channel
+                    if acc.reply_hello and acc.reply is not None:
+                        session, to, nonce_o, nonce_m = acc.reply  # an offer, or paired
                         self._send(HelloAck(self.cfg.machine, self.machine.n,
-                                            1.0 / self.cfg.control_period, ch.nonce_o,
-                                            ch.nonce_m))
+                                            1.0 / self.cfg.control_period, nonce_o,
+                                            nonce_m), session, to)
                     if acc.frame.type == 3:
                         self.last_cmd_t = acc.frame.t
                         self._tare_request(t, acc.frame.msg)

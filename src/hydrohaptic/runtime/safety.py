@@ -8,7 +8,13 @@ Machine side (:class:`MachineSafety`):
 * **pairing** — the first operator (the first key holder) that says hello owns the
   session; frames with another session id or from another address are rejected. Another
   operator can pair only after the link has been lost for ``unpair_after`` s and the
-  machine is not moving.
+  machine is not moving. With a key a hello proves nothing (it may be a copy, of this
+  run or of one before a restart): the station answers it (an offer, :meth:`SecureChannel.offer
+  <hydrohaptic.runtime.secure.SecureChannel.offer>`) and, while no operator has proved
+  the key, pairs with it *provisionally*: another authenticated hello may replace that
+  pairing, and the first session frame that opens under an offer's keys confirms it,
+  with the address that frame came from. A confirmed session is replaced only as above
+  (``unpair_after``), and only by a new pairing that is itself confirmed.
 * **frame checks** — undecodable frames (length, magic, version, CRC, type), duplicated
   or reordered sequence numbers, stale frames (age above ``max_age`` relative to the
   smallest one-way delay seen), frozen or jumping rolling counters: rejected.
@@ -152,10 +158,12 @@ def _within(v: Sequence[float], lim: float) -> bool:
 
 @dataclass
 class Accepted:
-    """The frame just accepted, or None; ``reply`` asks the station to answer a hello."""
+    """The frame just accepted, or None; ``reply_hello`` asks the station to answer a
+    hello with ``reply``: (session id, address, ``N_o``, ``N_m``) of the answer."""
 
     frame: Frame
     reply_hello: bool = False
+    reply: tuple[int, tuple[str, int], bytes, bytes] | None = None
 
 
 @dataclass
@@ -203,6 +211,8 @@ class MachineSafety:
         self.centred = False
         self.enable = False
         self.command: Command | None = None
+        #: Paired on a hello alone (keyed link): no session frame has confirmed it yet.
+        self.provisional = False
         self._event_window: dict[str, tuple[int, int]] = {}
 
     # ------------------------------------------------------------------ bookkeeping
@@ -315,7 +325,11 @@ class MachineSafety:
             self.reject(t, "unexpected_type", f"type {frame.type}")
             return None
         if not math.isfinite(frame.t):
+            self.channel.confirmed = None
             self.reject(t, "bad_time", "non-finite send time")
+            return None
+        if frame.type != T_HELLO and (self.provisional or self.channel.confirmed is not None) \
+                and not self._confirm(frame, addr, t):
             return None
         if frame.type == T_HELLO:
             return self._hello(frame, addr, t)
@@ -344,31 +358,76 @@ class MachineSafety:
             return Accepted(frame)
         return self._command(frame, t)
 
+    def _may_pair(self, t: float) -> bool:
+        """No confirmed session, or its link lost for ``unpair_after`` s with the machine
+        still."""
+        return self.session is None or self.provisional or (
+            t - self.last_valid > self.config.unpair_after and not self.active)
+
     def _hello(self, frame: Frame, addr: tuple[str, int], t: float) -> Accepted | None:
-        if self.session == frame.session and addr == self.peer:
-            return Accepted(frame, reply_hello=True)  # repeated hello: answer again
-        lost_for = t - self.last_valid
-        if self.session is not None and not (
-                lost_for > self.config.unpair_after and not self.active):
+        ch = self.channel
+        if self.session == frame.session and addr == self.peer:  # repeated: answer again
+            return Accepted(frame, True, (frame.session, addr, ch.nonce_o, ch.nonce_m))
+        if not self._may_pair(t):
             self.reject(t, "pairing_refused",
                         f"session {frame.session} from {addr}; paired {self.session}")
             return None
         assert isinstance(frame.msg, Hello)
+        nonce_o = frame.msg.nonce
         try:
-            self.channel.pair(frame.msg.nonce)  # fresh session keys; a replayed hello fails
+            if not ch.authenticated:
+                ch.pair(nonce_o)
+                self._pair(frame.session, addr, frame.seq, t - frame.t, t)
+                return Accepted(frame, True, (frame.session, addr, b"", b""))
+            nonce_m = ch.offer(nonce_o, frame.session, t - frame.t)  # a spent N_o: replayed
         except ProtocolError as exc:
             self.reject(t, exc.reason, str(exc))
             return None
-        self.session = frame.session
+        if self.session is None or self.provisional:
+            # nobody has proved the key yet: pair on this hello until a session frame
+            # confirms it (another hello may replace it meanwhile)
+            ch.install(nonce_o)
+            self._pair(frame.session, addr, frame.seq, t - frame.t, t)
+            self.provisional = True
+        # else: a confirmed session whose link is lost: answered only, pairs at its first
+        # session frame (_confirm), so that a copied hello cannot end the session
+        return Accepted(frame, True, (frame.session, addr, nonce_o, nonce_m))
+
+    def _confirm(self, frame: Frame, addr: tuple[str, int], t: float) -> bool:
+        """A session frame that opened under the provisional pairing's keys or under an
+        offer's: its sender holds the key and sent that hello. Confirm the pairing (with
+        the frame's address); False (counted ``pairing_refused``) where a confirmed
+        session may not be replaced now."""
+        ch = self.channel
+        nonce_o = ch.confirmed
+        if nonce_o is None:  # the provisional pairing's own keys
+            if frame.session == self.session:
+                ch.spend()
+                self.provisional = False
+                self.peer = addr
+            return True
+        if not self._may_pair(t):
+            ch.confirmed = None
+            self.reject(t, "pairing_refused",
+                        f"session {frame.session} from {addr}; paired {self.session}")
+            return False
+        offset = ch.offer_data(nonce_o)
+        ch.promote(nonce_o)
+        self._pair(frame.session, addr, -1, min(offset, t - frame.t), t)
+        self.provisional = False
+        return True
+
+    def _pair(self, session: int, addr: tuple[str, int], seq: int, offset: float,
+              t: float) -> None:
+        self.session = session
         self.peer = addr
-        self.last_seq = frame.seq
+        self.last_seq = seq
         self.last_counter = None
-        self.offset = t - frame.t
+        self.offset = offset
         self.last_valid = t
         self.watchdog_tripped = False
         self._disarm()
-        self._trip(t, "paired", f"session {frame.session} from {addr[0]}:{addr[1]}")
-        return Accepted(frame, reply_hello=True)
+        self._trip(t, "paired", f"session {session} from {addr[0]}:{addr[1]}")
 
     def _command(self, frame: Frame, t: float) -> Accepted | None:
         cmd = frame.msg

@@ -15,8 +15,18 @@ Handshake (two frames)
     then derive the *session keys* of each direction,
     ``K_om, K_mo = HKDF-SHA256(K, salt=N_o || N_m, info="hydrohaptic session v2 o->m" /
     "m->o")``: fresh for every pairing, so frames of an old session never open in a new
-    one. The machine remembers every ``N_o`` it has paired with (a replayed hello pairs
-    nothing); the operator accepts only the answer to its own ``N_o``.
+    one. The operator accepts only the answer to its own ``N_o``.
+
+    A hello proves nothing about its sender: it can be a copy (sniffed in this run, or in
+    an earlier run of the machine station, whose memory a restart clears). So the machine
+    answers it with an *offer* (:meth:`SecureChannel.offer`: one ``N_m`` per ``N_o``, the
+    same answer to every copy, at most :data:`MAX_OFFERS` kept), and a pairing is
+    confirmed only by a session frame that opens under an offer's keys, from whichever
+    address it comes (:attr:`SecureChannel.confirmed`): only the holder of ``K`` that
+    sent ``N_o`` can make one. Only then is ``N_o`` spent (:meth:`SecureChannel.spend`:
+    the machine remembers every ``N_o`` it has paired with, and a hello replayed
+    afterwards pairs nothing); the gate that uses this is
+    :class:`~hydrohaptic.runtime.safety.MachineSafety`.
 
 Frames
     Every later frame is sealed with ChaCha20-Poly1305 under the session key of its
@@ -88,6 +98,9 @@ SEALED_VERSION = 2
 TAG_BYTES = 16
 #: Frames of the replay window.
 REPLAY_WINDOW = 64
+#: Offers (hellos answered, not yet confirmed by a session frame) the machine keeps; the
+#: oldest goes first.
+MAX_OFFERS = 16
 
 _ROLES = ("operator", "machine")
 _AEAD_NONCE = struct.Struct("<B3xQ")  # direction, sequence number
@@ -228,6 +241,12 @@ class SecureChannel:
         self.nonce_o = b""
         self.nonce_m = b""
         self._seen_nonces: set[bytes] = set()
+        #: Machine: hellos answered and not yet confirmed, by ``N_o``: (``N_m``, session
+        #: id, send key, receive key, the caller's data).
+        self._offers: dict[bytes, tuple[bytes, int, Any, Any, Any]] = {}
+        #: Machine: the ``N_o`` of the offer whose keys opened the last frame
+        #: (:meth:`open`), else None; the caller pairs with :meth:`promote`.
+        self.confirmed: bytes | None = None
         self._invalid_tag: Any = None
         if key is not None:
             from cryptography.exceptions import InvalidTag
@@ -262,9 +281,74 @@ class SecureChannel:
         if nonce_o in self._seen_nonces:
             raise ProtocolError("replayed", "hello nonce seen before")
         self._seen_nonces.add(nonce_o)
+        self._offers.pop(nonce_o, None)
         self.nonce_o, self.nonce_m = nonce_o, secrets.token_bytes(NONCE_BYTES)
         self._derive()
         return self.nonce_m
+
+    def offer(self, nonce_o: bytes, session: int, data: Any = None) -> bytes:
+        """Machine: answer a ``Hello`` that authenticated, without spending its ``N_o``:
+        the ``N_m`` of ``N_o`` (the same for every copy of that hello), its session keys
+        kept for ``session`` until a session frame opens under them (:attr:`confirmed`)
+        or :data:`MAX_OFFERS` newer offers push it out. ``data`` comes back from
+        :meth:`offer_data`. b"" without a key.
+
+        Raises
+        ------
+        ProtocolError
+            ``replayed`` for an ``N_o`` already paired with (:meth:`spend`), ``bad_pairing``
+            for a malformed one.
+        """
+        if not self.authenticated:
+            return b""
+        if len(nonce_o) != NONCE_BYTES:
+            raise ProtocolError("bad_pairing", f"nonce of {len(nonce_o)} bytes")
+        if nonce_o in self._seen_nonces:
+            raise ProtocolError("replayed", "hello nonce seen before")
+        got = self._offers.get(nonce_o)
+        if got is not None:
+            return got[0]
+        nonce_m = secrets.token_bytes(NONCE_BYTES)
+        send, recv = self._session_keys(nonce_o, nonce_m)
+        self._offers[nonce_o] = (nonce_m, session & 0xFFFFFFFF, send, recv, data)
+        while len(self._offers) > MAX_OFFERS:
+            del self._offers[next(iter(self._offers))]
+        return nonce_m
+
+    def offer_data(self, nonce_o: bytes) -> Any:
+        """The ``data`` given to :meth:`offer` for ``N_o`` (None when there is none)."""
+        got = self._offers.get(nonce_o)
+        return None if got is None else got[4]
+
+    def install(self, nonce_o: bytes) -> None:
+        """Machine: the keys of the offer of ``N_o`` become the session's (a fresh replay
+        window); the offer stays (for another copy of its hello) and ``N_o`` unspent."""
+        nonce_m, _, send, recv, _ = self._offers[nonce_o]
+        self.nonce_o, self.nonce_m = nonce_o, nonce_m
+        self._send, self._recv = send, recv
+        self.window = ReplayWindow()
+        self._installed = nonce_o
+
+    def spend(self) -> None:
+        """Machine: the session's keys are confirmed (a session frame opened under them):
+        its ``N_o`` is spent (a later copy of its hello is ``replayed``), every offer
+        dropped."""
+        if self.nonce_o:
+            self._seen_nonces.add(self.nonce_o)
+        self._offers.clear()
+        self._installed = None
+
+    def promote(self, nonce_o: bytes) -> None:
+        """Machine: pair with the offer of ``N_o`` (:attr:`confirmed` after :meth:`open`):
+        :meth:`install`, the frame that confirmed it counted as received, :meth:`spend`."""
+        self.install(nonce_o)
+        if self._confirmed_seq is not None:
+            self.window.accept(self._confirmed_seq)
+        self.spend()
+        self.confirmed = None
+
+    _confirmed_seq: int | None = None
+    _installed: bytes | None = None
 
     def finish_pairing(self, ack: HelloAck) -> None:
         """Operator: the machine's answer; raises ProtocolError ``bad_pairing`` unless it
@@ -276,13 +360,17 @@ class SecureChannel:
         self.nonce_m = ack.nonce_m
         self._derive()
 
-    def _derive(self) -> None:
+    def _session_keys(self, nonce_o: bytes, nonce_m: bytes) -> tuple[Any, Any]:
+        """(send, receive) AEADs of the session of ``N_o``, ``N_m`` for this role."""
         assert self._key is not None
-        salt = self.nonce_o + self.nonce_m
+        salt = nonce_o + nonce_m
         k_om = _hkdf(self._key, b"hydrohaptic session v2 o->m", salt)
         k_mo = _hkdf(self._key, b"hydrohaptic session v2 m->o", salt)
         tx, rx = (k_om, k_mo) if self.role == "operator" else (k_mo, k_om)
-        self._send, self._recv = self._aead(tx), self._aead(rx)
+        return self._aead(tx), self._aead(rx)
+
+    def _derive(self) -> None:
+        self._send, self._recv = self._session_keys(self.nonce_o, self.nonce_m)
         self.window = ReplayWindow()
 
     # ------------------------------------------------------------------ frames
@@ -325,6 +413,7 @@ class SecureChannel:
         """
         if not self.authenticated:
             return decode(raw)
+        self.confirmed = None
         _, version, kind, session, seq, t, counter, ln = read_header(raw, 0)
         if version == VERSION:
             raise ProtocolError("not_authenticated", "an unsealed frame to a keyed station")
@@ -346,13 +435,30 @@ class SecureChannel:
                 raise ProtocolError("bad_auth", "pairing frame") from None
         else:
             recv, window = self._recv, self.window
+            nonce = _AEAD_NONCE.pack(1 - self._tx_dir, seq)
             if recv is None:
-                raise ProtocolError("no_session", "a session frame before the handshake")
-            if window.seen(seq):
-                raise ProtocolError("replayed", f"seq {seq}")
-            try:
-                payload = recv.decrypt(_AEAD_NONCE.pack(1 - self._tx_dir, seq), body, head)
-            except self._invalid_tag:
-                raise ProtocolError("bad_auth", f"seq {seq}") from None
-            window.accept(seq)
+                err = ProtocolError("no_session", "a session frame before the handshake")
+            elif window.seen(seq):
+                err = ProtocolError("replayed", f"seq {seq}")
+            else:
+                try:
+                    payload = recv.decrypt(nonce, body, head)
+                except self._invalid_tag:
+                    err = ProtocolError("bad_auth", f"seq {seq}")
+                else:
+                    window.accept(seq)
+                    return make_frame(kind, session, seq, t, counter,
+                                      decode_payload(kind, payload))
+            # not the session's: the first frame of an offer's session (a new pairing)?
+            for nonce_o, (_, o_session, _, o_recv, _) in self._offers.items():
+                if o_session != session or nonce_o == self._installed:
+                    continue
+                try:
+                    payload = o_recv.decrypt(nonce, body, head)
+                except self._invalid_tag:
+                    continue
+                msg = decode_payload(kind, payload)
+                self.confirmed, self._confirmed_seq = nonce_o, seq
+                return make_frame(kind, session, seq, t, counter, msg)
+            raise err
         return make_frame(kind, session, seq, t, counter, decode_payload(kind, payload))
