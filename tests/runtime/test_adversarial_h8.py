@@ -4,14 +4,17 @@ the code before its fix (the commit that adds it says what it allowed)."""
 
 from __future__ import annotations
 
+import random
+import statistics
+import time
 from collections.abc import Callable
 
 import numpy as np
 
 from hydrohaptic.devices.virtual import VirtualHandle
 from hydrohaptic.runtime.harness import RecordingMachine
-from hydrohaptic.runtime.link import UdpLink
-from hydrohaptic.runtime.protocol import T_HELLO, Command, Hello, HelloAck
+from hydrohaptic.runtime.link import TICK_DATAGRAMS, UdpLink
+from hydrohaptic.runtime.protocol import HEADER, MAGIC, T_HELLO, Command, Hello, HelloAck
 from hydrohaptic.runtime.safety import MachineSafety
 from hydrohaptic.runtime.secure import SecureChannel, generate_key
 from hydrohaptic.runtime.session import SimulatedSession
@@ -196,3 +199,57 @@ def test_another_operator_still_pairs_after_the_link_was_lost() -> None:
     assert m.session == b.session and m.peer == b.addr and not m.provisional
     assert not a.cmd(m, 2.52, enable=True, v=(0.1, 0, 0))
     assert b.cmd(m, 2.53, enable=True, v=(0.1, 0, 0)) and m.motion(2.53) is not None
+
+
+def _junk(session: int, n: int, seed: int) -> list[bytes]:
+    """Sealed-looking frames of ``session`` (a command's header and length, random body):
+    each costs the receiver an AEAD check (about 10 us) before ``bad_auth``."""
+    rng = random.Random(seed)
+    return [HEADER.pack(MAGIC, 2, 3, session, 10**6 + i, 0.0, 1, 65)
+            + rng.randbytes(65) for i in range(n)]
+
+
+def _flooded_ticks(s: SimulatedSession, station: str, per_tick: int = 1000
+                   ) -> tuple[list[int], list[float]]:
+    """Five base ticks of ``station`` with ``per_tick`` junk frames queued before each:
+    (rejections handled a tick, CPU s a tick)."""
+    st = s.machine if station == "machine" else s.operator
+    assert s.network is not None and st.link is not None
+    src = s.operator.link if station == "machine" else s.machine.link
+    assert src is not None
+    session = s.operator.session
+    handled, cpu = [], []
+    for k in range(5):
+        for raw in _junk(session, per_tick, k):
+            s.network.deliver(raw, src.address, st.link.address)
+        before = (s.machine.safety.rejected_total if station == "machine"
+                  else s.operator.counts.get("rejected", 0))
+        t = s.now() + 0.001 * k
+        c0 = time.process_time()
+        st.base_tick(t)
+        cpu.append(time.process_time() - c0)
+        after = (s.machine.safety.rejected_total if station == "machine"
+                 else s.operator.counts.get("rejected", 0))
+        handled.append(after - before)
+    return handled, cpu
+
+
+def test_a_flood_of_bad_frames_does_not_stall_either_stations_1khz_tick() -> None:
+    """1000 sealed-looking junk frames queued at each base tick of a paired station (the
+    machine's, then the operator's haptic loop). Before: a tick opened 256 of them, about
+    2.6 ms of CPU in a 1 ms tick, so a sustained flood ran the loop at under 400 Hz (the
+    machine's control task skipped, the operator's force render frozen with its last
+    force); now at most ``TICK_DATAGRAMS`` a tick (0.3 ms), the rest wait or the kernel
+    drops them."""
+    s = SimulatedSession(RecordingMachine(), VirtualHandle(), scheme="rate-force",
+                         link="memory", key=generate_key())
+    try:
+        s.run(0.6)
+        assert s.machine.safety.active
+        for station in ("machine", "operator"):
+            handled, cpu = _flooded_ticks(s, station)
+            assert max(handled) <= TICK_DATAGRAMS, (station, handled)
+            assert statistics.median(cpu) < 1e-3, (station, cpu)  # the base period
+        assert s.machine.safety.counts.get("paired") == 1  # the junk moved nothing
+    finally:
+        s.close()

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from hydrohaptic.runtime.harness import StationPair
-from hydrohaptic.runtime.link import UdpLink
+from hydrohaptic.runtime.link import TICK_DATAGRAMS, UdpLink
 from hydrohaptic.runtime.protocol import Command, Feedback, Hello, HelloAck, encode
 from hydrohaptic.runtime.secure import (
     ReplayWindow,
@@ -48,7 +48,8 @@ def test_a_stranger_cannot_pair_first_or_drive(pair) -> None:  # type: ignore[no
         for k in range(50):
             evil.send(encode(Command(v=(0.5, 0, 0), enable=k > 0), session=99, seq=3 + k,
                              t=0.0, counter=k), ms.link.address)
-        ms.base_tick(0.0)
+        for _ in range(-(-52 // TICK_DATAGRAMS)):  # a tick takes TICK_DATAGRAMS of them
+            ms.base_tick(0.0)
         assert ms.safety.session is None  # nobody paired
         c = ms.safety.counts
         assert c["rejected:not_authenticated"] == 51 and c["rejected:bad_auth"] == 1
@@ -85,7 +86,8 @@ def test_replayed_and_forged_frames_move_nothing_and_lock_out_nobody(pair) -> No
     link._raw_send = send  # type: ignore[method-assign]
     for raw in sniffed + forged:  # replayed from the operator's address itself
         link._raw_send(raw, ms.link.address)
-    ms.base_tick(pair.now())
+    for _ in range(-(-len(sniffed + forged) // TICK_DATAGRAMS)):  # TICK_DATAGRAMS a tick
+        ms.base_tick(pair.now())
     assert (ms.safety.offset, ms.safety.last_seq, ms.safety.last_counter,
             ms.safety.session) == state
     c = ms.safety.counts

@@ -31,6 +31,11 @@ from dataclasses import dataclass
 
 Address = tuple[str, int]
 LOOPBACK = "127.0.0.1"
+#: Datagrams a station takes from its link in one base tick (1 ms). The genuine peer
+#: sends about 0.11 a tick (100 Hz frames, 10 Hz heartbeats); a flood costs a tick at
+#: most this many checks (about 10 us each with an AEAD: 0.3 ms), so the loop keeps
+#: its period; the rest wait in the socket, which drops what does not fit.
+TICK_DATAGRAMS = 32
 
 
 def is_loopback(host: str) -> bool:

@@ -40,7 +40,13 @@ from hydrohaptic.devices.base import MachineDevice, MachineReading
 from hydrohaptic.estimation.force import ForceEstimator, QuasiStaticForce
 from hydrohaptic.estimation.identified_force import IdentifiedForce
 from hydrohaptic.machine import Machine
-from hydrohaptic.runtime.link import Address, DatagramLink, UdpLink, is_loopback
+from hydrohaptic.runtime.link import (
+    TICK_DATAGRAMS,
+    Address,
+    DatagramLink,
+    UdpLink,
+    is_loopback,
+)
 from hydrohaptic.runtime.loop import LoopStats, MultiRateLoop, Task, compute_n_ticks, run_ticks
 from hydrohaptic.runtime.protocol import (
     MAX_AXES,
@@ -373,7 +379,7 @@ class MachineStation:
         self._now = t
         link = self.link
         if link is not None and link.maybe_pending():
-            for raw, addr in link.receive():
+            for raw, addr in link.receive(TICK_DATAGRAMS):  # a flood cannot stall the tick
                 acc = self.safety.receive(raw, addr, t)
                 if acc is not None:
                     if acc.reply_hello and acc.reply is not None:

@@ -25,7 +25,14 @@ from typing import Any
 
 from hydrohaptic.datalog.sink import Recorders
 from hydrohaptic.devices.base import HandleDevice, HandleReading
-from hydrohaptic.runtime.link import Address, DatagramLink, Impairment, UdpLink, is_loopback
+from hydrohaptic.runtime.link import (
+    TICK_DATAGRAMS,
+    Address,
+    DatagramLink,
+    Impairment,
+    UdpLink,
+    is_loopback,
+)
 from hydrohaptic.runtime.loop import LoopStats, MultiRateLoop, Task, compute_n_ticks, run_ticks
 from hydrohaptic.runtime.protocol import (
     S_ACTIVE,
@@ -252,7 +259,7 @@ class OperatorStation:
     def _receive(self, t: float) -> None:
         if self.link is None:
             return
-        for raw, addr in self.link.receive():
+        for raw, addr in self.link.receive(TICK_DATAGRAMS):  # a flood cannot stall the tick
             try:
                 fr = self.channel.open(raw)
             except ProtocolError as exc:
