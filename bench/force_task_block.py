@@ -23,9 +23,10 @@ subject ``nominal``, target -10 kN). Three sections (``--only NAME ...``):
   RMS error in free air after the first contact, the valve-command reversals a second
   there, and the outcome;
 * ``stiffness`` - what the 1-D analysis should take for K_e: the machine's own stiffness at
-  the tool (valves neutral, in free air, a vertical force of 10 and 20 kN applied at the
-  tool point: its deflection 0.2-1.5 s later) and the block's contact stiffness (its
-  penetration against the contact force in a rate-stiffness run).
+  the tool (valves neutral, in free air, a vertical force of 2, 10 and 20 kN ramped in over
+  1 s at the tool point: its mean deflection 1.5-3 s in, beside
+  :func:`hydrohaptic.analysis.machine_loop.tool_stiffness`) and the block's contact
+  stiffness (its penetration against the contact force in a rate-stiffness run).
 
 Prints one JSON line per row and writes all to ``--out``; ``--table`` prints markdown::
 
@@ -473,7 +474,9 @@ def tool_stiffness() -> list[dict[str, Any]]:
     hoses and linkage), and the block's contact stiffness; one row per measurement."""
     import mujoco
 
+    from hydrohaptic.analysis.machine_loop import tool_stiffness
     from hydrohaptic.sim.plant import Plant
+    from hydrohaptic.sim.working_pose import working_pose
 
     m = _machine()
     plant = Plant(m, env="none")
@@ -482,20 +485,24 @@ def tool_stiffness() -> list[dict[str, Any]]:
         plant.step(u)
     d, b, site = plant.data, plant.tool_body, plant.tool_site
     rows: list[dict[str, Any]] = []
-    for F in (-1.0e4, -2.0e4):
+    for F in (-2.0e3, -1.0e4, -2.0e4):
         z0 = float(plant.tool_point_state()[0][2])
-        for k in range(1500):
+        z: list[float] = []
+        for k in range(3000):
+            f = F * min(1.0, (k + 1) / 1000)  # ramped over 1 s: a step rings the oil columns
             r = d.site_xpos[site] - d.xipos[b]  # the force at the tool point: its moment
-            d.xfrc_applied[b, :3] = (0.0, 0.0, F)
-            d.xfrc_applied[b, 3:] = np.cross(r, (0.0, 0.0, F))
+            d.xfrc_applied[b, :3] = (0.0, 0.0, f)
+            d.xfrc_applied[b, 3:] = np.cross(r, (0.0, 0.0, f))
             plant.step(u)
-            if k + 1 in (200, 500, 1000, 1500):
-                dz = float(plant.tool_point_state()[0][2]) - z0
-                rows.append({"what": "machine at the tool, valves neutral", "F_N": F,
-                             "t_s": (k + 1) * plant.dt, "deflection_mm": dz * 1e3,
-                             "stiffness_N_m": F / dz})
+            if k >= 1500:
+                z.append(float(plant.tool_point_state()[0][2]) - z0)
+        dz = float(np.mean(z))
+        rows.append({"what": "machine at the tool, valves neutral (ramp 1 s, 1.5-3 s)",
+                     "F_N": F, "deflection_mm": dz * 1e3, "stiffness_N_m": F / dz,
+                     "creep_mm_s": (z[-1] - z[0]) / 1.5 * 1e3,
+                     "model_N_m": tool_stiffness(m, working_pose(m))})
         d.xfrc_applied[:] = 0.0
-        for _ in range(2000):
+        for _ in range(3000):
             plant.step(u)
     loop = ClosedLoop(m, scheme="rate-stiffness", operator="force-target", env="block",
                       seed=0, target_force=TARGET_N)
@@ -503,15 +510,15 @@ def tool_stiffness() -> list[dict[str, Any]]:
     for _ in range(8):
         loop.run(0.5)
         pl = loop.plant
-        f = np.zeros(6)
+        f6 = np.zeros(6)
         total, depth = 0.0, 0.0
         for i in range(pl.data.ncon):
             con = pl.data.contact[i]
             names = {mujoco.mj_id2name(pl.model, mujoco.mjtObj.mjOBJ_GEOM, g)
                      for g in (con.geom1, con.geom2)}
             if "block" in names:
-                mujoco.mj_contactForce(pl.model, pl.data, i, f)
-                total += float(f[0])
+                mujoco.mj_contactForce(pl.model, pl.data, i, f6)
+                total += float(f6[0])
                 depth = min(depth, float(con.dist))
         if total > 1.0e3:
             row = {"what": "block contact", "F_N": total, "t_s": pl.time,

@@ -515,29 +515,40 @@ class HydraulicSystem:
         return float(self.P[i, K_V])
 
 
-def hydraulic_natural_frequency(machine: Machine, hyd: HydraulicSystem, i: int,
-                                q: NDArray[np.float64]) -> float:
-    """Linearised hydraulic natural frequency of actuator ``i`` at pose ``q``, rad/s.
+def joint_oil_stiffness(machine: Machine, hyd: HydraulicSystem, i: int,
+                        q: NDArray[np.float64]) -> float:
+    """Stiffness of actuator ``i``'s oil columns on its joint at pose ``q``, valves closed,
+    N m/rad (linearised).
 
     The oil columns act as springs ``k_h = beta (A_A^2 / V_A + A_B^2 / V_B)`` on the
-    cylinder (for a motor ``beta D^2 (1/V_A + 1/V_B)`` on the joint); the load is the
-    joint's diagonal inertia ``M_jj(q)`` seen through the moment arm:
-    ``omega_h = sqrt(k_h (dl/dq)^2 / M_jj)``.
+    cylinder (N/m; the chamber volumes at the pose, hose volumes included), seen on the
+    joint through the moment arm: ``k_h (dl/dq)^2``; for a motor ``beta D^2 (1/V_A +
+    1/V_B)`` on the joint.
     """
     P = hyd.P[i]
     beta = hyd.G[G_BETA]
     j = int(hyd.joint_index[i])
-    M_jj = float(machine.mass_matrix(q)[j, j])
     if hyd.is_motor[i]:
-        k = beta * P[A_A] ** 2 * (1.0 / P[V0_A] + 1.0 / P[V0_B])
-        return math.sqrt(k / M_jj)
+        return float(beta * P[A_A] ** 2 * (1.0 / P[V0_A] + 1.0 / P[V0_B]))
     geo = machine.cylinders[hyd.names[i]]
     length, arm = geo.length_and_arm(float(q[j]))
     x = length - geo.length_min
     V_A = P[V0_A] + P[A_A] * x
     V_B = P[V0_B] + P[A_B] * (P[STROKE] - x)
     k = beta * (P[A_A] ** 2 / V_A + P[A_B] ** 2 / V_B)
-    return math.sqrt(k * arm**2 / M_jj)
+    return float(k * arm**2)
+
+
+def hydraulic_natural_frequency(machine: Machine, hyd: HydraulicSystem, i: int,
+                                q: NDArray[np.float64]) -> float:
+    """Linearised hydraulic natural frequency of actuator ``i`` at pose ``q``, rad/s.
+
+    The oil columns' stiffness on the joint (:func:`joint_oil_stiffness`) against the
+    joint's diagonal inertia ``M_jj(q)``: ``omega_h = sqrt(k_joint / M_jj)``.
+    """
+    j = int(hyd.joint_index[i])
+    M_jj = float(machine.mass_matrix(q)[j, j])
+    return math.sqrt(joint_oil_stiffness(machine, hyd, i, q) / M_jj)
 
 
 def predicted_lag(machine: Machine, hyd: HydraulicSystem, i: int,

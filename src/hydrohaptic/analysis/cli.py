@@ -79,6 +79,16 @@ def stability(
              f"{' | '.join(GAIN_NAMES)}, or one a module or a 'hydrohaptic.schemes' "
              "entry point registers.")] = "rate-force",
     delay: Annotated[float | None, typer.Option(help="Machine transport delay [s].")] = None,
+    machine: Annotated[str | None, typer.Option(
+        help="Start from the parameters of this machine's closed loop (bundled name or "
+             "TOML): its scheme gains, maglev handle, subject's hand, valve delay and "
+             "spool lag, and --env in series with the machine's own stiffness at the "
+             "tool; --set and --delay then override.")] = None,
+    env: Annotated[str, typer.Option(
+        help="With --machine: wall (the plate) or block (rigid).")] = "wall",
+    subject: Annotated[str, typer.Option(
+        help="With --machine: the simulated subject whose hand holds the handle.")
+    ] = "nominal",
     set_: Annotated[list[str] | None, typer.Option(
         "--set", help="Override a parameter, NAME=VALUE (SI units); repeatable.")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print machine-readable JSON.")] = False,
@@ -102,6 +112,25 @@ def stability(
               f"the linear models); 'hydrohaptic simulate', 'trials' and 'sweep' run it, "
               f"'stability --scheme {base}' bounds the scheme without it")
     p = OneDimParams()
+    derived = None
+    if machine is not None:
+        import hydrohaptic as hh
+        from hydrohaptic.analysis.machine_loop import closed_loop_params
+        from hydrohaptic.machines import MachineError
+
+        try:
+            m = hh.load_machine(machine)
+        except MachineError as exc:
+            _fail(f"--machine: {exc}")
+        try:
+            p, derived = closed_loop_params(m, base, env, subject=subject)
+        except ValueError as exc:
+            field, _, rest = str(exc).partition(": ")
+            option = {"env": "--env", "scheme": "--scheme", "subject": "--subject"}.get(field)
+            _fail(f"{option}: {rest}" if option else f"--machine {machine}: {exc}")
+    elif env != "wall" or subject != "nominal":
+        _fail("--env and --subject: they choose the closed loop's parameters; give "
+              "--machine too")
     for item in set_ or []:
         try:
             p = parse_assignment(item, p)
@@ -114,6 +143,8 @@ def stability(
             _fail(f"--delay {delay:g}: {exc}")
     doc = stability_report(p, scheme)
     doc["gain_unit"] = gain_unit(scheme, doc["gain_name"])
+    if derived is not None:
+        doc["closed_loop"] = derived
     if plot is not None:
         _plot(p, scheme, doc, plot)
         doc["plot"] = str(plot)
