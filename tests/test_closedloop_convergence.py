@@ -62,10 +62,9 @@ def _run(machine: hh.Machine, scheme: str, env: str, duration: float, seed: int 
 
 
 CONVERGES = [
-    # rate-force at its default K_for 1e-4, K_vel K_for 0.01 1/s (the 1-D analysis with the
-    # closed loop's parameters, the 0.22 s delay and tau 0.13-0.4 s: stable up to
-    # 0.028-0.038 1/s on the wall and 0.0101-0.0108 on the block seen through the machine;
-    # the full-machine grid: unstable on both, docs/closedloop.md): judged at 3.1 s (wall)
+    # rate-force at its default K_for 1e-4, K_vel K_for 0.01 1/s (hydrohaptic stability
+    # --machine excavator-20t: stable up to 0.025 1/s on the wall, 0.0050 on the block;
+    # the full-machine grid: unstable on both; docs/closedloop.md): judged at 3.1 s (wall)
     # and 7.7 s (block)
     pytest.param("rate-force", "wall", 0, {}, 7.0, BAND_FORCE, P2P, id="rate-force-wall"),
     pytest.param("rate-force", "block", 0, {}, 11.0, BAND_FORCE, P2P, id="rate-force-block"),
@@ -92,8 +91,10 @@ CONVERGES = [
     pytest.param("rate-force", "block", 3, {}, 20.0, BAND_FORCE, P2P,
                  id="rate-force-block-seed3", marks=[pytest.mark.slow, pytest.mark.xfail(
                      strict=True, reason=(
-                         "K_for 1e-4 is above the full machine's stability limit for stiff "
-                         "contact (3e-5, docs/closedloop.md grid): a release lifts the tool "
+                         "K_for 1e-4 is 2x over the 1-D bound for the block seen through the "
+                         "machine (hydrohaptic stability --machine excavator-20t --env block) "
+                         "and above the full machine's limit for stiff contact (3e-5, "
+                         "docs/closedloop.md grid): a release lifts the tool "
                          "off, the boom's oil column rings at ~2 Hz in the air, the "
                          "quasi-static estimate reads it as 20-30 kN and the feedback throws "
                          "the handle stop to stop; the true contact force fed back does no "
@@ -148,7 +149,7 @@ def test_force_task_converges(exc: hh.Machine, scheme: str, env: str, seed: int,
 @pytest.mark.parametrize("env", ["wall", "block"])
 def test_rate_derivative_gives_no_cue_of_a_steady_force(exc: hh.Machine, env: str) -> None:
     """rate-derivative (1-D analysis: K_vel K_for_d 0.002 1/s against bounds of 0.13 1/s
-    without delay and 0.0035-0.0099 / 0.0026-0.0057 with the 0.22 s delay, wall / block)
+    without delay and 0.0036 / 0.0015 with the closed loop's parameters, wall / block)
     feeds back the filtered force *derivative*: once the force stops changing the cue is
     zero, so a force target is not observable to the operator. Each judgement reads ~0 N,
     the subject keeps moving towards more force and never stops; the true force ends at 5x
@@ -170,7 +171,7 @@ def test_rate_derivative_gives_no_cue_of_a_steady_force(exc: hh.Machine, env: st
 
 def test_position_force_feeds_back_the_estimators_motion_error(exc: hh.Machine) -> None:
     """position-force (1-D analysis: stable at any K_pos K_for without delay; with the
-    0.22 s delay 2.9-8.5x over the bound on the wall) on the wall: in free motion
+    closed loop's parameters 8.5x over the bound on the wall) on the wall: in free motion
     the quasi-static estimate reads the boom's motion as tens of kN (true 0), the feedback
     force of that error (up to ~4 N at K_for 1e-4) pushes the 200 N/m passive hand's
     handle to its 5 mm stops, and the tip, servoed to the handle, swings off the plate:
