@@ -253,3 +253,35 @@ def test_a_flood_of_bad_frames_does_not_stall_either_stations_1khz_tick() -> Non
         assert s.machine.safety.counts.get("paired") == 1  # the junk moved nothing
     finally:
         s.close()
+
+
+def test_a_copy_of_a_genuine_frame_from_another_address_takes_no_pairing() -> None:
+    """An on-path attacker copies the operator's first command after the handshake (the
+    one that confirms the pairing) and delivers the copy first from its own address: the
+    copy is the operator's own frame (fresh, authentic), so the gate accepts it, but the
+    address it came from must not become a lock: the operator's later frames from its
+    own address are accepted. (A source address is not authenticated; with a key the
+    replies go to the address of the latest accepted frame.)"""
+    s = _session(generate_key())
+    evil = UdpLink()
+    try:
+        link = s.operator.link
+        ms = s.machine
+        assert link is not None and ms.link is not None
+        send = link.send
+        raced: list[bytes] = []
+
+        def tap(data: bytes, addr: tuple[str, int]) -> None:
+            if data[3] == 3 and not raced:  # the first command
+                raced.append(data)
+                evil.send(data, addr)
+            send(data, addr)
+
+        link.send = tap  # type: ignore[method-assign]
+        s.run(1.5)
+        assert raced
+        assert _genuine_drives(s)
+        assert ms.safety.counts.get("rejected:wrong_source", 0) == 0
+    finally:
+        evil.close()
+        s.close()

@@ -49,8 +49,9 @@ def test_operator_force_ramps_to_zero_within_100ms_of_link_loss(pair_factory):
                                             "__call__": lambda s, q, ph, pr, u: [5e4, 0.0, 0.0]})()
     p.run(0.5)
     assert abs(p.operator.f_out[0]) > 0.0
-    # machine goes silent: stop its sending
-    p.machine.safety.peer = None
+    # machine goes silent: stop its sending (clearing safety.peer no longer does: with a
+    # key the peer follows the operator's next accepted frame)
+    p.machine._send = lambda *a, **k: None  # type: ignore[method-assign]
     t0 = p.k * 0.001
     forces = []
     p.run(0.2, each=lambda t: forces.append((t, p.operator.f_out[0])))

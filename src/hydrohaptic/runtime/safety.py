@@ -6,7 +6,10 @@ Machine side (:class:`MachineSafety`):
   holder can pair and every frame must open under the session's keys and be fresh; a
   frame that does not is dropped and counted *before* any state below is touched.
 * **pairing** — the first operator (the first key holder) that says hello owns the
-  session; frames with another session id or from another address are rejected. Another
+  session; frames with another session id are rejected, and without a key frames from
+  another address too (with a key a frame that opens under the session's keys is the
+  operator's whatever its source address, which is not authenticated: the replies go
+  to the address of the latest accepted frame). Another
   operator can pair only after the link has been lost for ``unpair_after`` s and the
   machine is not moving. With a key a hello proves nothing (it may be a copy, of this
   run or of one before a restart): the station answers it (an offer, :meth:`SecureChannel.offer
@@ -339,7 +342,7 @@ class MachineSafety:
         if frame.session != self.session:
             self.reject(t, "wrong_session", f"session {frame.session}, paired {self.session}")
             return None
-        if addr != self.peer:
+        if addr != self.peer and not self.channel.authenticated:
             self.reject(t, "wrong_source", f"{addr}, paired {self.peer}")
             return None
         if frame.seq <= self.last_seq:
@@ -353,6 +356,12 @@ class MachineSafety:
         if age > self.config.max_age:
             self.reject(t, "stale", f"age {age * 1e3:.1f} ms")
             return None
+        if addr != self.peer:
+            # with a key: the paired operator's own fresh frame (it opened under the
+            # session's keys), a source address proves nothing and binds nothing: the
+            # replies go to the address of the latest such frame (a copy raced ahead of
+            # the original from elsewhere redirects one reply, as dropping it would)
+            self.peer = addr
         if frame.type == T_HEARTBEAT:
             self.last_seq = frame.seq
             return Accepted(frame)
@@ -404,7 +413,6 @@ class MachineSafety:
             if frame.session == self.session:
                 ch.spend()
                 self.provisional = False
-                self.peer = addr
             return True
         if not self._may_pair(t):
             ch.confirmed = None
