@@ -13,7 +13,7 @@ import numpy as np
 
 from hydrohaptic.devices.virtual import VirtualHandle
 from hydrohaptic.runtime.harness import RecordingMachine
-from hydrohaptic.runtime.link import TICK_DATAGRAMS, UdpLink
+from hydrohaptic.runtime.link import TICK_DATAGRAMS, Impairment, UdpLink
 from hydrohaptic.runtime.protocol import HEADER, MAGIC, T_HELLO, Command, Hello, HelloAck
 from hydrohaptic.runtime.safety import MachineSafety
 from hydrohaptic.runtime.secure import SecureChannel, generate_key
@@ -284,4 +284,32 @@ def test_a_copy_of_a_genuine_frame_from_another_address_takes_no_pairing() -> No
         assert ms.safety.counts.get("rejected:wrong_source", 0) == 0
     finally:
         evil.close()
+        s.close()
+
+
+def test_feedback_held_back_half_a_second_is_not_rendered() -> None:
+    """An on-path attacker holds every machine-to-operator frame back 0.5 s (in order,
+    nothing dropped: sequence numbers and tags pass) while the machine moves. Before: the
+    operator accepted them as they came, so after the 0.5 s gap it rendered forces half a
+    second old for as long as the attack lasted, with no link loss reported. Now the
+    operator rejects a frame older than ``max_age`` (0.1 s) above the smallest one-way
+    delay seen (``stale``, as the machine does for commands): the link reads lost and the
+    force is ramped to zero."""
+    s = _session(generate_key())
+    try:
+        op, ms = s.operator, s.machine
+        assert ms.link is not None
+        s.run(1.2)
+        assert ms.safety.active and not op.link_lost
+        op.guard.f_max = [1e9] * 3
+        s.machine.force_source = type("F", (), {  # type: ignore[assignment]
+            "code": 2, "__call__": lambda self, q, ph, pr, u: [5e4, 0.0, 0.0]})()
+        ms.link.impairment = Impairment(delay=0.5)  # the attacker's hold, from now
+        t0 = s.now()
+        forces: list[tuple[float, float]] = []
+        s.run(1.0, each=lambda t: forces.append((t, abs(op.f_out[0]))))
+        late = [f for t, f in forces if t >= t0 + 0.6]
+        assert op.counts.get("rejected:stale", 0) > 0
+        assert op.link_lost and max(late) == 0.0
+    finally:
         s.close()

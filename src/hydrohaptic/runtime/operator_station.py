@@ -72,6 +72,10 @@ class OperatorStationConfig:
         Master half-range the handle fraction maps to, m.
     link_timeout : float
         No feedback for this long: link lost (force already ramped to zero), s.
+    max_age : float
+        Largest accepted age of a machine frame above the smallest one-way delay seen
+        (send time on the machine's clock), s; older ones are ``stale`` (as the machine's
+        :attr:`SafetyConfig.max_age <hydrohaptic.runtime.safety.SafetyConfig.max_age>`).
     key : bytes, optional
         The station secret shared with the machine station
         (:func:`hydrohaptic.runtime.secure.read_key`). Without one frames are not
@@ -88,6 +92,7 @@ class OperatorStationConfig:
     log_period: float = 0.01
     x_range: float = 0.005
     link_timeout: float = 0.1
+    max_age: float = 0.1
     key: bytes | None = field(default=None, repr=False)
 
     def validate(self) -> None:
@@ -104,6 +109,8 @@ class OperatorStationConfig:
         compute_n_ticks(self.log_period, self.base_period)
         if not (math.isfinite(self.x_range) and self.x_range > 0.0):
             raise ValueError("x_range must be finite and > 0")
+        if not (math.isfinite(self.max_age) and self.max_age > 0.0):
+            raise ValueError(f"max_age must be finite and > 0 s, got {self.max_age!r}")
         host, port = self.connect
         if self.key is None and not is_loopback(host):
             raise ValueError(f"connecting to {host} without a key: frames would not be "
@@ -158,6 +165,7 @@ class OperatorStation:
         self.machine_state = 0
         self.last_feedback = -math.inf
         self.last_rx_seq = -1
+        self._offset = math.inf  # smallest one-way delay seen (clock offset included), s
         self.f_e_C = [0.0, 0.0, 0.0]
         self.p_tip: list[float] | None = None
         self.force_source = -1
@@ -279,6 +287,15 @@ class OperatorStation:
                 continue
             if fr.seq <= self.last_rx_seq:
                 self._reject(t, "duplicate" if fr.seq == self.last_rx_seq else "reordered")
+                continue
+            if not math.isfinite(fr.t):
+                self._reject(t, "bad_time")
+                continue
+            delay = t - fr.t
+            if delay < self._offset:
+                self._offset = delay
+            if delay - self._offset > self.cfg.max_age:  # held back on the way
+                self._reject(t, "stale")
                 continue
             self.last_rx_seq = fr.seq
             msg = fr.msg
