@@ -14,7 +14,15 @@ import numpy as np
 from hydrohaptic.devices.virtual import VirtualHandle
 from hydrohaptic.runtime.harness import RecordingMachine
 from hydrohaptic.runtime.link import TICK_DATAGRAMS, Impairment, UdpLink
-from hydrohaptic.runtime.protocol import HEADER, MAGIC, T_HELLO, Command, Hello, HelloAck
+from hydrohaptic.runtime.protocol import (
+    HEADER,
+    MAGIC,
+    T_HELLO,
+    Command,
+    Hello,
+    HelloAck,
+    ProtocolError,
+)
 from hydrohaptic.runtime.safety import MachineSafety
 from hydrohaptic.runtime.secure import SecureChannel, generate_key
 from hydrohaptic.runtime.session import SimulatedSession
@@ -313,3 +321,30 @@ def test_feedback_held_back_half_a_second_is_not_rendered() -> None:
         assert op.link_lost and max(late) == 0.0
     finally:
         s.close()
+
+
+def test_a_sequence_number_past_32_bits_never_reuses_an_aead_nonce() -> None:
+    """The AEAD nonce of a sealed frame is its direction and its 32-bit sequence number.
+    Before: ``seal`` took the sequence modulo 2^32, so frame 2^32 of a session (448 days
+    of a station at about 111 frames/s) was sealed under the nonce of frame 0: the same
+    keystream twice (XOR of two plaintexts) and Poly1305 forgeable. Now it is refused
+    (``seq_exhausted``) and the station counts it instead of sending."""
+    key = generate_key()
+    m = MachineSafety(channel=SecureChannel(key, "machine"))
+    op = _Op(key, 7, ("10.0.0.2", 5000))
+    assert op.hello(m, 0.0)
+    frames = {}
+    for seq in (0, 1 << 32):
+        try:
+            frames[seq] = op.ch.seal(Command(), session=7, seq=seq, t=0.0, counter=0)
+        except ProtocolError as exc:
+            assert exc.reason == "seq_exhausted" and seq == 1 << 32
+    assert len(frames) == 1
+    ms = _session(key)
+    try:
+        ms.run(0.05)
+        ms.machine.seq = (1 << 32) - 1  # the machine's next frame would wrap
+        ms.run(0.05)
+        assert ms.machine.safety.counts.get("rejected:seq_exhausted", 0) > 0
+    finally:
+        ms.close()

@@ -53,6 +53,7 @@ from hydrohaptic.runtime.protocol import (
     Heartbeat,
     HelloAck,
     Message,
+    ProtocolError,
     make_feedback,
 )
 from hydrohaptic.runtime.safety import MachineSafety, SafetyConfig
@@ -358,8 +359,13 @@ class MachineStation:
         if self.link is None or to is None or session is None:
             return
         self.seq += 1
-        self.link.send(self.safety.channel.seal(msg, session=session, seq=self.seq,
-                                                t=self._now, counter=self.counter), to)
+        try:
+            raw = self.safety.channel.seal(msg, session=session, seq=self.seq, t=self._now,
+                                           counter=self.counter)
+        except ProtocolError as exc:  # seq_exhausted: counted, nothing sent
+            self.safety.reject(self._now, exc.reason, str(exc))
+            return
+        self.link.send(raw, to)
 
     _now = 0.0
 

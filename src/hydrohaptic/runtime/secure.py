@@ -381,13 +381,15 @@ class SecureChannel:
         Raises
         ------
         ProtocolError
-            ``no_session``: a frame other than a hello or its answer before the handshake.
+            ``no_session``: a frame other than a hello or its answer before the handshake;
+            ``seq_exhausted``: a session frame with ``seq`` outside 0..2^32-1 (its AEAD
+            nonce would repeat one of the session's).
         """
         if not self.authenticated:
             return encode(msg, session=session, seq=seq, t=t, counter=counter)
         kind, payload = encode_payload(msg)
-        seq &= 0xFFFFFFFF
         if kind == T_HELLO or kind == T_HELLO_ACK:  # pairing key, random nonce in the frame
+            seq &= 0xFFFFFFFF
             extra = secrets.token_bytes(12)
             head = HEADER.pack(MAGIC, SEALED_VERSION, kind, session & 0xFFFFFFFF, seq,
                                float(t), counter & 0xFF, 12 + len(payload) + TAG_BYTES)
@@ -395,6 +397,8 @@ class SecureChannel:
         aead = self._send
         if aead is None:
             raise ProtocolError("no_session", "no session keys yet: pair first")
+        if not 0 <= seq <= 0xFFFFFFFF:  # the AEAD nonce: never the same twice in a session
+            raise ProtocolError("seq_exhausted", f"seq {seq} beyond 32 bits: pair again")
         head = HEADER.pack(MAGIC, SEALED_VERSION, kind, session & 0xFFFFFFFF, seq,
                            float(t), counter & 0xFF, len(payload) + TAG_BYTES)
         return head + aead.encrypt(_AEAD_NONCE.pack(self._tx_dir, seq), payload, head)
