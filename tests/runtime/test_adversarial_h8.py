@@ -348,3 +348,26 @@ def test_a_sequence_number_past_32_bits_never_reuses_an_aead_nonce() -> None:
         assert ms.machine.safety.counts.get("rejected:seq_exhausted", 0) > 0
     finally:
         ms.close()
+
+
+def test_alternating_copied_hellos_do_not_flood_the_event_log() -> None:
+    """Two hellos of an earlier run (after a restart) sent alternately, 2000 in 1 s, to a
+    machine that nobody has paired with: each replaces the provisional pairing of the
+    other. The counts stay exact, but the events (the station's log and its stderr
+    lines) are rate-limited as rejections are (20 a second and reason), so the flood
+    cannot stall the loop with logging."""
+    key = generate_key()
+    old = [_Op(key, 100 + i, ("10.0.0.2", 5000 + i)) for i in range(2)]
+    first = MachineSafety(channel=SecureChannel(key, "machine"))
+    for o in old:
+        assert o.hello(first, 0.0)
+    events: list[str] = []
+    m = MachineSafety(channel=SecureChannel(key, "machine"),
+                      on_event=lambda t, k, d: events.append(k))
+    evil = ("10.0.0.66", 6666)
+    for i in range(2000):
+        m.receive(old[i % 2].hello_raw, evil, 5.0 + i * 5e-4)
+    assert m.counts["paired"] == 2000 and m.provisional
+    assert events.count("paired") <= 20 + 1
+    op = _Op(key, 7, ("10.0.0.3", 5000))  # the genuine operator still pairs and drives
+    _armed(m, op, 6.1)

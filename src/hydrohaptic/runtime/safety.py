@@ -231,6 +231,11 @@ class MachineSafety:
         """Count a rejection (and log it, rate-limited per reason)."""
         self._count("rejected")
         self._count("rejected:" + reason)
+        self._limited(t, reason, "rejected", f"{reason}: {detail}" if detail else reason)
+
+    def _limited(self, t: float, reason: str, kind: str, detail: str) -> None:
+        """Log an event of ``kind``, at most ``events_per_reason_per_s`` a second for
+        ``reason`` (then one ``rejections_suppressed`` event with the remainder)."""
         second = int(math.floor(t)) if math.isfinite(t) else 0
         w_sec, n = self._event_window.get(reason, (second, 0))
         if w_sec != second:
@@ -242,7 +247,7 @@ class MachineSafety:
         n += 1
         self._event_window[reason] = (w_sec, n)
         if n <= self.config.events_per_reason_per_s:
-            self.on_event(t, "rejected", f"{reason}: {detail}" if detail else reason)
+            self.on_event(t, kind, detail)
 
     @property
     def rejected_total(self) -> int:
@@ -427,6 +432,12 @@ class MachineSafety:
 
     def _pair(self, session: int, addr: tuple[str, int], seq: int, offset: float,
               t: float) -> None:
+        detail = f"session {session} from {addr[0]}:{addr[1]}"
+        if self.provisional:  # a provisional pairing replaced: hellos may come in a flood
+            self._count("paired")
+            self._limited(t, "paired_provisional", "paired", detail)
+        else:
+            self._trip(t, "paired", detail)
         self.session = session
         self.peer = addr
         self.last_seq = seq
@@ -435,7 +446,6 @@ class MachineSafety:
         self.last_valid = t
         self.watchdog_tripped = False
         self._disarm()
-        self._trip(t, "paired", f"session {session} from {addr[0]}:{addr[1]}")
 
     def _command(self, frame: Frame, t: float) -> Accepted | None:
         cmd = frame.msg
