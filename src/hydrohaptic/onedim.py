@@ -7,6 +7,8 @@ The model (design.md section 4)::
     slave    x_e  = H K_pos x_m       (position)
              x_e' = H K_vel x_m       (rate; with a deadband x_db for stiffness feedback)
     env.     f_e  = m_l x_e'' + B_e x_e' + K_e x_e
+             (with a compliant machine, C_s > 0: f_e = (x_e - x_l) / C_s and
+              m_l x_l'' + B_e x_l' + K_e x_l = f_e, x_l the load's position)
     feedback f_fb = K_for f_e                         (direct force)
              f_fb = K_for s/(tau_f s + 1) f_e         (filtered force derivative)
              K_c  -> clip(K_c + K_r |f_e|, K_c, K_max) (stiffness feedback, f_fb = 0)
@@ -69,6 +71,11 @@ class OneDimParams:
         Hand damping [N s/m], stiffness [N/m], mass [kg] (added to the master mass).
     m_l, B_e, K_e : float
         Environment (load) mass [kg], damping [N s/m], stiffness [N/m].
+    C_s : float
+        The machine's own compliance at the endpoint [m/N], in series between its
+        position source ``x_e`` and the load (a hydraulic arm's oil columns). 0 (the
+        default): a rigid machine, seed 000's model, ``f_e = E(s) x_e``; otherwise
+        ``f_e = E(s) / (1 + C_s E(s)) x_e`` with ``E = m_l s^2 + B_e s + K_e``.
     machine : {"ideal", "first", "second"}
         Order of the machine response ``H_0``.
     tau : float
@@ -107,6 +114,7 @@ class OneDimParams:
     m_l: float = 2000.0
     B_e: float = 1.0e5
     K_e: float = 1.0e5
+    C_s: float = 0.0
     machine: MachineOrder = "first"
     tau: float = 0.4
     omega_n: float = 5.0
@@ -130,8 +138,8 @@ class OneDimParams:
         for name in ("m_m", "m_l", "tau", "omega_n", "tau_f"):
             if not float(getattr(self, name)) > 0.0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
-        for name in ("B_c", "K_c", "B_h", "K_h", "m_h", "B_e", "K_e", "zeta", "delay",
-                     "K_r", "x_db"):
+        for name in ("B_c", "K_c", "B_h", "K_h", "m_h", "B_e", "K_e", "C_s", "zeta",
+                     "delay", "K_r", "x_db"):
             v = float(getattr(self, name))
             if not (v >= 0.0 and np.isfinite(v)):
                 raise ValueError(f"{name} must be finite and >= 0, got {getattr(self, name)!r}")
@@ -374,7 +382,21 @@ def simulate(
     decay = np.exp(-dt / P["tau"])
     w2 = P["omega_n"] ** 2
     two_zw = 2.0 * P["zeta"] * P["omega_n"]
-    ideal_implicit = (order == "ideal") and (not rate) and n_d == 0 and law.direct_force
+    compliant = bool(np.any(P["C_s"] > 0.0))
+    if compliant and np.any(P["C_s"] == 0.0):
+        raise ValueError("C_s must be all zero or all positive within one simulate call")
+    if compliant:
+        # the load behind the machine's spring: semi-implicit Euler, stable and accurate
+        # only well below its natural frequency
+        w_load = np.sqrt((1.0 / P["C_s"] + P["K_e"]) / P["m_l"])
+        if float(np.max(w_load)) * dt > 0.2:
+            raise ValueError(f"C_s: the load behind the machine's compliance rings at "
+                             f"{float(np.max(w_load)):.3g} rad/s, too fast for dt {dt:g} s "
+                             f"(needs omega dt <= 0.2)")
+    x_l = np.zeros(shape)
+    v_l = np.zeros(shape)
+    ideal_implicit = ((order == "ideal") and (not rate) and n_d == 0 and law.direct_force
+                      and not compliant)
 
     for n in range(n_steps + 1):
         # delayed master state seen by the machine
@@ -402,7 +424,10 @@ def simulate(
             v_e, a_e = y_now, yd_now
         else:
             x_e, v_e, a_e = y_now, yd_now, ydd_now
-        f_e = P["m_l"] * a_e + P["B_e"] * v_e + P["K_e"] * x_e
+        if compliant:
+            f_e = (x_e - x_l) / P["C_s"]
+        else:
+            f_e = P["m_l"] * a_e + P["B_e"] * v_e + P["K_e"] * x_e
         # feedback to the master: the scheme's 1-D law
         f_fb, K_c = fb.force(f_e, K_c)
         if pc is not None:
@@ -441,6 +466,9 @@ def simulate(
             y = y + dt * yd
         if rate:
             x_e = x_e + dt * (v_e if order == "ideal" else 0.5 * (y_now + y))
+        if compliant:
+            v_l = v_l + dt * (f_e - P["B_e"] * v_l - P["K_e"] * x_l) / P["m_l"]
+            x_l = x_l + dt * v_l
         fb.advance(f_e, dt)
     t = np.arange(n_keep, dtype=float) * (dt * decimate)
     return SimResult(t=t, **out)

@@ -17,6 +17,7 @@ from hydrohaptic.analysis.machine_loop import (
     closed_loop_params,
     joint_stiffness,
     tool_compliance,
+    tool_mode,
     tool_stiffness,
 )
 from hydrohaptic.analysis.report import stability_report
@@ -58,6 +59,38 @@ def test_tool_stiffness_is_what_the_plant_gives_under_a_slow_load(exc: hh.Machin
     np.testing.assert_allclose(q, working_pose(exc), atol=0.02)
 
 
+def test_tool_mode_is_the_ring_of_the_plant_after_a_step_load(exc: hh.Machine) -> None:
+    """A 2 kN step at the tool point, valves neutral: the plant's first period of the ring
+    (0.44 s, 2.3 Hz) is the arm's oil-column mode at the tool within 10 % (2.39 Hz). The
+    tool's own z-mass with the other directions free (1.8 t) would give 2.66 Hz, 17 % off."""
+    from hydrohaptic.sim.plant import Plant
+
+    plant = Plant(exc, env="none")
+    u = np.zeros(exc.n)
+    for _ in range(3000):
+        plant.step(u)
+    q = plant.data.qpos[plant._qpos_adr].copy()
+    d, b, site = plant.data, plant.tool_body, plant.tool_site
+    z0 = float(plant.tool_point_state()[0][2])
+    z = []
+    for _ in range(1500):
+        r = d.site_xpos[site] - d.xipos[b]
+        d.xfrc_applied[b, :3] = (0.0, 0.0, -2.0e3)
+        d.xfrc_applied[b, 3:] = np.cross(r, (0.0, 0.0, -2.0e3))
+        plant.step(u)
+        z.append(float(plant.tool_point_state()[0][2]) - z0)
+    zz = np.asarray(z) - np.mean(z[750:])
+    crossings = np.flatnonzero(np.diff(np.sign(zz)) != 0) * plant.dt
+    period = crossings[2] - crossings[0]
+    w, m_arm = tool_mode(exc, q)
+    assert 1.0 / period == pytest.approx(w / (2.0 * math.pi), rel=0.10)
+    # the mode carries the tool's static compliance: K / m is its frequency squared
+    assert math.sqrt(tool_stiffness(exc, q) / m_arm) == pytest.approx(w, rel=0.02)
+    J, M = exc.jacobian(q), exc.mass_matrix(q)
+    m_free = 1.0 / (J @ np.linalg.solve(M, J.T))[2, 2]
+    assert abs(math.sqrt(tool_stiffness(exc, q) / m_free) * period / (2 * math.pi) - 1) > 0.12
+
+
 def test_tool_compliance_is_the_joint_springs_through_the_jacobian(exc: hh.Machine) -> None:
     q = np.asarray(working_pose(exc))
     k = joint_stiffness(exc, q)
@@ -84,30 +117,75 @@ def test_closed_loop_params_are_the_closed_loops_own(exc: hh.Machine) -> None:
     assert p.B_c == pytest.approx(float(np.asarray(loop.master.damping)[axis]))
     assert p.K_c == pytest.approx(float(np.asarray(loop.master.stiffness)[axis]))
     env = loop.plant.env
-    assert (p.m_l, p.B_e) == (env.m_l, env.B_e)
+    # the wall: its plate and the arm's mass at the tool, behind the machine's oil columns
+    w_arm, m_arm = tool_mode(exc, working_pose(exc))
+    assert (p.m_l, p.B_e, p.K_e) == (env.m_l + m_arm, env.B_e, env.K_e)
+    assert p.C_s == pytest.approx(1.0 / derived["K_machine_N_m"])
     assert derived["K_env_N_m"] == env.K_e
-    assert p.K_e == pytest.approx(1.0 / (1.0 / env.K_e + 1.0 / derived["K_machine_N_m"]))
+    assert derived["K_static_N_m"] == pytest.approx(1.0 / (1.0 / env.K_e + p.C_s))
     h = exc.spec.hydraulics
     assert (p.delay, p.tau) == (h.transport_delay, h.spool_time_constant)
     assert (p.K_vel, p.K_for) == (loop.scheme_params["K_vel"], loop.scheme_params["K_for"])
     # rate-derivative: its derivative gain and filter are the 1-D model's K_for and tau_f
     p_d, _ = closed_loop_params(exc, "rate-derivative", "block")
     assert (p_d.K_for, p_d.tau_f) == (loop.scheme_params["K_for_d"], loop.scheme_params["tau_d"])
-    assert p_d.K_e == pytest.approx(derived["K_machine_N_m"])  # rigid: the machine alone
+    # rigid: the tool is held, the machine's spring alone
+    assert p_d.K_e == pytest.approx(derived["K_machine_N_m"])
+    assert (p_d.C_s, p_d.B_e) == (0.0, 0.0) and p_d.m_l <= 1e-6
+
+
+def test_the_compliant_machine_bound_against_an_exact_delay_simulation(exc: hh.Machine) -> None:
+    """The bound with the oil columns in series (the characteristic polynomial times
+    1 + C_s E, Pade order 6) against the 1-D time-domain loop with the exact delay and the
+    load integrated behind the spring (an independent construction): at 0.85x the bound the
+    force's swing decays, at 1.15x it grows."""
+    from hydrohaptic.analysis.bounds import max_gain
+    from hydrohaptic.onedim import growth_ratio, simulate
+
+    for scheme in ("rate-force", "rate-derivative"):
+        p, _ = closed_loop_params(exc, scheme, "wall")
+        K_for = np.array([0.85, 1.15]) * float(max_gain(p, scheme)) / p.K_vel
+        r = simulate(p, scheme, duration=30.0, x_des=1e-3, sweep={"K_for": K_for},
+                     decimate=10)
+        g = growth_ratio(r.f_e - r.f_e[-1], r.t, 6.0)
+        assert g[0] < 0.9 and g[1] > 1.1, (scheme, g)
+
+
+def test_a_compliance_behind_a_massless_load_is_the_springs_in_series() -> None:
+    """``E / (1 + C_s E)`` with ``E`` about ``K_e`` (a microgram behind the spring, 1 N s/m
+    so that it does not ring undamped) is the two springs in series: the bound of the rigid
+    machine on ``1 / (1/K_e + C_s)``. With the load's mass and damping behind the spring it
+    is not the series spring with that mass and damping outside it (the reduction that the
+    analysis first used): 0.021 against 0.024 for rate-force."""
+    from hydrohaptic.analysis.bounds import max_gain
+    from hydrohaptic.onedim import OneDimParams
+
+    base = OneDimParams(delay=0.22, tau=0.13, m_l=1e-6, B_e=1.0, K_e=2e5)
+    series = base.with_(K_e=1.0 / (1.0 / 2e5 + 2e-6), B_e=0.0)
+    for scheme in ("rate-force", "position-force", "rate-derivative"):
+        assert float(max_gain(base.with_(C_s=2e-6), scheme)) == pytest.approx(
+            float(max_gain(series, scheme)), rel=1e-4)
+    behind = float(max_gain(base.with_(C_s=2e-6, m_l=500.0, B_e=2e4), "rate-force"))
+    outside = float(max_gain(series.with_(m_l=500.0, B_e=2e4), "rate-force"))
+    assert abs(behind / outside - 1.0) > 0.1
 
 
 def test_the_verdicts_at_the_closed_loops_gains(exc: hh.Machine) -> None:
-    """docs/closedloop.md's table: rate-force stable on the wall and not on the block,
-    position-force unstable on both, rate-stiffness stable."""
+    """docs/closedloop.md's table: rate-force stable on the wall (3.2x) and not on the block
+    (2.0x over), rate-derivative at the limit on the wall (0.97x) and unstable on the block
+    (1.4x over), position-force unstable on both (14-17x over), rate-stiffness converging
+    on the block."""
     def margin(scheme: str, env: str) -> float:
         p, _ = closed_loop_params(exc, scheme, env)
         r = stability_report(p, scheme)
         return math.inf if r["max_gain"] is None else r["max_gain"] / r["gain"]
 
     assert margin("rate-force", "wall") > 2.0
-    assert margin("rate-force", "block") < 1.0
-    assert margin("position-force", "wall") < 0.5
-    assert margin("position-force", "block") < 0.5
+    assert margin("rate-force", "block") < 0.6
+    assert 0.9 < margin("rate-derivative", "wall") < 1.05
+    assert margin("rate-derivative", "block") < 0.8
+    assert margin("position-force", "wall") < 0.1
+    assert margin("position-force", "block") < 0.1
     assert margin("rate-stiffness", "block") > 1.0
 
 

@@ -82,8 +82,8 @@ def stability(
     machine: Annotated[str | None, typer.Option(
         help="Start from the parameters of this machine's closed loop (bundled name or "
              "TOML): its scheme gains, maglev handle, subject's hand, valve delay and "
-             "spool lag, and --env in series with the machine's own stiffness at the "
-             "tool; --set and --delay then override.")] = None,
+             "spool lag, and --env behind the machine's own compliance at the tool "
+             "(C_s); --set and --delay then override.")] = None,
     env: Annotated[str, typer.Option(
         help="With --machine: wall (the plate) or block (rigid).")] = "wall",
     subject: Annotated[str, typer.Option(

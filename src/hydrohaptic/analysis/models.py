@@ -4,6 +4,8 @@ Blocks (Laplace variable ``s``)::
 
     M(s) = (m_m + m_h) s^2 + (B_c + B_h) s + (K_c + K_h)   master + hand (force -> x_m)
     E(s) = m_l s^2 + B_e s + K_e                          environment (x_e -> f_e)
+    E_s(s) = E(s) / (1 + C_s E(s))                        the same behind a compliant
+                                                          machine (C_s > 0, m/N)
     H(s) = H_0(s) P_T(s)                                  machine: order + Pade(delay)
     C(s) = K_pos  or  K_vel / s                           position or rate command
     F(s) = K_for  or  K_for s / (tau_f s + 1)             direct force or force derivative
@@ -15,7 +17,8 @@ polynomial is affine in the product gain ``G`` (``K_pos K_for`` or ``K_vel K_for
     rate-force       D = s M D_H D_T                N = E N_H N_T
     rate-derivative  D = (tau_f s + 1) M D_H D_T    N = E N_H N_T   (s/s cancelled)
 
-and ``chi(s) = D(s) + G N(s)`` (design.md section 4 for ``H = 1``).
+and ``chi(s) = D(s) + G N(s)`` (design.md section 4 for ``H = 1``). With a compliant
+machine, ``C_s > 0``, ``D`` has the further factor ``1 + C_s E(s)``.
 
 Each scheme's part, its command ``C`` and the loop ``F C / G``, is its linear model,
 :attr:`hydrohaptic.teleop.SchemeSpec.linear` (:class:`~hydrohaptic.teleop.LinearModel`):
@@ -167,6 +170,17 @@ def environment_poly(P: Mapping[str, FloatArray]) -> FloatArray:
     return poly(P["m_l"], P["B_e"], P["K_e"])
 
 
+def compliance_poly(P: Mapping[str, FloatArray]) -> FloatArray | None:
+    """``1 + C_s E(s)`` [-], the denominator of the environment seen through the machine's
+    compliance ``C_s``; None where the machine is rigid (``C_s = 0``)."""
+    C = P["C_s"]
+    if np.all(C == 0.0):
+        return None
+    if np.any(C <= 0.0):
+        raise ValueError("C_s must be all zero or all positive within one grid")
+    return padd(C[..., None] * environment_poly(P), poly(np.ones_like(C)))
+
+
 def machine_polys(P: Mapping[str, FloatArray], machine: str, pade_order: int
                   ) -> tuple[FloatArray, FloatArray]:
     """Numerator and denominator of ``H(s) = H_0(s) Pade_T(s)``.
@@ -212,6 +226,9 @@ def loop_polys(p: OneDimParams, scheme: str, sweep: Mapping[str, ArrayLike] | No
     NH, DH = machine_polys(P, p.machine, p.pade_order)
     L_num, L_den = loop_shape(model, P)
     D = pmul(L_den, pmul(M, DH))
+    Ec = compliance_poly(P)
+    if Ec is not None:
+        D = pmul(D, Ec)
     N = pmul(L_num, pmul(E, NH))
     batch = np.broadcast_shapes(D.shape[:-1], N.shape[:-1])
     return (np.broadcast_to(D, (*batch, D.shape[-1])),
@@ -268,7 +285,8 @@ def feedback_path_tf(p: OneDimParams, scheme: str) -> Any:
     ct = _control()
     model = linear_model(scheme)
     num, den = loop_shape(model, p.as_dict())
-    E = ct.tf([p.m_l, p.B_e, p.K_e], [1.0])
+    E = ct.tf([p.m_l, p.B_e, p.K_e],
+              [1.0] if p.C_s == 0 else [p.C_s * p.m_l, p.C_s * p.B_e, 1.0 + p.C_s * p.K_e])
     H = machine_tf(p)
     return ct.tf((product_gain(p, scheme) * num).tolist(), den.tolist()) * E * H
 

@@ -115,4 +115,5 @@ def quasi_static_rate(p: OneDimParams, x_des: float) -> FloatArray:
     approaches the edge exponentially; the machine lag's overshoot is what carries it in.
     """
     K_need = required_stiffness(p.K_h, x_des, p.x_db)
-    return np.asarray(p.K_e * p.K_vel * p.K_r * p.K_h * abs(x_des) / (p.K_h + K_need) ** 2)
+    K_e = p.K_e / (1.0 + p.C_s * p.K_e)  # the static stiffness behind the machine's compliance
+    return np.asarray(K_e * p.K_vel * p.K_r * p.K_h * abs(x_des) / (p.K_h + K_need) ** 2)

@@ -30,9 +30,11 @@ def _s(omega: ArrayLike) -> ComplexArray:
 
 
 def environment_impedance(p: OneDimParams, omega: ArrayLike) -> ComplexArray:
-    """``E(j omega) = -m_l omega^2 + j B_e omega + K_e`` [N/m] (force per endpoint displacement)."""
+    """``E(j omega) = -m_l omega^2 + j B_e omega + K_e`` [N/m] (force per endpoint
+    displacement); behind a compliant machine (``C_s > 0``) ``E / (1 + C_s E)``."""
     s = _s(omega)
-    return np.asarray(p.m_l * s * s + p.B_e * s + p.K_e)
+    E = p.m_l * s * s + p.B_e * s + p.K_e
+    return np.asarray(E / (1.0 + p.C_s * E))
 
 
 def master_impedance(p: OneDimParams, omega: ArrayLike) -> ComplexArray:
