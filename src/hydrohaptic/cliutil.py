@@ -16,14 +16,23 @@ use it.
 Traceback (most recent call last):
 ...
 ValueError: --duration must be > 0 s and at most 86400 s (1 day), got 1e+09
+
+>>> split_list("a, b", "--schemes")
+['a', 'b']
+>>> split_list("1,,2", "--gains")
+Traceback (most recent call last):
+...
+ValueError: --gains '1,,2': item 2 is empty (give comma-separated values)
 """
 
 from __future__ import annotations
 
 import math
+import os
 import sys
 import time
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any, NoReturn, TextIO
 
 #: Exit code of every refused input on the command line.
@@ -110,6 +119,87 @@ def check_duration(value: float, option: str = "--duration") -> float:
         raise ValueError(f"{option} must be > 0 s and at most {MAX_DURATION:.0f} s (1 day), "
                          f"got {value:g}")
     return float(value)
+
+
+#: Most worker processes a command starts per CPU core of this host (``--workers``):
+#: each is a spawned Python process (a Dask worker, 1-2 s to start, ~100 MB); beyond a few
+#: per core they only compete, and thousands exhaust the open files and memory.
+MAX_WORKERS_PER_CPU = 4
+
+
+def max_workers() -> int:
+    """The most ``--workers`` a command takes on this host: :data:`MAX_WORKERS_PER_CPU`
+    per CPU core."""
+    return MAX_WORKERS_PER_CPU * (os.cpu_count() or 1)
+
+
+def check_workers(value: int, option: str = "--workers") -> int:
+    """``value`` if it is in 1..:func:`max_workers`, else ValueError naming ``option``."""
+    limit = max_workers()
+    if not 1 <= value <= limit:
+        raise ValueError(f"{option} must be 1..{limit} ({MAX_WORKERS_PER_CPU} per CPU core of "
+                         f"this host), got {value}")
+    return int(value)
+
+
+def split_list(text: str, option: str) -> list[str]:
+    """The comma-separated items of ``text``, stripped; ValueError naming ``option`` for an
+    empty list or an empty item (``1,,2``, ``a,``: a typo, not a shorter list)."""
+    items = [part.strip() for part in text.split(",")]
+    if not any(items):
+        raise ValueError(f"{option} is empty, got {text!r}")
+    for k, item in enumerate(items, start=1):
+        if not item:
+            raise ValueError(f"{option} {text!r}: item {k} is empty (give comma-separated "
+                             "values)")
+    return items
+
+
+def split_floats(text: str, option: str) -> list[float]:
+    """The comma-separated numbers of ``text`` (:func:`split_list`); ValueError naming
+    ``option`` and the item that is not a number."""
+    values = []
+    for item in split_list(text, option):
+        try:
+            values.append(float(item))
+        except ValueError:
+            raise ValueError(f"{option} must be comma-separated numbers, got {item!r} in "
+                             f"{text!r}") from None
+    return values
+
+
+def check_out_folder(path: Path, option: str = "--out") -> bool:
+    """Refuse (ValueError naming ``option``) an output folder that is an existing file, or
+    that sits under a file; True if the folder exists already (a resumed run), False if
+    the command will make it (and should remove it again if it fails before writing)."""
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"{option} {path}: is a file, not a folder")
+    for parent in path.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise ValueError(f"{option} {path}: {parent} is a file, not a folder")
+            break
+    return path.is_dir()
+
+
+def check_out_file(path: Path, option: str = "--out") -> Path:
+    """Refuse (ValueError naming ``option``) an output file that is a folder or whose
+    folder does not exist; ``path`` otherwise."""
+    if path.is_dir() or not path.name or path.name in (".", ".."):
+        raise ValueError(f"{option} {path}: is a folder, not a file")
+    if not path.parent.is_dir():
+        what = "is a file, not a folder" if path.parent.exists() else "does not exist"
+        raise ValueError(f"{option} {path}: folder {path.parent} {what}")
+    return path
+
+
+def remove_empty_folder(path: Path) -> None:
+    """Remove ``path`` (and nothing else) if it is an empty folder: what a refused command
+    made before it failed."""
+    try:
+        path.rmdir()
+    except OSError:
+        pass
 
 
 class PlainProgress:

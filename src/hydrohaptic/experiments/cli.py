@@ -11,7 +11,15 @@ import typer
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-from hydrohaptic.cliutil import PlainProgress, check_duration
+from hydrohaptic.cliutil import (
+    PlainProgress,
+    check_duration,
+    check_out_folder,
+    check_workers,
+    remove_empty_folder,
+    split_floats,
+    split_list,
+)
 from hydrohaptic.cliutil import fail as _fail
 
 err = Console(stderr=True, soft_wrap=True)
@@ -21,13 +29,35 @@ _PASSIVITY_HELP = "each also as NAME+passivity (the time-domain passivity contro
 
 
 def _floats(text: str, name: str) -> list[float]:
+    """The numbers of a comma-separated option; one error line for an empty list, an
+    empty item (``1,,2``) or an item that is not a number."""
     try:
-        values = [float(v) for v in text.split(",") if v.strip()]
-    except ValueError:
-        _fail(f"{name} must be comma-separated numbers, got {text!r}")
-    if not values:
-        _fail(f"{name} is empty")
-    return values
+        return split_floats(text, name)
+    except ValueError as exc:
+        _fail(str(exc))
+
+
+def _names(text: str, name: str) -> list[str]:
+    """The names of a comma-separated option (``--schemes``, ``--subjects``); one error
+    line for an empty list or an empty item."""
+    try:
+        return split_list(text, name)
+    except ValueError as exc:
+        _fail(str(exc))
+
+
+def _check_scheduler(address: str) -> None:
+    """One error line for a Dask scheduler address without a port or of an unknown form
+    (before Dask's own traceback)."""
+    from distributed.comm import parse_address
+    from distributed.comm.addressing import parse_host_port
+
+    try:
+        protocol, location = parse_address(address)
+        if protocol in ("tcp", "tls"):
+            parse_host_port(location)
+    except ValueError as exc:
+        _fail(f"--scheduler {address!r}: {exc} (give HOST:PORT or tcp://HOST:PORT)")
 
 
 def sweep(
@@ -52,13 +82,18 @@ def sweep(
 
     try:
         check_duration(duration)
-        cells = grid([s.strip() for s in schemes.split(",") if s.strip()],
-                     _floats(gains, "--gains"), _floats(delays, "--delays"),
-                     [s.strip() for s in subjects.split(",") if s.strip()], duration)
+        cells = grid(_names(schemes, "--schemes"), _floats(gains, "--gains"),
+                     _floats(delays, "--delays"), _names(subjects, "--subjects"), duration)
+        if workers is not None:
+            if scheduler is not None:
+                raise ValueError(f"--workers {workers} is for the local cluster; the workers "
+                                 f"of --scheduler {scheduler} are that scheduler's")
+            check_workers(workers)
+        existed = check_out_folder(out)
     except ValueError as exc:
         _fail(str(exc))
-    if workers is not None and workers < 1:
-        _fail(f"--workers must be >= 1, got {workers}")
+    if scheduler is not None:
+        _check_scheduler(scheduler)
     out.mkdir(parents=True, exist_ok=True)
     csv_path = out / "sweep.csv"
     progress = Progress(TextColumn("[bold]sweep"), BarColumn(), MofNCompleteColumn(),
@@ -77,7 +112,9 @@ def sweep(
             summary = run_sweep(cells, csv_path, scheduler=scheduler, n_workers=workers,
                                 progress=tick)
         except OSError as exc:
-            _fail(f"cannot reach the Dask scheduler {scheduler!r}: {exc}")
+            if not existed:
+                remove_empty_folder(out)  # nothing was written: leave nothing behind
+            _fail(f"--scheduler {scheduler!r}: cannot reach the Dask scheduler: {exc}")
     keys = {c.key for c in cells}
     rows = [r for r in read_results(csv_path) if r["key"] in keys]
     figures = heatmaps(rows, out)
@@ -141,32 +178,37 @@ def trials(
     if trial_time is None:
         trial_time = 10.0
 
-    import hydrohaptic as hh
-    from hydrohaptic.experiments.trials import fig7, run_trials, summarise
-    from hydrohaptic.machines import MachineError
+    from hydrohaptic.cliutil import MAX_DURATION
+    from hydrohaptic.experiments.trials import check_trials, fig7, run_trials, summarise
     from hydrohaptic.teleop.registry import resolve_scheme
 
-    try:
-        hh.load_machine(machine)
-    except MachineError as exc:
-        _fail(str(exc))
-    scheme_list = [s.strip() for s in schemes.split(",") if s.strip()]
-    if not scheme_list:
-        _fail("--schemes is empty")
     resolved: dict[str, tuple[str, dict[str, object]]] = {}
-    for label in scheme_list:
+    for label in _names(schemes, "--schemes"):
         try:
             resolved[label] = resolve_scheme(label)
         except ValueError as exc:
             _fail(f"--schemes: {exc}")
     target_list = _floats(targets, "--targets")
-    if reps < 1 or workers < 1 or not trial_time > 1.0:
-        _fail(f"need --reps >= 1, --workers >= 1, --trial-time > 1 s; got {reps}, {workers}, "
-              f"{trial_time}")
+    subj = _names(subjects, "--subjects")
+    if reps < 1:
+        _fail(f"--reps must be >= 1, got {reps}")
+    if not trial_time > 1.0:
+        _fail(f"--trial-time must be > 1 s, got {trial_time}")
     try:
         check_duration(trial_time, "--trial-time")
-    except ValueError as exc:
+        check_workers(workers)
+        # everything run_trials checks, before a folder is made
+        for base, _ in resolved.values():
+            check_trials(machine, base, subj, target_list, reps, delay=delay,
+                         trial_time=trial_time)
+        check_out_folder(out)
+    except ValueError as exc:  # a MachineError too
         _fail(str(exc))
+    simulated = len(resolved) * len(subj) * len(target_list) * reps * trial_time
+    if simulated > MAX_DURATION:
+        _fail(f"--reps {reps}: {len(resolved)} scheme(s) x {len(subj)} subject(s) x "
+              f"{len(target_list)} target(s) x {reps} reps x {trial_time:g} s is {simulated:.3g} s "
+              f"of simulated trials, more than {MAX_DURATION:.0f} s (a day)")
     out.mkdir(parents=True, exist_ok=True)
     logs = out / "logs"
     logs.mkdir(exist_ok=True)
@@ -186,10 +228,10 @@ def trials(
                 bar.update(tid, completed=done)  # type: ignore[arg-type]
                 line.update(done)
 
+            # a NAME+passivity run logs beside NAME's under its own folder
+            scheme_logs = logs if scheme == base else logs / scheme
+            scheme_logs.mkdir(exist_ok=True)
             try:
-                # a NAME+passivity run logs beside NAME's under its own folder
-                scheme_logs = logs if scheme == base else logs / scheme
-                scheme_logs.mkdir(exist_ok=True)
                 rows = run_trials(machine, base, subj, target_list, reps, delay=delay,
                                   seed=seed, trial_time=trial_time, log_dir=scheme_logs,
                                   workers=workers, progress=tick, options=dict(options))
@@ -245,6 +287,9 @@ def _human_trials(machine: str, scheme: str, targets: str, reps: int, delay: flo
             check_subject_id(subject)
         if alongside is not None:
             beside = simulated_rows(alongside, machine, scheme)
+        if not 0 <= port <= 65535:
+            raise ValueError(f"--port must be 0..65535 (0: a free port), got {port}")
+        check_out_folder(out)
     except (ValueError, MachineError) as exc:
         _fail(str(exc))
     make_handle = None
@@ -256,8 +301,6 @@ def _human_trials(machine: str, scheme: str, targets: str, reps: int, delay: flo
 
         def make_handle() -> HandleDevice:
             return make_device_spec(device)
-    logs = out / "logs"
-    logs.mkdir(parents=True, exist_ok=True)
     host = TrialHost(SessionConfig(machine=machine, env="wall", scheme=scheme, delay=delay,
                                    seed=seed), make_handle=make_handle)
     try:
@@ -266,6 +309,8 @@ def _human_trials(machine: str, scheme: str, targets: str, reps: int, delay: flo
     except (ValueError, OSError) as exc:
         host.close()
         _fail(str(exc))
+    logs = out / "logs"  # once the page is served: a refused start leaves no folder
+    logs.mkdir(parents=True, exist_ok=True)
     import signal
     import threading
 

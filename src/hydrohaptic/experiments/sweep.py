@@ -140,11 +140,19 @@ def grid(schemes: Sequence[str], gains: Sequence[float], delays: Sequence[float]
     for g in gains:
         if not (g >= 0.0 and math.isfinite(g)):
             raise ValueError(f"gains must be finite and >= 0, got {g!r}")
+    if not duration > 0.0:
+        raise ValueError(f"duration must be > 0 s, got {duration!r}")
     for d in delays:
         if not (d >= 0.0 and math.isfinite(d)):
             raise ValueError(f"delays must be finite and >= 0 s, got {d!r}")
-    if not duration > 0.0:
-        raise ValueError(f"duration must be > 0 s, got {duration!r}")
+        if d > duration:
+            # the feedback would never arrive within the cell; and the 1-D simulation's
+            # delay line holds delay/dt samples (1e12 s: petabytes)
+            raise ValueError(f"delays must be at most the duration of a cell ({duration:g} s), "
+                             f"got {d!r}")
+    if not (schemes and gains and delays and subjects):
+        raise ValueError("every axis of the grid needs a value: schemes, gains, delays and "
+                         "subjects")
     return [Cell(sc, float(g), float(d), su, duration)
             for sc in schemes for g in gains for d in delays for su in subjects]
 

@@ -254,6 +254,45 @@ def run_subject(
     return out
 
 
+def check_trials(machine_name: str, scheme: str, subjects: Sequence[str],
+                 targets: Sequence[float], reps: int, *, delay: float = 0.0,
+                 trial_time: float = 10.0, strategy: str | None = TRIALS_STRATEGY) -> None:
+    """Refuse what :func:`run_trials` cannot run, before anything is run or written.
+
+    Raises
+    ------
+    ValueError
+        Unknown machine, scheme, subject or strategy; no subject or no target; targets
+        outside seed 000's range; reps < 1; a delay not finite, negative or longer than a
+        trial (its feedback would never arrive within the trial).
+    """
+    import hydrohaptic as hh
+    from hydrohaptic.operator import STRATEGIES, SUBJECTS
+    from hydrohaptic.teleop import scheme_spec
+
+    hh.load_machine(machine_name)
+    scheme_spec(scheme)  # a registered scheme, else ValueError naming the known ones
+    if not subjects:
+        raise ValueError("no subject given")
+    for s in subjects:
+        if s not in SUBJECTS:
+            raise ValueError(f"unknown subject {s!r}; known: {', '.join(SUBJECTS)}")
+    if not targets:
+        raise ValueError("no target given")
+    for t in targets:
+        if not (math.isfinite(t) and t != 0.0 and -10e3 <= t <= 15e3):
+            raise ValueError(f"targets must be non-zero and within -10 kN (tension) .. 15 kN "
+                             f"(compression), got {t!r}")
+    if reps < 1:
+        raise ValueError(f"reps must be >= 1, got {reps}")
+    if not (math.isfinite(delay) and 0.0 <= delay <= trial_time):
+        raise ValueError(f"delay must be finite, >= 0 s and at most the trial time "
+                         f"({trial_time:g} s), got {delay!r}")
+    if strategy is not None and strategy not in STRATEGIES:
+        raise ValueError(f"strategy must be one of {', '.join(map(repr, STRATEGIES))} or "
+                         f"None, got {strategy!r}")
+
+
 def run_trials(
     machine_name: str,
     scheme: str,
@@ -279,27 +318,10 @@ def run_trials(
     Raises
     ------
     ValueError
-        Unknown machine, scheme, subject or strategy; targets outside seed 000's range;
-        reps < 1.
+        What :func:`check_trials` refuses.
     """
-    import hydrohaptic as hh
-    from hydrohaptic.operator import STRATEGIES, SUBJECTS
-    from hydrohaptic.teleop import scheme_spec
-
-    hh.load_machine(machine_name)
-    scheme_spec(scheme)  # a registered scheme, else ValueError naming the known ones
-    for s in subjects:
-        if s not in SUBJECTS:
-            raise ValueError(f"unknown subject {s!r}; known: {', '.join(SUBJECTS)}")
-    for t in targets:
-        if not (math.isfinite(t) and t != 0.0 and -10e3 <= t <= 15e3):
-            raise ValueError(f"targets must be non-zero and within -10 kN (tension) .. 15 kN "
-                             f"(compression), got {t!r}")
-    if reps < 1:
-        raise ValueError(f"reps must be >= 1, got {reps}")
-    if strategy is not None and strategy not in STRATEGIES:
-        raise ValueError(f"strategy must be one of {', '.join(map(repr, STRATEGIES))} or "
-                         f"None, got {strategy!r}")
+    check_trials(machine_name, scheme, subjects, targets, reps, delay=delay,
+                 trial_time=trial_time, strategy=strategy)
     ld = None if log_dir is None else str(log_dir)
     args = [(machine_name, scheme, s, list(targets), reps) for s in subjects]
     kw = {"delay": delay, "seed": seed, "trial_time": trial_time, "log_dir": ld,

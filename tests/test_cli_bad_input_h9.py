@@ -1,0 +1,131 @@
+"""Bad input on the command line as a careless user types it: each case is one line
+``error: ...`` on stderr naming the option and the value, exit code 2, no traceback,
+nothing on stdout and nothing left behind (no output file or folder of a refused command).
+
+The commands run in this process through :func:`hydrohaptic.cliutil.run_app` (what the
+console script runs), in an empty current folder. Every case is refused before anything is
+simulated, so the file takes seconds.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from hydrohaptic.cli import app
+from hydrohaptic.cliutil import max_workers, run_app
+
+
+def _refused(capsys: pytest.CaptureFixture[str], folder: Path, *args: str) -> str:
+    """Run a refused command line in ``folder``; its one error line (exit 2, nothing on
+    stdout, no traceback, no new file in ``folder``)."""
+    before = sorted(folder.rglob("*"))
+    try:
+        rc = run_app(app, list(args))
+    except Exception as exc:  # what the console script would print as a traceback
+        pytest.fail(f"{args}: traceback {type(exc).__name__}: {exc}")
+    cap = capsys.readouterr()
+    lines = [ln for ln in cap.err.splitlines() if ln.strip() and not ln.startswith("warning: ")]
+    assert rc == 2, (args, rc, cap.out, cap.err)
+    assert len(lines) == 1 and lines[0].startswith("error: "), (args, cap.err)
+    assert cap.out == "", (args, cap.out)
+    assert sorted(folder.rglob("*")) == before, (args, "a refused command left output")
+    return lines[0]
+
+
+SWEEP = ("sweep", "--out", "o", "--duration", "0.05", "--gains", "1", "--delays", "0",
+         "--subjects", "expert", "--schemes", "rate-force")
+
+
+def _sweep(**over: str) -> tuple[str, ...]:
+    args = list(SWEEP)
+    for name, value in over.items():
+        if value == "":
+            args += [f"--{name}"]
+            continue
+        opt = f"--{name}"
+        if opt in args:
+            args[args.index(opt) + 1] = value
+        else:
+            args += [opt, value]
+    return tuple(args)
+
+
+TRIALS = ("trials", "--out", "o", "--reps", "1", "--trial-time", "1.5", "--subjects",
+          "expert", "--targets", "5000")
+
+
+EXPERIMENTS = [
+    # malformed lists: an empty item was dropped silently, an empty list ran nothing
+    (_sweep(gains="1,,2"), ["--gains", "'1,,2'", "item 2 is empty"]),
+    (_sweep(delays="0,"), ["--delays", "'0,'"]),
+    (_sweep(schemes=","), ["--schemes", "empty"]),
+    (_sweep(subjects=","), ["--subjects", "empty"]),
+    # a delay far longer than the cell: a MemoryError traceback (a petabyte delay line)
+    (_sweep(delays="1e12"), ["delays", "1000000000000.0"]),
+    # a scheduler address without a port: Dask's ValueError traceback
+    (_sweep(scheduler="bogus"), ["--scheduler", "'bogus'"]),
+    # ten thousand local workers: "too many open files", then a hang
+    (_sweep(workers="10000"), ["--workers", "10000"]),
+    # --workers with --scheduler: ignored before
+    (_sweep(workers="2", scheduler="127.0.0.1:1"), ["--workers 2", "--scheduler"]),
+    # an output folder that is a file
+    (_sweep(out="afile"), ["--out afile", "is a file"]),
+    ((*TRIALS, "--targets", "1,,2"), ["--targets", "'1,,2'"]),
+    ((*TRIALS, "--subjects", ","), ["--subjects", "empty"]),
+    ((*TRIALS, "--schemes", "rate-stiffness,"), ["--schemes", "item 2 is empty"]),
+    # refused by run_trials only after out/ and out/logs/ were made
+    ((*TRIALS, "--subjects", "bogus"), ["'bogus'"]),
+    ((*TRIALS, "--targets", "1e12"), ["targets", "1000000000000.0"]),
+    ((*TRIALS, "--delay", "-1"), ["delay", "-1"]),
+    # a delay longer than the trial: exit 0 with "0 trials" and a trials.json of NaNs
+    ((*TRIALS, "--delay", "1e12"), ["delay", "1000000000000.0"]),
+    ((*TRIALS, "--workers", "10000"), ["--workers", "10000"]),
+    # a hundred million repetitions: minutes without a line, then hours
+    ((*TRIALS, "--reps", "100000000"), ["--reps 100000000", "more than 86400 s"]),
+    ((*TRIALS, "--out", "afile"), ["--out afile", "is a file"]),
+    # --human: a bad port refused by the server only after out/logs/ was made
+    (("trials", "--human", "--out", "o", "--port", "70000"), ["--port", "70000"]),
+    (("trials", "--human", "--out", "o", "--targets", "1,,2"), ["--targets", "'1,,2'"]),
+]
+
+
+@pytest.mark.parametrize(("args", "names"), EXPERIMENTS,
+                         ids=[" ".join(a[1:]) for a, _ in EXPERIMENTS])
+def test_experiments_bad_input(capsys: pytest.CaptureFixture[str], tmp_path: Path,
+                               monkeypatch: pytest.MonkeyPatch, args: tuple[str, ...],
+                               names: list[str]) -> None:
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "afile").write_text("not a folder\n")
+    line = _refused(capsys, tmp_path, *args)
+    for name in names:
+        assert name in line, (args, line)
+
+
+def test_workers_bound_is_per_core() -> None:
+    import os
+
+    assert max_workers() == 4 * (os.cpu_count() or 1)
+
+
+def test_sweep_unreachable_scheduler_leaves_no_folder(
+        capsys: pytest.CaptureFixture[str], tmp_path: Path,
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """The --out folder made for a sweep whose scheduler cannot be reached is removed
+    again (the connection is refused at once here, not after Dask's 30 s)."""
+    import hydrohaptic.experiments.sweep as sweep_mod
+
+    def unreachable(*args: object, **kw: object) -> None:
+        raise OSError("Timed out trying to connect to tcp://127.0.0.1:1 after 30 s")
+
+    monkeypatch.setattr(sweep_mod, "run_sweep", unreachable)
+    monkeypatch.chdir(tmp_path)
+    args = [a for a in SWEEP]
+    line = _refused(capsys, tmp_path, *args, "--scheduler", "127.0.0.1:1")
+    assert "--scheduler '127.0.0.1:1'" in line and "Timed out" in line
+    # a resumed sweep's existing folder is kept
+    (tmp_path / "o").mkdir()
+    (tmp_path / "o" / "sweep.csv").write_text("key\n")
+    _refused(capsys, tmp_path, *args, "--scheduler", "127.0.0.1:1")
+    assert (tmp_path / "o" / "sweep.csv").exists()
