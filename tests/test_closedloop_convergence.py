@@ -63,7 +63,7 @@ def _run(machine: hh.Machine, scheme: str, env: str, duration: float, seed: int 
 
 CONVERGES = [
     # rate-force at its default K_for 1e-4, K_vel K_for 0.01 1/s (hydrohaptic stability
-    # --machine excavator-20t: stable up to 0.025 1/s on the wall, 0.0050 on the block;
+    # --machine excavator-20t: stable up to 0.032 1/s on the wall, 0.0050 on the block;
     # the full-machine grid: unstable on both; docs/closedloop.md): judged at 3.1 s (wall)
     # and 7.7 s (block)
     pytest.param("rate-force", "wall", 0, {}, 7.0, BAND_FORCE, P2P, id="rate-force-wall"),
@@ -148,8 +148,9 @@ def test_force_task_converges(exc: hh.Machine, scheme: str, env: str, seed: int,
 
 @pytest.mark.parametrize("env", ["wall", "block"])
 def test_rate_derivative_gives_no_cue_of_a_steady_force(exc: hh.Machine, env: str) -> None:
-    """rate-derivative (1-D analysis: K_vel K_for_d 0.002 1/s against bounds of 0.13 1/s
-    without delay and 0.0036 / 0.0015 with the closed loop's parameters, wall / block)
+    """rate-derivative (1-D analysis: K_vel K_for_d 0.002 1/s; stable at any gain with the
+    analysis's own defaults, against 0.0019 / 0.0015 with the closed loop's parameters,
+    wall / block)
     feeds back the filtered force *derivative*: once the force stops changing the cue is
     zero, so a force target is not observable to the operator. Each judgement reads ~0 N,
     the subject keeps moving towards more force and never stops; the true force ends at 5x
@@ -170,8 +171,8 @@ def test_rate_derivative_gives_no_cue_of_a_steady_force(exc: hh.Machine, env: st
 
 
 def test_position_force_feeds_back_the_estimators_motion_error(exc: hh.Machine) -> None:
-    """position-force (1-D analysis: stable at any K_pos K_for without delay; with the
-    closed loop's parameters 8.5x over the bound on the wall) on the wall: in free motion
+    """position-force (1-D analysis: stable at any K_pos K_for with its own defaults; with
+    the closed loop's parameters 17x over the bound on the wall) on the wall: in free motion
     the quasi-static estimate reads the boom's motion as tens of kN (true 0), the feedback
     force of that error (up to ~4 N at K_for 1e-4) pushes the 200 N/m passive hand's
     handle to its 5 mm stops, and the tip, servoed to the handle, swings off the plate:
