@@ -129,3 +129,39 @@ def test_sweep_unreachable_scheduler_leaves_no_folder(
     (tmp_path / "o" / "sweep.csv").write_text("key\n")
     _refused(capsys, tmp_path, *args, "--scheduler", "127.0.0.1:1")
     assert (tmp_path / "o" / "sweep.csv").exists()
+
+
+STABILITY = [
+    # a negative gain was taken: "chosen -100 1/s" below the bound reads as stable
+    (("stability", "--set", "K_for=-1"), ["--set K_for=-1", "K_for", "-1"]),
+    (("stability", "--set", "K_vel=-1"), ["--set K_vel=-1", "K_vel"]),
+    (("stability", "--scheme", "rate-stiffness", "--set", "K_max=-5"), ["K_max", "-5"]),
+    # --plot: a traceback (x.txt), ".png" written for ".", "fig.png" for "fig", and the
+    # missing folder found only after the analysis
+    (("stability", "--plot", "x.txt"), ["--plot x.txt", "'.txt'"]),
+    (("stability", "--plot", "."), ["--plot .", "is a folder"]),
+    (("stability", "--plot", "fig"), ["--plot fig", "no file type"]),
+    (("stability", "--plot", "nodir/x.png"), ["--plot nodir/x.png", "does not exist"]),
+    (("stability", "--plot", "afile/x.png"), ["--plot afile/x.png", "is a file"]),
+]
+
+
+@pytest.mark.parametrize(("args", "names"), STABILITY,
+                         ids=[" ".join(a[1:]) for a, _ in STABILITY])
+def test_stability_bad_input(capsys: pytest.CaptureFixture[str], tmp_path: Path,
+                             monkeypatch: pytest.MonkeyPatch, args: tuple[str, ...],
+                             names: list[str]) -> None:
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "afile").write_text("not a folder\n")
+    line = _refused(capsys, tmp_path, *args)
+    for name in names:
+        assert name in line, (args, line)
+
+
+def test_stability_zero_gain_and_plot_still_work(capsys: pytest.CaptureFixture[str],
+                                                 tmp_path: Path) -> None:
+    """K_for = 0 (no force feedback) is a gain, not bad input; a .png plot is written."""
+    plot = tmp_path / "bound.png"
+    assert run_app(app, ["stability", "--set", "K_for=0", "--plot", str(plot)]) == 0
+    assert "chosen 0" in capsys.readouterr().out
+    assert plot.read_bytes()[:4] == b"\x89PNG"

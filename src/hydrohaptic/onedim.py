@@ -138,8 +138,10 @@ class OneDimParams:
         for name in ("m_m", "m_l", "tau", "omega_n", "tau_f"):
             if not float(getattr(self, name)) > 0.0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
+        # the gains too: a negative one turns the feedback into positive feedback (or the
+        # command around), which no bound or deadband study of the schemes describes
         for name in ("B_c", "K_c", "B_h", "K_h", "m_h", "B_e", "K_e", "C_s", "zeta",
-                     "delay", "K_r", "x_db"):
+                     "delay", "K_pos", "K_vel", "K_for", "K_r", "K_max", "x_db"):
             v = float(getattr(self, name))
             if not (v >= 0.0 and np.isfinite(v)):
                 raise ValueError(f"{name} must be finite and >= 0, got {getattr(self, name)!r}")

@@ -38,6 +38,24 @@ def gain_unit(scheme: str, name: str) -> str:
     return " ".join(left) if left else "-"
 
 
+def _check_plot(path: Path) -> None:
+    """One error line for a ``--plot`` path matplotlib cannot write: a folder, a missing
+    folder, no file type or one matplotlib does not know (a traceback before; ``--plot .``
+    wrote ``.png``, ``--plot fig`` wrote ``fig.png``)."""
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    from hydrohaptic.cliutil import check_out_file
+
+    try:
+        check_out_file(path, "--plot")
+    except ValueError as exc:
+        _fail(str(exc))
+    kinds = FigureCanvasBase.get_supported_filetypes()
+    if path.suffix.lower().lstrip(".") not in kinds:
+        _fail(f"--plot {path}: give a file name ending in .png (or {', '.join(sorted(kinds))}), "
+              f"got {path.suffix or 'no file type'!r}")
+
+
 def _plot(p: OneDimParams, scheme: str, doc: dict[str, Any], path: Path) -> None:
     import matplotlib
 
@@ -141,6 +159,8 @@ def stability(
             p = p.with_(delay=delay)
         except ValueError as exc:
             _fail(f"--delay {delay:g}: {exc}")
+    if plot is not None:
+        _check_plot(plot)  # before the analysis: a bad path fails at once, writes nothing
     doc = stability_report(p, scheme)
     doc["gain_unit"] = gain_unit(scheme, doc["gain_name"])
     if derived is not None:
