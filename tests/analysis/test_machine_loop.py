@@ -91,16 +91,45 @@ def test_tool_mode_is_the_ring_of_the_plant_after_a_step_load(exc: hh.Machine) -
     assert abs(math.sqrt(tool_stiffness(exc, q) / m_free) * period / (2 * math.pi) - 1) > 0.12
 
 
-def test_tool_compliance_is_the_joint_springs_through_the_jacobian(exc: hh.Machine) -> None:
+def test_tool_compliance_from_the_kinematics_by_finite_differences(exc: hh.Machine) -> None:
+    """The joint springs from the cylinders' lengths and the tool's compliance from the
+    forward kinematics, both by central differences (not the analytic moment arms and
+    Jacobian that the module uses): within 1e-5."""
+    from hydrohaptic.hydraulics import (
+        A_A,
+        A_B,
+        G_BETA,
+        STROKE,
+        V0_A,
+        V0_B,
+        HydraulicSystem,
+    )
+
     q = np.asarray(working_pose(exc))
+    hyd = HydraulicSystem.from_machine(exc)
+    h = 1e-6
+    k_fd = np.zeros(exc.n)
+    for i, name in enumerate(hyd.names):
+        j = int(hyd.joint_index[i])
+        P = hyd.P[i]
+        if hyd.is_motor[i]:  # the swing motor: displacement D in A_A, on the joint itself
+            k_fd[j] += hyd.G[G_BETA] * P[A_A] ** 2 * (1.0 / P[V0_A] + 1.0 / P[V0_B])
+            continue
+        geo = exc.cylinders[name]
+        dq = np.zeros(exc.n)
+        dq[j] = h
+        arm = (exc.cylinder_lengths(q + dq)[name] - exc.cylinder_lengths(q - dq)[name]) / (2 * h)
+        x = exc.cylinder_lengths(q)[name] - geo.length_min
+        V_A, V_B = P[V0_A] + P[A_A] * x, P[V0_B] + P[A_B] * (P[STROKE] - x)
+        k_fd[j] += hyd.G[G_BETA] * (P[A_A] ** 2 / V_A + P[A_B] ** 2 / V_B) * arm**2
     k = joint_stiffness(exc, q)
     assert np.all(k > 0.0)  # every joint of the excavator has its actuator
+    np.testing.assert_allclose(k, k_fd, rtol=1e-5)
+    J_fd = np.column_stack([(exc.forward_kinematics(q + h * e) - exc.forward_kinematics(q - h * e))
+                            / (2 * h) for e in np.eye(exc.n)])
     C = tool_compliance(exc, q)
+    np.testing.assert_allclose(C, J_fd @ np.diag(1.0 / k_fd) @ J_fd.T, rtol=1e-5, atol=1e-14)
     np.testing.assert_allclose(C, C.T, rtol=1e-12)
-    assert np.all(np.linalg.eigvalsh(C) > -1e-18)
-    # a stiffer boom makes a stiffer tool: the compliance is J K^-1 J^T, not K itself
-    J = exc.jacobian(q)
-    np.testing.assert_allclose(C, J @ np.diag(1.0 / k) @ J.T, rtol=1e-12)
     assert tool_stiffness(exc, q) == pytest.approx(1.0 / C[2, 2])
 
 
