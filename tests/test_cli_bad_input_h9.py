@@ -165,3 +165,88 @@ def test_stability_zero_gain_and_plot_still_work(capsys: pytest.CaptureFixture[s
     assert run_app(app, ["stability", "--set", "K_for=0", "--plot", str(plot)]) == 0
     assert "chosen 0" in capsys.readouterr().out
     assert plot.read_bytes()[:4] == b"\x89PNG"
+
+
+#: A parameter file of 'hydrohaptic identify --model gravity' (as it writes one).
+GRAVITY_PARAMS = """[model]
+machine = "excavator-20t"
+model = "gravity"
+offsets = false
+actuators = ["swing", "boom", "stick", "bucket"]
+cond = 47.98
+n_samples = 52
+[params]
+"boom.rho_x" = 14455.4
+"boom.rho_z" = 2301.3
+"stick.rho_x" = 1952.2
+"stick.rho_z" = 405.6
+"bucket.rho_x" = 680.1
+"bucket.rho_z" = 215.5
+[std]
+"boom.rho_x" = 153.0
+"boom.rho_z" = 71.8
+"stick.rho_x" = 122.2
+"stick.rho_z" = 100.2
+"bucket.rho_x" = 48.6
+"bucket.rho_z" = 44.4
+"""
+
+
+@pytest.fixture(scope="module")
+def short_log(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    """A 0.2 s simulated log (MCAP) and a gravity parameter file beside it."""
+    import hydrohaptic as hh
+    from hydrohaptic.sim.run import run_open_loop
+
+    d = tmp_path_factory.mktemp("h9_log")
+    log = d / "run.mcap"
+    run_open_loop(hh.load_machine("excavator-20t"), env="none", input_name="steps",
+                  duration=0.2, seed=0, log_path=log)
+    params = d / "run.params.toml"
+    params.write_text(GRAVITY_PARAMS)
+    return log, params
+
+
+def test_estimation_bad_output_paths(capsys: pytest.CaptureFixture[str], tmp_path: Path,
+                                     monkeypatch: pytest.MonkeyPatch,
+                                     short_log: tuple[Path, Path]) -> None:
+    log, params = short_log
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "sub").mkdir()
+    before = log.read_bytes()
+    cases = [
+        # a folder as --out: "PosixPath('.') has an empty name" traceback
+        (("identify", str(log), "--out", "."), ["--out .", "is a folder"]),
+        (("estimate", str(log), "--params", str(params), "--out", "."),
+         ["--out .", "is a folder"]),
+        # an existing folder: found after the estimate was computed
+        (("estimate", str(log), "--params", str(params), "--out", "sub"),
+         ["--out sub", "is a folder"]),
+        # the input as the output: the log was replaced by its own estimate (exit 0)
+        (("estimate", str(log), "--params", str(params), "--out", str(log)),
+         [f"--out {log}", "is the input file"]),
+        (("estimate", str(log), "--params", str(params), "--out", str(params)),
+         [f"--out {params}", "is the input file"]),
+        (("identify", str(log), "--out", str(log)), [f"--out {log}", "is the input file"]),
+        # a hundred million noise draws: no line for hours
+        (("identify", str(log), "--noise-draws", "100000000"), ["--noise-draws", "100000000"]),
+        # a folder as --params: "no such parameter file"
+        (("estimate", str(log), "--params", "sub", "--out", "e.mcap"),
+         ["sub", "is a folder"]),
+    ]
+    for args, names in cases:
+        line = _refused(capsys, tmp_path, *args)
+        for name in names:
+            assert name in line, (args, line)
+    assert log.read_bytes() == before
+    assert sorted(p.name for p in log.parent.iterdir()) == ["run.mcap", "run.params.toml"]
+
+
+def test_estimate_of_a_short_log_still_writes(capsys: pytest.CaptureFixture[str],
+                                              tmp_path: Path,
+                                              short_log: tuple[Path, Path]) -> None:
+    log, params = short_log
+    out = tmp_path / "e.mcap"
+    assert run_app(app, ["estimate", str(log), "--params", str(params), "--out",
+                         str(out)]) == 0, capsys.readouterr().err
+    assert out.stat().st_size > 0 and "estimates (gravity)" in capsys.readouterr().out

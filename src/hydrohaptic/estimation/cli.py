@@ -45,6 +45,27 @@ def _check_log(log: Path) -> None:
         _fail(f"LOG {log}: no such log file")
 
 
+#: Most ``--noise-draws``: the spread of a standard deviation from n draws is about
+#: 1/sqrt(2 (n - 1)) of it (2.2 % at 1000); more draws only take longer (~20 ms each on a
+#: 30 s log, proportional to the log's length).
+MAX_NOISE_DRAWS = 1000
+
+
+def _check_out(out: Path, *inputs: Path) -> None:
+    """One error line for an ``--out`` file that is a folder, in a folder that does not
+    exist (before any work: a folder was a traceback, or a ``.part`` file left behind) or
+    one of the command's ``inputs`` (it was overwritten: the log replaced by its output)."""
+    from hydrohaptic.cliutil import check_out_file
+
+    try:
+        check_out_file(out, "--out")
+    except ValueError as exc:
+        _fail(str(exc))
+    for path in inputs:
+        if out.resolve() == path.resolve():
+            _fail(f"--out {out}: is the input file {path}; give another file name")
+
+
 def _warn(message: str) -> None:
     sys.stderr.write(f"warning: {message}\n")
 
@@ -103,13 +124,12 @@ def identify(
 
     if model not in MODELS:
         _fail(f"--model must be one of {', '.join(MODELS)}; got {model!r}")
-    if noise_draws != 0 and noise_draws < 2:
-        _fail(f"--noise-draws must be 0 or >= 2; got {noise_draws}")
+    if noise_draws != 0 and not 2 <= noise_draws <= MAX_NOISE_DRAWS:
+        _fail(f"--noise-draws must be 0 or 2..{MAX_NOISE_DRAWS}; got {noise_draws}")
     _check_log(log)
     if out is None:
         out = _beside(log, ".params.toml")
-    if not out.parent.is_dir():
-        _fail(f"--out {out}: folder {out.parent} does not exist")
+    _check_out(out, log)
     checks: dict[str, Any] = {}
     try:
         samples = load_samples(log)
@@ -161,8 +181,7 @@ def estimate(
     _check_log(log)
     if out is None:
         out = _beside(log, ".estimate.mcap")
-    if not out.parent.is_dir():
-        _fail(f"--out {out}: folder {out.parent} does not exist")
+    _check_out(out, log, params)
     checks: dict[str, Any] = {}
     try:
         ident = read_params(params)

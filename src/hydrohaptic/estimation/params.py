@@ -161,6 +161,8 @@ def read_params(path: Path) -> Identification:
         One line naming the file and the field: no such file, not UTF-8, not TOML, a
         missing field, a value of the wrong type, non-finite or beyond its bound.
     """
+    if path.is_dir():
+        raise ValueError(f"{path}: is a folder, not a parameter file")
     if not path.is_file():
         raise ValueError(f"{path}: no such parameter file")
     doc = read_toml(path, "a parameter file", max_bytes=MAX_FILE_BYTES)
