@@ -391,10 +391,12 @@ def simulate(
         # the load behind the machine's spring: semi-implicit Euler, stable and accurate
         # only well below its natural frequency
         w_load = np.sqrt((1.0 / P["C_s"] + P["K_e"]) / P["m_l"])
-        if float(np.max(w_load)) * dt > 0.2:
-            raise ValueError(f"C_s: the load behind the machine's compliance rings at "
-                             f"{float(np.max(w_load)):.3g} rad/s, too fast for dt {dt:g} s "
-                             f"(needs omega dt <= 0.2)")
+        k = int(np.argmax(w_load))
+        if float(w_load.flat[k]) * dt > 0.2:
+            raise ValueError(f"C_s: {float(P['C_s'].flat[k]):g} m/N with m_l "
+                             f"{float(P['m_l'].flat[k]):g} kg rings at "
+                             f"{float(w_load.flat[k]):.3g} rad/s, too fast for the 1-D "
+                             f"simulation's dt {dt:g} s (needs omega dt <= 0.2)")
     x_l = np.zeros(shape)
     v_l = np.zeros(shape)
     ideal_implicit = ((order == "ideal") and (not rate) and n_d == 0 and law.direct_force

@@ -222,6 +222,8 @@ def test_the_verdicts_at_the_closed_loops_gains(exc: hh.Machine) -> None:
     (["--env", "soil"], "--env"),
     (["--subject", "nobody"], "--subject"),
     (["--scheme", "position-impedance"], "--scheme"),
+    # each value valid, together a load too fast for the deadband study's 1 ms step
+    (["--scheme", "rate-stiffness", "--set", "m_l=1e-6"], "C_s"),
 ])
 def test_stability_machine_bad_input(args: list[str], option: str) -> None:
     from hydrohaptic.cli import app

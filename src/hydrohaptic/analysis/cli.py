@@ -161,7 +161,10 @@ def stability(
             _fail(f"--delay {delay:g}: {exc}")
     if plot is not None:
         _check_plot(plot)  # before the analysis: a bad path fails at once, writes nothing
-    doc = stability_report(p, scheme)
+    try:
+        doc = stability_report(p, scheme)
+    except ValueError as exc:  # parameters that each pass but not together (C_s, m_l)
+        _fail(f"--set: {exc}")
     doc["gain_unit"] = gain_unit(scheme, doc["gain_name"])
     if derived is not None:
         doc["closed_loop"] = derived
