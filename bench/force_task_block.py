@@ -22,7 +22,7 @@ subject ``nominal``, target -10 kN). Three sections (``--only NAME ...``):
   calls stable (docs/closedloop.md, "Over plate stiffness x link delay"): the estimate's
   RMS error in free air after the first contact, the valve-command reversals a second
   there, and the outcome;
-* ``stiffness`` - what the 1-D analysis should take for K_e: the machine's own stiffness at
+* ``stiffness`` - what the 1-D analysis takes for C_s and K_e: the machine's own stiffness at
   the tool (valves neutral, in free air, a vertical force of 2, 10 and 20 kN ramped in over
   1 s at the tool point: its mean deflection 1.5-3 s in, beside
   :func:`hydrohaptic.analysis.machine_loop.tool_stiffness`) and the block's contact

@@ -11,7 +11,7 @@ fills them from what ``hydrohaptic simulate MACHINE --scheme S --operator force-
 * the subject's passive hand (:mod:`hydrohaptic.operator.subjects`);
 * the machine's lag as its description splits it: the valve's transport delay, then a
   first-order lag of the spool's time constant;
-* the environment in series with the machine's own stiffness at the tool.
+* the environment behind the machine's own compliance at the tool (``C_s``).
 
 The 1-D model's machine is a rigid position source, but a hydraulic arm is not: with its
 valves closed, its oil columns are springs. The valve sets where the cylinders would be
