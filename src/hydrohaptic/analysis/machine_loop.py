@@ -28,8 +28,8 @@ plant, valves neutral, under a vertical load ramped in over 1 s, gives the same 
 The load behind that spring is what moves with the tool: on the wall the plate (its m_l,
 B_e, K_e) and the arm's own mass at the tool: the effective mass of the oil-column mode
 that moves the tool most along the axis, :func:`tool_mode` (on excavator-20t 2.2 t, a
-2.4 Hz mode with 99 % of the vertical compliance; the plant rings at 2.3-2.5 Hz after a
-step load). The rigid block
+2.4 Hz mode with 99 % of the vertical compliance; the plant's first period after a 2 kN
+step load is 0.44 s, 2.3 Hz). The rigid block
 holds the tool, so the arm's mass does not move and the environment is the machine's
 spring alone (``K_e = 1 / C``, ``m_l`` 1e-6 kg, ``B_e`` 0, ``C_s`` 0).
 
