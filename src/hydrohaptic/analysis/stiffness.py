@@ -81,7 +81,9 @@ def convergence(p: OneDimParams, sweep: Mapping[str, ArrayLike] | None = None, *
     Examples
     --------
     >>> c = convergence(OneDimParams(), {"K_r": [0.01, 0.1]}, duration=8.0)
-    >>> c.converged.tolist()
+    >>> c.converged.tolist()  # K_r 0.01 is still outside the deadband after 8 s
+    [False, True]
+    >>> convergence(OneDimParams(), {"K_r": [0.01, 0.1]}, duration=20.0).converged.tolist()
     [True, True]
     """
     r = simulate(p, scheme, duration=duration, dt=dt, x_des=x_des, sweep=sweep)
