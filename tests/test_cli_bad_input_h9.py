@@ -250,3 +250,76 @@ def test_estimate_of_a_short_log_still_writes(capsys: pytest.CaptureFixture[str]
     assert run_app(app, ["estimate", str(log), "--params", str(params), "--out",
                          str(out)]) == 0, capsys.readouterr().err
     assert out.stat().st_size > 0 and "estimates (gravity)" in capsys.readouterr().out
+
+
+STATIONS = [
+    # refused only after the --log file was opened: a log of a station that never ran
+    (("machine-station", "--insecure", "--duration", "0.1", "--cpus", "a", "--log", "x.mcap"),
+     ["--cpus", "'a'"]),
+    (("machine-station", "--insecure", "--duration", "0.1", "--rt-priority", "100", "--log",
+      "x.mcap"), ["--rt-priority", "100"]),
+    (("operator-station", "--insecure", "--duration", "0.1", "--rt-priority", "-1", "--log",
+      "x.mcap"), ["--rt-priority", "-1"]),
+    # a CPU that is not there, a negative one, an empty list: one warning, then it ran
+    (("machine-station", "--insecure", "--duration", "0.1", "--rt-priority", "0", "--cpus",
+      "9999"), ["--cpus 9999", "no CPU 9999"]),
+    (("machine-station", "--insecure", "--duration", "0.1", "--rt-priority", "0", "--cpus",
+      "-1"), ["--cpus -1", "no CPU -1"]),
+    (("operator-station", "--insecure", "--duration", "0.1", "--rt-priority", "0", "--cpus",
+      ","), ["--cpus", "empty"]),
+    (("machine-station", "--insecure", "--duration", "0.1", "--cpus", "0,,1"),
+     ["--cpus", "item 2 is empty"]),
+    # the address errors did not name the option
+    (("machine-station", "--insecure", "--listen", "bogus"), ["--listen", "'bogus'"]),
+    (("operator-station", "--insecure", "--connect", "bogus"), ["--connect", "'bogus'"]),
+    (("operator-station", "--insecure", "--connect", "127.0.0.1:0"),
+     ["--connect 127.0.0.1:0", "port 0"]),
+    (("machine-station", "--insecure", "--log", "."), ["--log .", "is a folder"]),
+    # a handle that cannot open: the --log file was left behind (--rt-priority 0 and no
+    # --cpus: the test process keeps its scheduling)
+    (("operator-station", "--insecure", "--duration", "0.1", "--rt-priority", "0",
+      "--device", "evdev:/nonexistent", "--log", "x.mcap"), ["/nonexistent"]),
+]
+
+
+@pytest.mark.parametrize(("args", "names"), STATIONS,
+                         ids=[" ".join(a) for a, _ in STATIONS])
+def test_stations_bad_input(capsys: pytest.CaptureFixture[str], tmp_path: Path,
+                            monkeypatch: pytest.MonkeyPatch, args: tuple[str, ...],
+                            names: list[str]) -> None:
+    monkeypatch.chdir(tmp_path)
+    line = _refused(capsys, tmp_path, *args)
+    for name in names:
+        assert name in line, (args, line)
+
+
+def test_station_realtime_line_waits_for_the_open(capsys: pytest.CaptureFixture[str],
+                                                  tmp_path: Path,
+                                                  monkeypatch: pytest.MonkeyPatch) -> None:
+    """A station that cannot open prints its one error line only (the "realtime: ..." line
+    came first before); one that opens prints the realtime line. apply_realtime is
+    replaced: the test process keeps its own scheduling and CPUs."""
+    import hydrohaptic.devices.realtime as realtime
+
+    asked: list[tuple[int, object]] = []
+
+    def fake(priority: int = 0, cpus: object = None, pid: int = 0) -> tuple[bool, str]:
+        asked.append((priority, cpus))
+        return True, f"realtime: SCHED_FIFO priority {priority}, CPUs {cpus}"
+
+    monkeypatch.setattr(realtime, "apply_realtime", fake)
+    monkeypatch.chdir(tmp_path)
+    _refused(capsys, tmp_path, "operator-station", "--insecure", "--duration", "0.1",
+             "--cpus", "0", "--device", "evdev:/nonexistent")
+    assert asked == [(10, [0])]  # asked for before the station is built, as before
+    import signal
+
+    handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        rc = run_app(app, ["machine-station", "--insecure", "--duration", "0.05", "--cpus",
+                           "0", "--listen", "127.0.0.1:0"])
+    finally:
+        for sig, handler in handlers.items():  # the station's own, for its run
+            signal.signal(sig, handler)
+    err = capsys.readouterr().err
+    assert rc == 0 and "realtime: SCHED_FIFO priority 10, CPUs [0]" in err, err

@@ -109,6 +109,8 @@ def _open_log(path: Path | None, meta: dict[str, Any], log_format: str = "mcap",
     except (OSError, ValueError) as exc:
         for w in writers:
             w.close()
+        if path is not None and writers:
+            path.unlink(missing_ok=True)  # the log file of a station that never ran
         _fail(str(exc))
     if not writers:
         return None
@@ -146,20 +148,63 @@ def _station_key(key: Path | None, insecure: bool, host: str) -> bytes | None:
     return None
 
 
-def _realtime(priority: int, cpus: str | None) -> None:
-    """Ask for real-time priority and affinity; one line on stderr says what happened."""
-    from hydrohaptic.devices.realtime import apply_realtime
+def _realtime_request(priority: int, cpus: str | None) -> tuple[int, list[int] | None]:
+    """``--rt-priority`` and ``--cpus`` checked (before any file, socket or bus is opened):
+    the priority and the CPU numbers; one error line for a priority outside 0..99, a CPU
+    list that is empty, has an empty item, or names a CPU this host does not have."""
+    import os
 
-    want = None
-    if cpus is not None:
-        try:
-            want = [int(c) for c in cpus.split(",") if c.strip()]
-        except ValueError:
-            _fail(f"--cpus must be CPU numbers separated by commas, got {cpus!r}")
+    from hydrohaptic.cliutil import split_list
+
     if priority < 0 or priority > 99:
         _fail(f"--rt-priority must be 0..99, got {priority}")
-    if priority or want is not None:
-        sys.stderr.write(apply_realtime(priority, want)[1] + "\n")
+    if cpus is None:
+        return priority, None
+    try:
+        items = split_list(cpus, "--cpus")
+    except ValueError as exc:
+        _fail(str(exc))
+    n_cpu = os.cpu_count() or 1
+    want = []
+    for item in items:
+        try:
+            cpu = int(item)
+        except ValueError:
+            _fail(f"--cpus must be CPU numbers separated by commas, got {item!r} in {cpus!r}")
+        if not 0 <= cpu < n_cpu:
+            _fail(f"--cpus {cpus}: no CPU {cpu} on this host (CPUs 0..{n_cpu - 1})")
+        want.append(cpu)
+    return priority, want
+
+
+def _realtime(priority: int, cpus: list[int] | None) -> str | None:
+    """Ask for real-time priority and affinity; the line that says what happened (printed
+    once the station is open: a station that cannot open prints its one error line)."""
+    from hydrohaptic.devices.realtime import apply_realtime
+
+    if priority or cpus is not None:
+        return apply_realtime(priority, cpus)[1]
+    return None
+
+
+def _check_log_path(log: Path | None) -> None:
+    """One error line for a ``--log`` that is a folder or in a folder that does not exist."""
+    from hydrohaptic.cliutil import check_out_file
+
+    if log is not None:
+        try:
+            check_out_file(log, "--log")
+        except ValueError as exc:
+            _fail(str(exc))
+
+
+def _address(text: str, option: str) -> tuple[str, int]:
+    """``HOST:PORT`` of ``option``; one error line naming the option otherwise."""
+    try:
+        return parse_address(text)
+    except ValueError as exc:
+        _fail(f"{option}: {exc}")
+        raise  # unreachable
 
 
 def keygen(
@@ -198,8 +243,10 @@ def machine_station(
     With --params the feedback force is the identified model's estimate (flagged
     estimator); an unreadable file or parameters of another machine exit with code 2
     before any socket or bus is opened."""
+    addr = _address(listen, "--listen")
+    rt = _realtime_request(rt_priority, cpus)
+    _check_log_path(log)
     try:
-        addr = parse_address(listen)
         secret = _station_key(key, insecure, addr[0])
         # the station (plant, kernels: seconds) once the key and address are good
         from hydrohaptic.runtime.machine_station import MachineStation, MachineStationConfig
@@ -220,20 +267,27 @@ def machine_station(
         st.echo = True
         return st
 
-    _realtime(rt_priority, cpus)
-    _serve(build, writer, duration)
+    _serve(build, writer, duration, rt, log)
 
 
-def _serve(build: Any, writer: Any, duration: float | None) -> None:
-    """Build and open a station, run it (until ``duration`` s or a signal), close it and
-    its log, print its JSON summary. A station that cannot open exits with code 2."""
+def _serve(build: Any, writer: Any, duration: float | None,
+           rt: tuple[int, list[int] | None] = (0, None), log: Path | None = None) -> None:
+    """Ask for real-time scheduling ``rt`` (priority, CPUs), build and open a station, run
+    it (until ``duration`` s or a signal), close it and its log, print its JSON summary.
+    A station that cannot open exits with code 2, its log file ``log`` removed (a log of a
+    station that never ran)."""
+    rt_line = _realtime(*rt)  # before the station's threads start: they inherit it
     try:
         st = build()
         st.open()
     except (OSError, RuntimeError, ValueError) as exc:
         if writer is not None:
             writer.close()
+        if log is not None:
+            log.unlink(missing_ok=True)
         _fail(str(exc))
+    if rt_line is not None:
+        sys.stderr.write(rt_line + "\n")
     token = getattr(getattr(st, "device", None), "token_path", None)
     if token is not None:  # the handle bridge's token file (devices.handle_udp)
         sys.stderr.write(f"udp handle: the bridge's token is in {token}\n")
@@ -262,8 +316,12 @@ def operator_station(
     cpus: CpuOpt = None,
 ) -> None:
     """Run the operator station: handle -> scheme -> commands; feedback force rendered."""
+    addr = _address(connect, "--connect")
+    if addr[1] == 0:
+        _fail(f"--connect {connect}: port 0 is no machine station's port (give HOST:PORT)")
+    rt = _realtime_request(rt_priority, cpus)
+    _check_log_path(log)
     try:
-        addr = parse_address(connect)
         secret = _station_key(key, insecure, addr[0])
         # the station (schemes, devices, kernels) once the key and address are good
         from hydrohaptic.devices import available_devices
@@ -287,5 +345,5 @@ def operator_station(
         _fail(str(exc))
     writer = _open_log(log, {"station": "operator", "device": device, "scheme": scheme,
                              "connect": connect}, log_format, foxglove, ros2)
-    _realtime(rt_priority, cpus)
-    _serve(lambda: OperatorStation(cfg, make_device_spec(device), log=writer), writer, duration)
+    _serve(lambda: OperatorStation(cfg, make_device_spec(device), log=writer), writer, duration,
+           rt, log)
