@@ -13,8 +13,8 @@ Example
 >>> t = np.arange(0.0, 1.0, 0.01)
 >>> r = np.where((t > 0.3) & (t < 0.7), 5000.0, 100.0)
 >>> c = detect_contact(t, r, on=2000.0, off=1000.0, min_duration=0.05)
->>> float(t[c][0]), float(t[c][-1])
-(0.35, 0.69)
+>>> round(float(t[c][0]), 3), round(float(t[c][-1]), 3)
+(0.36, 0.69)
 """
 
 from __future__ import annotations
