@@ -323,3 +323,20 @@ def test_station_realtime_line_waits_for_the_open(capsys: pytest.CaptureFixture[
             signal.signal(sig, handler)
     err = capsys.readouterr().err
     assert rc == 0 and "realtime: SCHED_FIFO priority 10, CPUs [0]" in err, err
+
+
+@pytest.mark.parametrize(("args", "names"), [
+    # ten thousand workers: as many spawned processes (never run here on the old code)
+    (("demo", "--quick", "--workers", "10000", "--out", "o"), ["--workers", "10000"]),
+    # "[Errno 17] File exists: 'afile'": no option named
+    (("demo", "--quick", "--out", "afile"), ["--out afile", "is a file"]),
+    (("demo", "--quick", "--out", "afile/o"), ["--out afile/o", "is a file"]),
+])
+def test_demo_bad_input(capsys: pytest.CaptureFixture[str], tmp_path: Path,
+                        monkeypatch: pytest.MonkeyPatch, args: tuple[str, ...],
+                        names: list[str]) -> None:
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "afile").write_text("not a folder\n")
+    line = _refused(capsys, tmp_path, *args)
+    for name in names:
+        assert name in line, (args, line)

@@ -245,10 +245,15 @@ def demo(
     """
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
+    from hydrohaptic.cliutil import check_out_folder, check_workers
     from hydrohaptic.experiments.demo import run_demo
 
-    if workers < 1:
-        _fail(f"--workers must be >= 1, got {workers}")
+    try:
+        check_workers(workers)  # ten thousand: as many spawned processes, then a hang
+        if not live:
+            check_out_folder(out)
+    except ValueError as exc:
+        _fail(str(exc))
     if live:
         from hydrohaptic.view.live import run_live_session
 
