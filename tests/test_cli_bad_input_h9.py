@@ -340,3 +340,25 @@ def test_demo_bad_input(capsys: pytest.CaptureFixture[str], tmp_path: Path,
     line = _refused(capsys, tmp_path, *args)
     for name in names:
         assert name in line, (args, line)
+
+
+def test_view_refusals_leave_no_log(capsys: pytest.CaptureFixture[str], tmp_path: Path,
+                                    monkeypatch: pytest.MonkeyPatch) -> None:
+    """A --rate or --port the server refuses, or a port in use, came after the session had
+    opened its --log file: an empty log of a session that never ran was left."""
+    import socket
+
+    monkeypatch.chdir(tmp_path)
+    base = ("view", "--duration", "0.1", "--log", "x.mcap")
+    assert "rate" in _refused(capsys, tmp_path, *base, "--port", "0", "--rate", "0")
+    assert "70000" in _refused(capsys, tmp_path, *base, "--port", "70000")
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen(1)
+        port = busy.getsockname()[1]
+        _refused(capsys, tmp_path, *base, "--port", str(port))
+    assert "--log ." in _refused(capsys, tmp_path, "view", "--duration", "0.1", "--log", ".")
+    # a log that was there before a refused start is not removed
+    (tmp_path / "x.mcap").write_bytes(b"old")
+    _refused(capsys, tmp_path, *base, "--port", "0", "--scheme", "bogus")
+    assert (tmp_path / "x.mcap").read_bytes() == b"old"

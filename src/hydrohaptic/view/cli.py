@@ -41,12 +41,23 @@ def view(
         sys.stdout.write(f"serving {url}\n")
         sys.stdout.flush()
 
+    from hydrohaptic.cliutil import check_out_file, fail
+
+    if log is not None:
+        try:
+            check_out_file(log, "--log")
+        except ValueError as exc:
+            fail(str(exc))
+    new_log = log is not None and not log.exists()
     try:
         summary = run_live_session(machine, env=env, scheme=scheme, delay=delay, port=port,
                                    rate=rate, log=log, log_format=log_format,
                                    duration=duration,
                                    open_browser=open_browser, on_ready=ready)
     except (ValueError, MachineError, OSError) as exc:
-        sys.stderr.write(f"error: {exc}\n")
-        raise typer.Exit(code=2) from None
+        # refused before the session ran (a bad --rate or --port, a port in use): the log
+        # file it opened holds nothing of a session
+        if new_log and log is not None:
+            log.unlink(missing_ok=True)
+        fail(str(exc))
     sys.stdout.write(json.dumps(summary, indent=2) + "\n")
