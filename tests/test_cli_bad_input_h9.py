@@ -362,3 +362,13 @@ def test_view_refusals_leave_no_log(capsys: pytest.CaptureFixture[str], tmp_path
     (tmp_path / "x.mcap").write_bytes(b"old")
     _refused(capsys, tmp_path, *base, "--port", "0", "--scheme", "bogus")
     assert (tmp_path / "x.mcap").read_bytes() == b"old"
+
+
+def test_simulate_closed_loop_negative_seed(capsys: pytest.CaptureFixture[str],
+                                            tmp_path: Path,
+                                            monkeypatch: pytest.MonkeyPatch) -> None:
+    """numpy's "expected non-negative integer" named neither --seed nor the value."""
+    monkeypatch.chdir(tmp_path)
+    line = _refused(capsys, tmp_path, "simulate", "excavator-20t", "--duration", "0.05",
+                    "--scheme", "rate-force", "--seed", "-5", "--log", "x.mcap")
+    assert "seed" in line and "-5" in line, line

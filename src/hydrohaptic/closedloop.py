@@ -215,6 +215,8 @@ class ClosedLoop:
             raise ValueError(f"unknown operator {operator!r}; known: {', '.join(OPERATORS)}")
         if not (math.isfinite(delay) and delay >= 0.0):
             raise ValueError(f"delay must be finite and >= 0 s, got {delay!r}")
+        if int(seed) != seed or seed < 0:  # numpy's "expected non-negative integer" named neither
+            raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
         loop_opts = {k: options.pop(k) for k in list(options) if k in LOOP_OPTIONS}
         unknown = set(options) - set(SCHEME_DEFAULTS)
         if unknown:
