@@ -372,3 +372,14 @@ def test_simulate_closed_loop_negative_seed(capsys: pytest.CaptureFixture[str],
     line = _refused(capsys, tmp_path, "simulate", "excavator-20t", "--duration", "0.05",
                     "--scheme", "rate-force", "--seed", "-5", "--log", "x.mcap")
     assert "seed" in line and "-5" in line, line
+
+
+def test_trials_progress_counts_trials(tmp_path: Path) -> None:
+    """One subject's trials showed no progress until all were done (the count was of
+    subjects: 0 of 1, then 1 of 1); now each trial counts."""
+    from hydrohaptic.experiments.trials import run_trials
+
+    seen: list[tuple[int, int]] = []
+    rows = run_trials("log-loader-215", "rate-stiffness", ["expert"], [5000.0, 10000.0], 1,
+                      trial_time=1.5, workers=1, progress=lambda d, t: seen.append((d, t)))
+    assert len(rows) == 2 and seen == [(1, 2), (2, 2)]

@@ -219,8 +219,9 @@ def trials(
                             TimeRemainingColumn(), console=err,
                             disable=as_json or not err.is_terminal)
         with progress:
-            task = progress.add_task("subjects", total=len(subj))
-            plain = PlainProgress(f"trials {scheme}", len(subj), "subjects",
+            n_trials = len(subj) * len(target_list) * reps
+            task = progress.add_task("trials", total=n_trials)
+            plain = PlainProgress(f"trials {scheme}", n_trials, "trials",
                                   enabled=not as_json and not err.is_terminal)
 
             def tick(done: int, total: int, bar: Progress = progress, tid: object = task,

@@ -170,6 +170,7 @@ def run_subject(
     strategy: str | None = TRIALS_STRATEGY,
     setup: Callable[[Any], None] | None = None,
     measure: Callable[[Any], dict[str, Any]] | None = None,
+    on_trial: Callable[[], None] | None = None,
 ) -> list[dict[str, Any]]:
     """All trials of one subject, in a seeded random order per repetition; the operator's
     learned cue-to-force belief (and, for move-and-wait, the believed force rate of a move)
@@ -182,7 +183,7 @@ def run_subject(
     after the operator is configured (strategy, time-out, carried beliefs) and before it
     runs: ablations change the operator, hand or feedback there. ``measure(loop)`` after
     the run returns extra fields for the trial's dict (diagnostics). Both must be
-    picklable to run on Dask workers.
+    picklable to run on Dask workers. ``on_trial()`` is called after each trial (progress).
 
     Returns a list of :class:`Trial` dicts (so that it can run on a Dask worker).
     """
@@ -251,6 +252,8 @@ def run_subject(
                 strategy=op.strategy, judged=judged, moves=n_moves,
             ).as_dict(), "stop_reason": op.stop_reason, **extra})
             order += 1
+            if on_trial is not None:
+                on_trial()
     return out
 
 
@@ -313,7 +316,9 @@ def run_trials(
 ) -> list[dict[str, Any]]:
     """Every subject's trials; subjects run in parallel on a local Dask cluster when
     ``workers`` > 1 (each subject's trials stay sequential: the subject learns).
-    ``strategy``, ``setup`` and ``measure`` as in :func:`run_subject`.
+    ``strategy``, ``setup`` and ``measure`` as in :func:`run_subject`. ``progress(done,
+    total)`` counts trials: after each trial when the subjects run here, after each
+    subject (all its trials) on the cluster.
 
     Raises
     ------
@@ -327,11 +332,18 @@ def run_trials(
     kw = {"delay": delay, "seed": seed, "trial_time": trial_time, "log_dir": ld,
           "options": options, "strategy": strategy, "setup": setup, "measure": measure}
     rows: list[dict[str, Any]] = []
+    per_subject = len(targets) * reps
+    total = per_subject * len(subjects)
     if workers <= 1 or len(subjects) == 1:
-        for k, a in enumerate(args):
-            rows.extend(run_subject(*a, **kw))  # type: ignore[arg-type]
+        done = [0]
+
+        def one_trial() -> None:
+            done[0] += 1
             if progress is not None:
-                progress(k + 1, len(args))
+                progress(done[0], total)
+
+        for a in args:
+            rows.extend(run_subject(*a, **kw, on_trial=one_trial))  # type: ignore[arg-type]
         return rows
     from dask.distributed import Client, LocalCluster, as_completed
 
@@ -342,7 +354,7 @@ def run_trials(
         for k, f in enumerate(as_completed(futs), start=1):
             rows.extend(f.result())
             if progress is not None:
-                progress(k, len(args))
+                progress(k * per_subject, total)
     rows.sort(key=lambda r: (r["subject"], r["order"]))
     return rows
 
