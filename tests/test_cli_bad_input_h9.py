@@ -383,3 +383,20 @@ def test_trials_progress_counts_trials(tmp_path: Path) -> None:
     rows = run_trials("log-loader-215", "rate-stiffness", ["expert"], [5000.0, 10000.0], 1,
                       trial_time=1.5, workers=1, progress=lambda d, t: seen.append((d, t)))
     assert len(rows) == 2 and seen == [(1, 2), (2, 2)]
+
+
+@pytest.mark.parametrize(("args", "option", "value"), [
+    (("sweep", "--workers", "abc"), "--workers", "'abc'"),
+    (("trials", "--reps", "1.5"), "--reps", "'1.5'"),
+    (("view", "--port=x"), "--port", "'x'"),
+    (("simulate", "excavator-20t", "--duration", ""), "--duration", "''"),
+])
+def test_parser_refusals_name_the_value(capsys: pytest.CaptureFixture[str], tmp_path: Path,
+                                        monkeypatch: pytest.MonkeyPatch,
+                                        args: tuple[str, ...], option: str,
+                                        value: str) -> None:
+    """typer's "Invalid value for '--workers': Input should be a valid integer" named the
+    option but not what was given."""
+    monkeypatch.chdir(tmp_path)
+    line = _refused(capsys, tmp_path, *args)
+    assert f"got {value}" in line and f"'{option}'" in line, line

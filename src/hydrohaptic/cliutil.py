@@ -103,6 +103,11 @@ def run_app(app: Any, args: Sequence[str] | None = None, prog_name: str = "hydro
             sys.stdout.write(ctx.get_help() + "\n")  # a bare command: its help
             return 0
         message = exc.format_message() if hasattr(exc, "format_message") else str(exc)
+        given = _given_value(sys.argv[1:] if args is None else list(args),
+                             getattr(getattr(exc, "param", None), "opts", None) or ())
+        if given is not None and repr(given) not in message:
+            # typer's "Input should be a valid integer" does not say what was given
+            message = f"{message.rstrip('.')}, got {given!r}"
         where = f" (see '{ctx.command_path} --help')" if ctx is not None else ""
         sys.stderr.write(error_line(message.rstrip(".")) + where + "\n")
         return EXIT_BAD_INPUT
@@ -110,6 +115,27 @@ def run_app(app: Any, args: Sequence[str] | None = None, prog_name: str = "hydro
         sys.stderr.write(error_line(str(exc)) + "\n")
         return EXIT_BAD_INPUT
     return rv if isinstance(rv, int) else 0
+
+
+def _given_value(args: Sequence[str], opts: Sequence[str]) -> str | None:
+    """The value given on the command line ``args`` to the option named ``opts`` (the last
+    one given, as the parser takes it: ``--opt VALUE`` or ``--opt=VALUE``); None if none.
+
+    >>> _given_value(["sweep", "--workers", "abc"], ["--workers"])
+    'abc'
+    >>> _given_value(["view", "--port=x"], ["--port"]), _given_value(["view"], ["--port"])
+    ('x', None)
+    """
+    found = None
+    for k, token in enumerate(args):
+        for opt in opts:
+            if not opt.startswith("-"):
+                continue
+            if token == opt and k + 1 < len(args):
+                found = args[k + 1]
+            elif token.startswith(opt + "="):
+                found = token[len(opt) + 1:]
+    return found
 
 
 def check_duration(value: float, option: str = "--duration") -> float:
