@@ -400,3 +400,30 @@ def test_parser_refusals_name_the_value(capsys: pytest.CaptureFixture[str], tmp_
     monkeypatch.chdir(tmp_path)
     line = _refused(capsys, tmp_path, *args)
     assert f"got {value}" in line and f"'{option}'" in line, line
+
+
+def test_unwritable_output_folders_are_named(capsys: pytest.CaptureFixture[str],
+                                             tmp_path: Path,
+                                             monkeypatch: pytest.MonkeyPatch) -> None:
+    """A folder the user cannot write to: refused before any work, naming the option (the
+    tests may run as root, who may write anywhere: os.access answers "no" for ro/ here)."""
+    import os
+
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    real_access = os.access
+
+    def access(path: object, mode: int, **kw: object) -> bool:
+        if Path(str(path)).resolve() == ro.resolve() and mode & os.W_OK:
+            return False
+        return real_access(path, mode, **kw)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(os, "access", access)
+    monkeypatch.chdir(tmp_path)
+    for args, option in [(("stability", "--plot", "ro/x.png"), "--plot ro/x.png"),
+                         (("demo", "--quick", "--out", "ro/d"), "--out ro/d"),
+                         (("demo", "--quick", "--out", "ro"), "--out ro"),
+                         (("view", "--duration", "0.1", "--log", "ro/x.mcap"),
+                          "--log ro/x.mcap")]:
+        line = _refused(capsys, tmp_path, *args)
+        assert option in line and "not writable" in line, line

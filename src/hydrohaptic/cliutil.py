@@ -204,7 +204,11 @@ def check_out_folder(path: Path, option: str = "--out") -> bool:
         if parent.exists():
             if not parent.is_dir():
                 raise ValueError(f"{option} {path}: {parent} is a file, not a folder")
+            if not path.exists() and not os.access(parent, os.W_OK | os.X_OK):
+                raise ValueError(f"{option} {path}: folder {parent} is not writable")
             break
+    if path.is_dir() and not os.access(path, os.W_OK | os.X_OK):
+        raise ValueError(f"{option} {path}: folder is not writable")
     return path.is_dir()
 
 
@@ -216,6 +220,8 @@ def check_out_file(path: Path, option: str = "--out") -> Path:
     if not path.parent.is_dir():
         what = "is a file, not a folder" if path.parent.exists() else "does not exist"
         raise ValueError(f"{option} {path}: folder {path.parent} {what}")
+    if not os.access(path.parent, os.W_OK | os.X_OK):
+        raise ValueError(f"{option} {path}: folder {path.parent} is not writable")
     return path
 
 
