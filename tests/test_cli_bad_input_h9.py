@@ -427,3 +427,28 @@ def test_unwritable_output_folders_are_named(capsys: pytest.CaptureFixture[str],
                           "--log ro/x.mcap")]:
         line = _refused(capsys, tmp_path, *args)
         assert option in line and "not writable" in line, line
+
+
+CONFLICTS = [
+    # options of another mode, ignored before
+    (("trials", "--subject", "P01", "--reps", "1"), ["--subject", "--human"]),
+    (("trials", "--rest", "5", "--device", "gamepad"), ["--rest, --device", "--human"]),
+    (("trials", "--open"), ["--open", "--human"]),
+    (("demo", "--live", "--quick"), ["--quick", "--live"]),
+    (("demo", "--live", "--out", "x", "--workers", "3"), ["--out, --workers", "--live"]),
+    (("machine-station", "--insecure", "--duration", "0.1", "--log-format", "ros2"),
+     ["--log-format ros2", "--log"]),
+    (("operator-station", "--insecure", "--duration", "0.1", "--log-format", "ros2"),
+     ["--log-format ros2", "--log"]),
+    (("view", "--duration", "0.1", "--log-format", "ros2"), ["--log-format ros2", "--log"]),
+]
+
+
+@pytest.mark.parametrize(("args", "names"), CONFLICTS, ids=[" ".join(a) for a, _ in CONFLICTS])
+def test_conflicting_options(capsys: pytest.CaptureFixture[str], tmp_path: Path,
+                             monkeypatch: pytest.MonkeyPatch, args: tuple[str, ...],
+                             names: list[str]) -> None:
+    monkeypatch.chdir(tmp_path)
+    line = _refused(capsys, tmp_path, *args)
+    for name in names:
+        assert name in line, (args, line)

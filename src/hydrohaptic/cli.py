@@ -254,6 +254,11 @@ def demo(
             check_out_folder(out)
     except ValueError as exc:
         _fail(str(exc))
+    # the report's options, given with --live: ignored before
+    ignored = [name for name, on in (("--out", out != Path("demo-out")), ("--quick", quick),
+                                     ("--workers", workers != 2)) if on]
+    if live and ignored:
+        _fail(f"{', '.join(ignored)}: not with --live (the live session writes no report)")
     if live:
         from hydrohaptic.view.live import run_live_session
 

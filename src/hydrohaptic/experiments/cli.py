@@ -175,6 +175,14 @@ def trials(
                       30.0 if trial_time is None else trial_time, seed, out, subject, rest,
                       port, device, alongside, open_browser, as_json)
         return
+    # the options of --human, given without it: ignored before (a subject id not recorded)
+    human_only = {"--subject": subject is not None, "--rest": rest != 60.0,
+                  "--port": port != 8765, "--device": device is not None,
+                  "--alongside": alongside is not None, "--open": open_browser}
+    given = [name for name, on in human_only.items() if on]
+    if given:
+        _fail(f"{', '.join(given)}: only with --human (a person at the handle); the "
+              "simulated subjects are --subjects")
     if trial_time is None:
         trial_time = 10.0
 

@@ -79,6 +79,8 @@ def _open_log(path: Path | None, meta: dict[str, Any], log_format: str = "mcap",
 
     if log_format not in LOG_FORMATS:
         _fail(f"--log-format must be one of {', '.join(LOG_FORMATS)}, got {log_format!r}")
+    if path is None and log_format != "mcap":
+        _fail(f"--log-format {log_format} needs --log FILE (the format of that file)")
     if foxglove is not None and not 1 <= foxglove <= 65535:
         _fail(f"--foxglove must be a TCP port 1..65535, got {foxglove}")
     if ros2:

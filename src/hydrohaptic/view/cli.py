@@ -48,6 +48,8 @@ def view(
             check_out_file(log, "--log")
         except ValueError as exc:
             fail(str(exc))
+    elif log_format != "mcap":
+        fail(f"--log-format {log_format} needs --log FILE (the format of that file)")
     new_log = log is not None and not log.exists()
     try:
         summary = run_live_session(machine, env=env, scheme=scheme, delay=delay, port=port,
