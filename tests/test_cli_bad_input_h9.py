@@ -452,3 +452,32 @@ def test_conflicting_options(capsys: pytest.CaptureFixture[str], tmp_path: Path,
     line = _refused(capsys, tmp_path, *args)
     for name in names:
         assert name in line, (args, line)
+
+
+@pytest.mark.parametrize(("data", "names"), [
+    (b"garbage,x\n1,2\n", ["no column key"]),  # KeyError 'gain' traceback before
+    (b"\xff\xfe", ["utf-8"]),  # UnicodeDecodeError traceback
+])
+def test_sweep_resumes_only_a_results_csv(capsys: pytest.CaptureFixture[str], tmp_path: Path,
+                                          monkeypatch: pytest.MonkeyPatch, data: bytes,
+                                          names: list[str]) -> None:
+    """An --out folder holding a sweep.csv that is not one of the sweep's (the file kept)."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "o").mkdir()
+    (tmp_path / "o" / "sweep.csv").write_bytes(data)
+    line = _refused(capsys, tmp_path, *SWEEP)
+    assert "--out o" in line and "sweep.csv" in line and all(n in line for n in names), line
+    assert (tmp_path / "o" / "sweep.csv").read_bytes() == data
+
+
+def test_read_results_names_line_and_column(tmp_path: Path) -> None:
+    from hydrohaptic.experiments.sweep import COLUMNS, read_results
+
+    p = tmp_path / "sweep.csv"
+    row = ["k", "rate-force", "1", "0", "expert", "1", "True", "0", "x", "0", "0", "0"]
+    p.write_text(",".join(COLUMNS) + "\n" + ",".join(row) + "\n")
+    with pytest.raises(ValueError, match=r"line 2, column f_final_N: 'x' is not a number"):
+        read_results(p)
+    row[8] = "12.5"
+    p.write_text(",".join(COLUMNS) + "\n" + ",".join(row) + "\n")
+    assert read_results(p)[0]["f_final_N"] == 12.5

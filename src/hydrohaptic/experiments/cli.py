@@ -94,8 +94,12 @@ def sweep(
         _fail(str(exc))
     if scheduler is not None:
         _check_scheduler(scheduler)
-    out.mkdir(parents=True, exist_ok=True)
     csv_path = out / "sweep.csv"
+    try:
+        read_results(csv_path)  # a resumed sweep's file: readable before a cluster starts
+    except ValueError as exc:
+        _fail(f"--out {out}: {exc}")
+    out.mkdir(parents=True, exist_ok=True)
     progress = Progress(TextColumn("[bold]sweep"), BarColumn(), MofNCompleteColumn(),
                         TimeRemainingColumn(), console=err,
                         disable=as_json or not err.is_terminal)

@@ -158,15 +158,35 @@ def grid(schemes: Sequence[str], gains: Sequence[float], delays: Sequence[float]
 
 
 def read_results(path: Path) -> list[dict[str, Any]]:
-    """Rows of an existing results CSV (empty if there is none)."""
+    """Rows of an existing results CSV (empty if there is none).
+
+    Raises
+    ------
+    ValueError
+        One line naming the file, and the row or column, for a file that is not a results
+        CSV of :data:`COLUMNS` (not UTF-8, a column missing, a value not a number).
+    """
     if not path.exists():
         return []
-    with open(path, newline="", encoding="utf-8") as fh:
-        rows = list(csv.DictReader(fh))
-    for r in rows:
+    try:
+        with open(path, newline="", encoding="utf-8") as fh:
+            reader = csv.DictReader(fh)
+            rows = list(reader)
+            header = list(reader.fieldnames or [])
+    except (UnicodeDecodeError, csv.Error) as exc:
+        raise ValueError(f"{path}: not a sweep results CSV ({exc})") from None
+    missing = [c for c in COLUMNS if c not in header]
+    if missing:
+        raise ValueError(f"{path}: not a sweep results CSV (no column {', '.join(missing)}); "
+                         "move it away or give another --out")
+    for n, r in enumerate(rows, start=2):  # line 1: the header
         for k in ("gain", "delay", "duration", "growth", "f_final_N", "overshoot", "settle_s",
                   "wall_s"):
-            r[k] = float(r[k])
+            try:
+                r[k] = float(r[k])
+            except (TypeError, ValueError):
+                raise ValueError(f"{path}: line {n}, column {k}: {r[k]!r} is not a number"
+                                 ) from None
         r["stable"] = r["stable"] == "True"
     return rows
 
