@@ -481,3 +481,27 @@ def test_read_results_names_line_and_column(tmp_path: Path) -> None:
     row[8] = "12.5"
     p.write_text(",".join(COLUMNS) + "\n" + ",".join(row) + "\n")
     assert read_results(p)[0]["f_final_N"] == 12.5
+
+
+def test_human_alongside_rows_are_checked_before_the_session(
+        capsys: pytest.CaptureFixture[str], tmp_path: Path,
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """A trials.json whose rows are not trials was taken; the page was served, and after the
+    person's session the statistics failed (KeyError 'subject'): their results unwritten."""
+    import json
+
+    monkeypatch.chdir(tmp_path)
+    doc = {"machine": "log-loader-215", "schemes": {"rate-stiffness": {"trials": [{"x": 1}]}}}
+    (tmp_path / "a.json").write_text(json.dumps(doc))
+    line = _refused(capsys, tmp_path, "trials", "--human", "--out", "o", "--alongside",
+                    "a.json")
+    assert "a.json: schemes.rate-stiffness.trials[0]: no field 'machine'" in line, line
+    row = {"machine": "log-loader-215", "scheme": "rate-stiffness", "subject": "expert",
+           "rep": 0, "order": 0, "target_N": 5000.0, "achieved_N": "5000", "estimated_N": 0.0,
+           "error_N": 0.0, "t_stop_s": 1.0, "stopped": True, "oscillation_growth": 0.0,
+           "events": 0}
+    doc["schemes"]["rate-stiffness"]["trials"] = [row]
+    (tmp_path / "a.json").write_text(json.dumps(doc))
+    line = _refused(capsys, tmp_path, "trials", "--human", "--out", "o", "--alongside",
+                    "a.json")
+    assert "trials[0].achieved_N: '5000'" in line, line

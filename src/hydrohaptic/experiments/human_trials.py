@@ -360,10 +360,44 @@ def simulated_rows(path: str | Path, machine: str, scheme: str) -> list[dict[str
         raise ValueError(f"{path}: not a trials.json (a JSON object)")
     if doc.get("machine") != machine:
         raise ValueError(f"{path}: trials of machine {doc.get('machine')!r}, not {machine!r}")
-    block = doc.get("schemes", {}).get(scheme)
+    schemes = doc.get("schemes", {})
+    block = schemes.get(scheme) if isinstance(schemes, dict) else None
     if not isinstance(block, dict) or not block.get("trials"):
         raise ValueError(f"{path}: no trials of scheme {scheme!r}")
-    return [{**r, "subject_kind": r.get("subject_kind", "simulated")} for r in block["trials"]]
+    rows = block["trials"]
+    if not isinstance(rows, list):
+        raise ValueError(f"{path}: schemes.{scheme}.trials is not a list of trials")
+    for k, r in enumerate(rows):
+        _check_trial_row(r, f"{path}: schemes.{scheme}.trials[{k}]")
+    return [{**r, "subject_kind": r.get("subject_kind", "simulated")} for r in rows]
+
+
+def _check_trial_row(row: Any, where: str) -> None:
+    """ValueError naming ``where`` and the field unless ``row`` holds every field of a
+    :class:`~hydrohaptic.experiments.trials.Trial` without a default, of its type (the
+    statistics and the figure of a person's session read them: a row without ``subject``
+    failed only after the person's trials, and their results were not written)."""
+    from dataclasses import MISSING, fields
+
+    from hydrohaptic.experiments.trials import Trial
+
+    if not isinstance(row, dict):
+        raise ValueError(f"{where}: not a trial (a JSON object)")
+    for f in fields(Trial):
+        if f.default is not MISSING:
+            continue
+        if f.name not in row:
+            raise ValueError(f"{where}: no field {f.name!r}")
+        value = row[f.name]
+        if f.name in ("machine", "scheme", "subject"):
+            ok = isinstance(value, str)
+        elif f.name == "stopped":
+            ok = isinstance(value, bool)
+        else:
+            ok = isinstance(value, int | float) and not isinstance(value, bool)
+        if not ok:
+            raise ValueError(f"{where}.{f.name}: {value!r} is not of the type of a trial's "
+                             f"{f.name}")
 
 
 def write_results(out: str | Path, result: dict[str, Any], protocol: HumanProtocol,
