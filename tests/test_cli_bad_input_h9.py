@@ -505,3 +505,24 @@ def test_human_alongside_rows_are_checked_before_the_session(
     line = _refused(capsys, tmp_path, "trials", "--human", "--out", "o", "--alongside",
                     "a.json")
     assert "trials[0].achieved_N: '5000'" in line, line
+
+
+@pytest.mark.skipif(not Path("/dev/zero").exists(), reason="needs /dev/zero")
+@pytest.mark.parametrize(("args", "names"), [
+    # each read the device without end (memory growing) before
+    (("machine-station", "--key", "/dev/zero", "--duration", "0.1"),
+     ["--key /dev/zero", "not a regular file"]),
+    (("machine-station", "--insecure", "--plant", "j1939:/dev/zero", "--duration", "0.1"),
+     ["/dev/zero", "too large"]),
+    (("operator-station", "--insecure", "--device", "j1939:/dev/zero", "--duration", "0.1"),
+     ["/dev/zero", "too large"]),
+    (("trials", "--human", "--out", "o", "--alongside", "/dev/zero"),
+     ["/dev/zero", "more than"]),
+])
+def test_endless_input_files_are_refused(capsys: pytest.CaptureFixture[str], tmp_path: Path,
+                                         monkeypatch: pytest.MonkeyPatch,
+                                         args: tuple[str, ...], names: list[str]) -> None:
+    monkeypatch.chdir(tmp_path)
+    line = _refused(capsys, tmp_path, *args)
+    for name in names:
+        assert name in line, (args, line)

@@ -44,10 +44,13 @@ def read_toml(path: Path, what: str, *, hint: str = "",
         valid TOML (the parser's message, or nested too deeply), cannot read.
     """
     try:
-        raw = path.read_bytes()
+        with open(path, "rb") as fh:
+            # at most one byte past the bound: a device or a pipe (/dev/zero) never ends
+            raw = fh.read(max_bytes + 1)
         if len(raw) > max_bytes:
-            raise ValueError(f"{path}: {len(raw)} bytes is too large for {what} "
-                             f"(at most {max_bytes})")
+            size = path.stat().st_size if path.is_file() else 0
+            count = f"{size} bytes is" if size > max_bytes else f"more than {max_bytes} bytes is"
+            raise ValueError(f"{path}: {count} too large for {what} (at most {max_bytes})")
         return tomllib.loads(raw.decode("utf-8"))
     except UnicodeDecodeError as exc:
         raise ValueError(f"{path}: not UTF-8 text (byte {exc.start}: "

@@ -352,8 +352,13 @@ def results_document(machine: str, scheme: str, rows: Sequence[dict[str, Any]],
 def simulated_rows(path: str | Path, machine: str, scheme: str) -> list[dict[str, Any]]:
     """The trials of ``scheme`` on ``machine`` in a trials.json (of ``hydrohaptic trials``),
     to put beside a person's. Raises ValueError when it has none."""
+    limit = 64 << 20  # bytes: a trials.json of 450 trials is ~0.2 MB
     try:
-        doc = json.loads(Path(path).read_text(encoding="utf-8"))
+        with open(path, "rb") as fh:
+            raw = fh.read(limit + 1)  # bounded: a device or a pipe (/dev/zero) never ends
+        if len(raw) > limit:
+            raise ValueError(f"more than {limit} bytes")
+        doc = json.loads(raw.decode("utf-8"))
     except (OSError, ValueError) as exc:
         raise ValueError(f"{path}: cannot read a trials.json ({exc})") from None
     if not isinstance(doc, dict):

@@ -139,6 +139,9 @@ def _station_key(key: Path | None, insecure: bool, host: str) -> bytes | None:
     if key is not None and insecure:
         raise ValueError("--key and --insecure exclude each other")
     if key is not None:
+        if key.exists() and not key.is_file():  # a device or a pipe: read without end
+            raise ValueError(f"--key {key}: not a regular file (make a key file with "
+                             "'hydrohaptic keygen --out FILE')")
         return read_key(key)  # KeyFileError (a ValueError) names the file and the problem
     if not insecure:
         raise ValueError("give --key FILE (make one with 'hydrohaptic keygen --out FILE' and "
