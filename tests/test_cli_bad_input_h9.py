@@ -526,3 +526,14 @@ def test_endless_input_files_are_refused(capsys: pytest.CaptureFixture[str], tmp
     line = _refused(capsys, tmp_path, *args)
     for name in names:
         assert name in line, (args, line)
+
+
+def test_trials_line_counts_the_trials_run(capsys: pytest.CaptureFixture[str],
+                                           tmp_path: Path) -> None:
+    """One trial run printed "0 trials, mean error nan N" (the statistics' n, which needs
+    two trials)."""
+    rc = run_app(app, ["trials", "--out", str(tmp_path / "o"), "--subjects", "expert",
+                       "--targets", "5000", "--reps", "1", "--trial-time", "1.5"])
+    out = capsys.readouterr().out
+    assert rc == 0 and "1 trial(s), too few with an achieved force" in out, out
+    assert "nan" not in out

@@ -261,8 +261,13 @@ def trials(
         return
     for scheme, d in doc["schemes"].items():  # type: ignore[attr-defined]
         s = d["summary"]
-        Console().print(f"{scheme}: {s['n']} trials, mean error {s['mean']:.0f} N, SD "
-                        f"{s['sd']:.0f} N, 95 % CI {s['ci95'][0]:.0f} .. {s['ci95'][1]:.0f} N")
+        if not s["n"]:  # one trial, or none with a force: "0 trials, mean error nan" before
+            Console().print(f"{scheme}: {s['trials']} trial(s), too few with an achieved force "
+                            "for error statistics (at least 2)")
+            continue
+        Console().print(f"{scheme}: {s['trials']} trials ({s['n']} with a force), mean error "
+                        f"{s['mean']:.0f} N, SD {s['sd']:.0f} N, 95 % CI {s['ci95'][0]:.0f} .. "
+                        f"{s['ci95'][1]:.0f} N")
 
 
 def _human_trials(machine: str, scheme: str, targets: str, reps: int, delay: float,
