@@ -537,3 +537,16 @@ def test_trials_line_counts_the_trials_run(capsys: pytest.CaptureFixture[str],
     out = capsys.readouterr().out
     assert rc == 0 and "1 trial(s), too few with an achieved force" in out, out
     assert "nan" not in out
+
+
+@pytest.mark.parametrize(("out", "names"), [
+    ("", ["--out .", "is a folder"]),  # "error: . exists; a key is never overwritten"
+    (".", ["--out .", "is a folder"]),
+    ("nodir/k", ["--out nodir/k", "does not exist"]),  # "nodir/k: No such file or directory"
+])
+def test_keygen_bad_out(capsys: pytest.CaptureFixture[str], tmp_path: Path,
+                        monkeypatch: pytest.MonkeyPatch, out: str, names: list[str]) -> None:
+    monkeypatch.chdir(tmp_path)
+    line = _refused(capsys, tmp_path, "keygen", "--out", out, "--force")
+    for name in names:
+        assert name in line, line

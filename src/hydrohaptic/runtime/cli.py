@@ -217,14 +217,19 @@ def keygen(
     force: Annotated[bool, typer.Option("--force", help="Overwrite an existing file.")] = False,
 ) -> None:
     """Write a new random station secret (32 bytes, hex, file mode 0600) for --key."""
+    from hydrohaptic.cliutil import check_out_file
     from hydrohaptic.runtime.secure import write_key
 
     try:
+        check_out_file(out, "--out")  # '' and '.' were "error: . exists"
+    except ValueError as exc:
+        _fail(str(exc))
+    try:
         path = write_key(out, force=force)
     except FileExistsError:
-        _fail(f"{out} exists; a key is never overwritten without --force")
+        _fail(f"--out {out}: exists; a key is never overwritten without --force")
     except OSError as exc:
-        _fail(f"{out}: {exc.strerror or exc}")
+        _fail(f"--out {out}: {exc.strerror or exc}")
     sys.stdout.write(f"wrote {path} (mode 0600): copy it to both stations, pass --key {path}\n")
 
 
