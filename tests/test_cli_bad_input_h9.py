@@ -550,3 +550,21 @@ def test_keygen_bad_out(capsys: pytest.CaptureFixture[str], tmp_path: Path,
     line = _refused(capsys, tmp_path, "keygen", "--out", out, "--force")
     for name in names:
         assert name in line, line
+
+
+def test_station_foxglove_port_in_use_leaves_no_log(capsys: pytest.CaptureFixture[str],
+                                                    tmp_path: Path,
+                                                    monkeypatch: pytest.MonkeyPatch) -> None:
+    """--foxglove on a port in use: refused after the --log file was opened, which was
+    left behind."""
+    pytest.importorskip("foxglove")
+    from hydrohaptic.datalog.live import FoxgloveLive
+
+    monkeypatch.chdir(tmp_path)
+    busy = FoxgloveLive(0)
+    try:
+        line = _refused(capsys, tmp_path, "machine-station", "--insecure", "--duration",
+                        "0.1", "--log", "x.mcap", "--foxglove", str(busy.port))
+    finally:
+        busy.close()
+    assert str(busy.port) in line, line
