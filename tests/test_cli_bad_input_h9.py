@@ -568,3 +568,32 @@ def test_station_foxglove_port_in_use_leaves_no_log(capsys: pytest.CaptureFixtur
     finally:
         busy.close()
     assert str(busy.port) in line, line
+
+
+@pytest.mark.parametrize(("args", "names"), [
+    # a bound of 0 (1e-300 s, 1e15 s), inf (1e-40 s), 24 % off (1e12 s), and a
+    # "--set: Array must not contain infs or NaNs" that named neither option nor value
+    (("stability", "--set", "delay=1e-300"), ["--set delay=1e-300", "1e-9"]),
+    (("stability", "--delay", "1e-40"), ["--delay 1e-40"]),
+    (("stability", "--delay", "1e12"), ["--delay 1e+12", "86400"]),
+    (("stability", "--delay", "1e100"), ["--delay 1e+100"]),
+])
+def test_stability_delay_outside_the_analysis(capsys: pytest.CaptureFixture[str],
+                                              tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                              args: tuple[str, ...], names: list[str]) -> None:
+    monkeypatch.chdir(tmp_path)
+    line = _refused(capsys, tmp_path, *args)
+    for name in names:
+        assert name in line, line
+
+
+def test_stability_delay_bounds_still_hold(capsys: pytest.CaptureFixture[str]) -> None:
+    """At the ends of the range the bound is sound: at 1e-9 s the zero-delay one (Routh's
+    closed form, 0.179485 1/s), at 86400 s on the 1/T law the bound follows from 1e3 to
+    1e9 s (7.854e-3 / T: an integrating loop with a delay crosses -180 deg at pi / 2T)."""
+    import json
+
+    for delay, expect in (("1e-9", 0.179485), ("86400", 0.00785398 / 86400)):
+        assert run_app(app, ["stability", "--delay", delay, "--json"]) == 0
+        got = json.loads(capsys.readouterr().out)["max_gain"]
+        assert abs(got / expect - 1.0) < 2e-3, (delay, got)

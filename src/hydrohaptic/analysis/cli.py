@@ -159,6 +159,14 @@ def stability(
             p = p.with_(delay=delay)
         except ValueError as exc:
             _fail(f"--delay {delay:g}: {exc}")
+    from hydrohaptic.cliutil import MAX_DURATION
+
+    if p.delay and not 1e-9 <= p.delay <= MAX_DURATION:
+        # the Pade polynomials' coefficients over- or underflow: a bound of 0 or inf (below
+        # 1e-20 s), 0 or "Array must not contain infs" (1e15 s and up); 1e12 s: 24 % off
+        given = f"--delay {p.delay:g}" if delay is not None else f"--set delay={p.delay:g}"
+        _fail(f"{given}: the delay must be 0 or in 1e-9 .. {MAX_DURATION:.0f} s (a day) for "
+              "the linear analysis")
     if plot is not None:
         _check_plot(plot)  # before the analysis: a bad path fails at once, writes nothing
     try:
