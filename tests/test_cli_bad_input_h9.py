@@ -34,7 +34,7 @@ def _refused(capsys: pytest.CaptureFixture[str], folder: Path, *args: str) -> st
     return lines[0]
 
 
-SWEEP = ("sweep", "--out", "o", "--duration", "0.05", "--gains", "1", "--delays", "0",
+SWEEP = ("sweep", "--out", "o", "--duration", "0.1", "--gains", "1", "--delays", "0",
          "--subjects", "expert", "--schemes", "rate-force")
 
 
@@ -64,6 +64,8 @@ EXPERIMENTS = [
     (_sweep(subjects=","), ["--subjects", "empty"]),
     # a delay far longer than the cell: a MemoryError traceback (a petabyte delay line)
     (_sweep(delays="1e12"), ["delays", "1000000000000.0"]),
+    # a cell too short to judge: "zero-size array to reduction operation" traceback
+    (_sweep(duration="0.02"), ["duration", "at least 0.1 s", "0.02"]),
     # a scheduler address without a port: Dask's ValueError traceback
     (_sweep(scheduler="bogus"), ["--scheduler", "'bogus'"]),
     # ten thousand local workers: "too many open files", then a hang

@@ -37,6 +37,10 @@ from hydrohaptic.teleop.registry import resolve_scheme
 COLUMNS = ("key", "scheme", "gain", "delay", "subject", "duration", "stable", "growth",
            "f_final_N", "overshoot", "settle_s", "wall_s")
 
+#: Shortest cell, s: :func:`run_cell` judges growth on the last two quarters of a cell,
+#: sampled every 10 ms; each quarter then holds at least 2 samples.
+MIN_CELL_DURATION = 0.1
+
 #: Handle target the hand pushes towards, m (5 mm on the wrist's +-10 mm travel).
 X_DES = 0.005
 
@@ -140,8 +144,12 @@ def grid(schemes: Sequence[str], gains: Sequence[float], delays: Sequence[float]
     for g in gains:
         if not (g >= 0.0 and math.isfinite(g)):
             raise ValueError(f"gains must be finite and >= 0, got {g!r}")
-    if not duration > 0.0:
-        raise ValueError(f"duration must be > 0 s, got {duration!r}")
+    if not duration >= MIN_CELL_DURATION:
+        # run_cell compares the last two quarters of the cell in samples every 10 ms
+        # (dt 1 ms, decimate 10): below 0.05 s one of them is empty (a numpy traceback)
+        raise ValueError(f"duration must be at least {MIN_CELL_DURATION:g} s (a quarter of "
+                         f"the cell holds the samples a cell's growth is judged on), got "
+                         f"{duration!r}")
     for d in delays:
         if not (d >= 0.0 and math.isfinite(d)):
             raise ValueError(f"delays must be finite and >= 0 s, got {d!r}")
