@@ -61,6 +61,10 @@ EXPERIMENTS = [
     (_sweep(gains="1,,2"), ["--gains", "'1,,2'", "item 2 is empty"]),
     (_sweep(delays="0,"), ["--delays", "'0,'"]),
     (_sweep(schemes=","), ["--schemes", "empty"]),
+    # the same value twice: the same cells run twice, two rows of one key in sweep.csv
+    (_sweep(gains="1,1.0"), ["--gains", "1 is given twice"]),
+    (_sweep(subjects="expert,expert"), ["--subjects", "'expert' is given twice"]),
+    ((*TRIALS, "--schemes", "rate-stiffness,rate-stiffness"), ["--schemes", "twice"]),
     (_sweep(subjects=","), ["--subjects", "empty"]),
     # a delay far longer than the cell: a MemoryError traceback (a petabyte delay line)
     (_sweep(delays="1e12"), ["delays", "1000000000000.0"]),
@@ -271,6 +275,8 @@ STATIONS = [
       ","), ["--cpus", "empty"]),
     (("machine-station", "--insecure", "--duration", "0.1", "--cpus", "0,,1"),
      ["--cpus", "item 2 is empty"]),
+    (("machine-station", "--insecure", "--duration", "0.1", "--cpus", "0,0"),
+     ["--cpus", "'0' is given twice"]),
     # the address errors did not name the option
     (("machine-station", "--insecure", "--listen", "bogus"), ["--listen", "'bogus'"]),
     (("operator-station", "--insecure", "--connect", "bogus"), ["--connect", "'bogus'"]),

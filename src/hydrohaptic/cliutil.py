@@ -178,19 +178,24 @@ def split_list(text: str, option: str) -> list[str]:
         if not item:
             raise ValueError(f"{option} {text!r}: item {k} is empty (give comma-separated "
                              "values)")
+        if item in items[:k - 1]:  # the same cell, trial block or CPU twice: a typo
+            raise ValueError(f"{option} {text!r}: {item!r} is given twice")
     return items
 
 
 def split_floats(text: str, option: str) -> list[float]:
     """The comma-separated numbers of ``text`` (:func:`split_list`); ValueError naming
     ``option`` and the item that is not a number."""
-    values = []
+    values: list[float] = []
     for item in split_list(text, option):
         try:
-            values.append(float(item))
+            value = float(item)
         except ValueError:
             raise ValueError(f"{option} must be comma-separated numbers, got {item!r} in "
                              f"{text!r}") from None
+        if value in values:  # 1 and 1.0: the same value twice
+            raise ValueError(f"{option} {text!r}: {value:g} is given twice")
+        values.append(value)
     return values
 
 
