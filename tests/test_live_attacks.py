@@ -134,8 +134,9 @@ def test_a_client_that_never_reads_does_not_hold_the_writer():
         total = time.perf_counter() - t0
         assert live.sent == 20000
         # no write waited for the stalled socket (a blocked one would wait for ever);
-        # 0.5 s allows for the shared test machine's scheduling
-        assert worst < 0.5 and total < 20.0, (worst, total)
+        # 2 s allows for the shared test machine's scheduling (0.60 s seen with the suite
+        # and another job on its 2 cores)
+        assert worst < 2.0 and total < 20.0, (worst, total)
         fresh, fbuf = _connect(live.port)
         _, ch2, fbuf = _hello(fresh, fbuf)
         _send(fresh, json.dumps({"op": "subscribe", "subscriptions": [

@@ -332,7 +332,11 @@ def test_operator_station_with_the_c_bridge_arms_and_moves_the_machine(c_bridge)
     assert mj["counts"].get("armed", 0) >= 1, mj
     dev = oout["device"]
     # every state the bridge sent is accepted (but those before the station's socket was
-    # read); it receives a render frame per station tick once the station has heard it
-    assert dev["accepted"] >= 0.95 * bout["sent"] and dev["rejected"] == {}, (dev, bout)
+    # read) and none refused but as late (13 of 1430 were 'stale' with the suite and
+    # another job on the machine's 2 cores: the station's check of their age, working);
+    # it receives a render frame per station tick once the station has heard it
+    late = dev["rejected"].get("stale", 0)
+    assert dev["accepted"] >= 0.95 * bout["sent"], (dev, bout)
+    assert set(dev["rejected"]) <= {"stale"} and late <= 0.02 * bout["sent"], (dev, bout)
     assert bout["received"] >= 0.5 * bout["sent"] and bout["rejected"] == 0, (dev, bout)
     assert dev["timeouts"] == 1  # the bridge's end, once
