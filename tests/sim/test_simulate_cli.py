@@ -46,3 +46,28 @@ def test_simulate_rejects_bad_options(tmp_path: Path) -> None:
     res = runner.invoke(app, ["simulate", "excavator-20t", "--log",
                               str(tmp_path / "missing" / "x.mcap")])
     assert res.exit_code == 2 and "does not exist" in res.output
+
+
+def test_simulate_refuses_options_of_the_other_mode_and_bad_values(tmp_path: Path) -> None:
+    """Options a run would drop (the closed loop's without --scheme, --input with it), a
+    negative seed and log rates the plant cannot sample: one line naming the option and
+    the value, exit 2, no log written."""
+    log = tmp_path / "x.mcap"
+    cases = [
+        (["--delay", "-1"], "--delay -1.0"),
+        (["--operator", "bogus", "--link", "udp"], "--operator bogus, --link udp"),
+        (["--scheme", "rate-force", "--input", "sine"], "--input sine"),
+        (["--seed", "-1"], "--seed"),
+        (["--log", str(log), "--log-rate", "inf"], "--log-rate"),
+        (["--log", str(log), "--log-rate", "2000"], "--log-rate"),
+        (["--scheme", "rate-force", "--log", str(log), "--log-rate", "300"], "--log-rate 300"),
+    ]
+    for args, named in cases:
+        res = runner.invoke(app, ["simulate", "excavator-20t", "--duration", "0.05", *args])
+        assert res.exit_code == 2, (args, res.output)
+        assert named in res.output and res.output.strip().count("\n") == 0, (args, res.output)
+        assert not log.exists(), args
+    # the same values where they apply still run
+    res = runner.invoke(app, ["simulate", "excavator-20t", "--duration", "0.05", "--scheme",
+                              "rate-force", "--delay", "0.01", "--json"])
+    assert res.exit_code == 0, res.output

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import sys
 from pathlib import Path
 from typing import Annotated
@@ -70,6 +71,27 @@ def simulate(
         _fail(f"--log-format must be mcap or ros2, got {log_format!r}")
     if link not in ("memory", "udp"):
         _fail(f"--link must be memory or udp, got {link!r}")
+    if seed < 0:
+        _fail(f"--seed must be an integer >= 0, got {seed}")
+    if scheme is None:
+        # options of the closed loop, given to an open-loop run: say so rather than drop them
+        given = [f"{name} {value}" for name, value, default in (
+            ("--operator", operator, "force-target"), ("--delay", delay, 0.0),
+            ("--link", link, "memory")) if value != default]
+        if given:
+            _fail(f"{', '.join(given)}: only for --scheme runs (the closed loop); give "
+                  f"--scheme or leave {'them' if len(given) > 1 else 'it'} out")
+    elif input_name != "steps":
+        _fail(f"--input {input_name}: only for open-loop runs; in a --scheme run the "
+              f"simulated operator drives the valves")
+    if log is not None:
+        ticks = 1000.0 / log_rate if math.isfinite(log_rate) and log_rate > 0.0 else math.nan
+        if not 1.0 <= ticks:  # NaN fails too
+            _fail(f"--log-rate must be > 0 and at most 1000 samples/s (the plant's 1 ms "
+                  f"step), got {log_rate!r}")
+        if scheme is not None and abs(ticks - round(ticks)) > 1e-9:
+            _fail(f"--log-rate {log_rate!r}: a --scheme run samples every whole number of its "
+                  f"1 ms ticks, so 1000 / rate must be an integer (e.g. 1000, 500, 200, 100)")
     scheme_options: dict[str, object] = {}
     scheme_label = scheme
     if scheme is not None:
