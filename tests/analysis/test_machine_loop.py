@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Callable
 
 import numpy as np
 import pytest
@@ -29,11 +30,11 @@ def exc() -> hh.Machine:
     return hh.load_machine("excavator-20t")
 
 
-def test_tool_stiffness_is_what_the_plant_gives_under_a_slow_load(exc: hh.Machine) -> None:
-    """The plant, valves neutral, in free air, 10 kN ramped in over 1 s at the tool point
-    (a step would ring the oil columns at 2-3 Hz): its mean deflection 1.5-3 s in gives the
-    stiffness that the linearised oil columns predict, within 5 % (measured 4.96e5 N/m
-    against 5.01e5)."""
+def _tool_deflection(exc: hh.Machine, force_N: Callable[[int], float], steps: int
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """The plant settled 3 s at the working pose, valves neutral, in free air, then
+    ``force_N(k)`` N applied vertically at the tool point at step k: (the pose before the
+    load, rad; the tool point's height change after each step, m)."""
     from hydrohaptic.sim.plant import Plant
 
     plant = Plant(exc, env="none")
@@ -43,17 +44,25 @@ def test_tool_stiffness_is_what_the_plant_gives_under_a_slow_load(exc: hh.Machin
     q = plant.data.qpos[plant._qpos_adr].copy()
     d, b, site = plant.data, plant.tool_body, plant.tool_site
     z0 = float(plant.tool_point_state()[0][2])
-    F = -1.0e4
-    z = []
-    for k in range(3000):
-        f = F * min(1.0, (k + 1) / 1000)
-        r = d.site_xpos[site] - d.xipos[b]
+    z = np.empty(steps)
+    for k in range(steps):
+        f = force_N(k)
+        r = d.site_xpos[site] - d.xipos[b]  # the force at the tool point: its moment
         d.xfrc_applied[b, :3] = (0.0, 0.0, f)
         d.xfrc_applied[b, 3:] = np.cross(r, (0.0, 0.0, f))
         plant.step(u)
-        if k >= 1500:
-            z.append(float(plant.tool_point_state()[0][2]) - z0)
-    measured = F / float(np.mean(z))
+        z[k] = float(plant.tool_point_state()[0][2]) - z0
+    return q, z
+
+
+def test_tool_stiffness_is_what_the_plant_gives_under_a_slow_load(exc: hh.Machine) -> None:
+    """The plant, valves neutral, in free air, 10 kN ramped in over 1 s at the tool point
+    (a step would ring the oil columns at 2-3 Hz): its mean deflection 1.5-3 s in gives the
+    stiffness that the linearised oil columns predict, within 5 % (measured 4.96e5 N/m
+    against 5.01e5)."""
+    F = -1.0e4
+    q, z = _tool_deflection(exc, lambda k: F * min(1.0, (k + 1) / 1000), 3000)
+    measured = F / float(np.mean(z[1500:]))
     assert measured == pytest.approx(tool_stiffness(exc, q), rel=0.05)
     # the plant settled where the model is evaluated by default
     np.testing.assert_allclose(q, working_pose(exc), atol=0.02)
@@ -63,24 +72,9 @@ def test_tool_mode_is_the_ring_of_the_plant_after_a_step_load(exc: hh.Machine) -
     """A 2 kN step at the tool point, valves neutral: the plant's first period of the ring
     (0.44 s, 2.3 Hz) is the arm's oil-column mode at the tool within 10 % (2.39 Hz). The
     tool's own z-mass with the other directions free (1.8 t) would give 2.66 Hz, 17 % off."""
-    from hydrohaptic.sim.plant import Plant
-
-    plant = Plant(exc, env="none")
-    u = np.zeros(exc.n)
-    for _ in range(3000):
-        plant.step(u)
-    q = plant.data.qpos[plant._qpos_adr].copy()
-    d, b, site = plant.data, plant.tool_body, plant.tool_site
-    z0 = float(plant.tool_point_state()[0][2])
-    z = []
-    for _ in range(1500):
-        r = d.site_xpos[site] - d.xipos[b]
-        d.xfrc_applied[b, :3] = (0.0, 0.0, -2.0e3)
-        d.xfrc_applied[b, 3:] = np.cross(r, (0.0, 0.0, -2.0e3))
-        plant.step(u)
-        z.append(float(plant.tool_point_state()[0][2]) - z0)
+    q, z = _tool_deflection(exc, lambda k: -2.0e3, 1500)
     zz = np.asarray(z) - np.mean(z[750:])
-    crossings = np.flatnonzero(np.diff(np.sign(zz)) != 0) * plant.dt
+    crossings = np.flatnonzero(np.diff(np.sign(zz)) != 0) * 1.0e-3  # the 1 ms step
     period = crossings[2] - crossings[0]
     w, m_arm = tool_mode(exc, q)
     assert 1.0 / period == pytest.approx(w / (2.0 * math.pi), rel=0.10)

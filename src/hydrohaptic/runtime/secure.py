@@ -276,15 +276,20 @@ class SecureChannel:
         one."""
         if not self.authenticated:
             return b""
-        if len(nonce_o) != NONCE_BYTES:
-            raise ProtocolError("bad_pairing", f"nonce of {len(nonce_o)} bytes")
-        if nonce_o in self._seen_nonces:
-            raise ProtocolError("replayed", "hello nonce seen before")
+        self._check_hello_nonce(nonce_o)
         self._seen_nonces.add(nonce_o)
         self._offers.pop(nonce_o, None)
         self.nonce_o, self.nonce_m = nonce_o, secrets.token_bytes(NONCE_BYTES)
         self._derive()
         return self.nonce_m
+
+    def _check_hello_nonce(self, nonce_o: bytes) -> None:
+        """Machine: raise ProtocolError ``bad_pairing`` for a malformed ``N_o``, ``replayed``
+        for one already paired with."""
+        if len(nonce_o) != NONCE_BYTES:
+            raise ProtocolError("bad_pairing", f"nonce of {len(nonce_o)} bytes")
+        if nonce_o in self._seen_nonces:
+            raise ProtocolError("replayed", "hello nonce seen before")
 
     def offer(self, nonce_o: bytes, session: int, data: Any = None) -> bytes:
         """Machine: answer a ``Hello`` that authenticated, without spending its ``N_o``:
@@ -301,10 +306,7 @@ class SecureChannel:
         """
         if not self.authenticated:
             return b""
-        if len(nonce_o) != NONCE_BYTES:
-            raise ProtocolError("bad_pairing", f"nonce of {len(nonce_o)} bytes")
-        if nonce_o in self._seen_nonces:
-            raise ProtocolError("replayed", "hello nonce seen before")
+        self._check_hello_nonce(nonce_o)
         got = self._offers.get(nonce_o)
         if got is not None:
             return got[0]
