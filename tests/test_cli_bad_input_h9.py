@@ -38,6 +38,18 @@ SWEEP = ("sweep", "--out", "o", "--duration", "0.1", "--gains", "1", "--delays",
          "--subjects", "expert", "--schemes", "rate-force")
 
 
+def _refused_naming(capsys: pytest.CaptureFixture[str], folder: Path,
+                    monkeypatch: pytest.MonkeyPatch, args: tuple[str, ...],
+                    names: list[str]) -> None:
+    """Run ``args`` in ``folder`` (which holds a plain file ``afile``) and check the one
+    refusal line names every one of ``names``."""
+    monkeypatch.chdir(folder)
+    (folder / "afile").write_text("not a folder\n")
+    line = _refused(capsys, folder, *args)
+    for name in names:
+        assert name in line, (args, line)
+
+
 def _sweep(**over: str) -> tuple[str, ...]:
     args = list(SWEEP)
     for name, value in over.items():
@@ -102,11 +114,7 @@ EXPERIMENTS = [
 def test_experiments_bad_input(capsys: pytest.CaptureFixture[str], tmp_path: Path,
                                monkeypatch: pytest.MonkeyPatch, args: tuple[str, ...],
                                names: list[str]) -> None:
-    monkeypatch.chdir(tmp_path)
-    (tmp_path / "afile").write_text("not a folder\n")
-    line = _refused(capsys, tmp_path, *args)
-    for name in names:
-        assert name in line, (args, line)
+    _refused_naming(capsys, tmp_path, monkeypatch, args, names)
 
 
 def test_workers_bound_is_per_core() -> None:
@@ -157,11 +165,7 @@ STABILITY = [
 def test_stability_bad_input(capsys: pytest.CaptureFixture[str], tmp_path: Path,
                              monkeypatch: pytest.MonkeyPatch, args: tuple[str, ...],
                              names: list[str]) -> None:
-    monkeypatch.chdir(tmp_path)
-    (tmp_path / "afile").write_text("not a folder\n")
-    line = _refused(capsys, tmp_path, *args)
-    for name in names:
-        assert name in line, (args, line)
+    _refused_naming(capsys, tmp_path, monkeypatch, args, names)
 
 
 def test_stability_zero_gain_and_plot_still_work(capsys: pytest.CaptureFixture[str],
@@ -295,10 +299,7 @@ STATIONS = [
 def test_stations_bad_input(capsys: pytest.CaptureFixture[str], tmp_path: Path,
                             monkeypatch: pytest.MonkeyPatch, args: tuple[str, ...],
                             names: list[str]) -> None:
-    monkeypatch.chdir(tmp_path)
-    line = _refused(capsys, tmp_path, *args)
-    for name in names:
-        assert name in line, (args, line)
+    _refused_naming(capsys, tmp_path, monkeypatch, args, names)
 
 
 def test_station_realtime_line_waits_for_the_open(capsys: pytest.CaptureFixture[str],
@@ -343,11 +344,7 @@ def test_station_realtime_line_waits_for_the_open(capsys: pytest.CaptureFixture[
 def test_demo_bad_input(capsys: pytest.CaptureFixture[str], tmp_path: Path,
                         monkeypatch: pytest.MonkeyPatch, args: tuple[str, ...],
                         names: list[str]) -> None:
-    monkeypatch.chdir(tmp_path)
-    (tmp_path / "afile").write_text("not a folder\n")
-    line = _refused(capsys, tmp_path, *args)
-    for name in names:
-        assert name in line, (args, line)
+    _refused_naming(capsys, tmp_path, monkeypatch, args, names)
 
 
 def test_view_refusals_leave_no_log(capsys: pytest.CaptureFixture[str], tmp_path: Path,
@@ -456,10 +453,7 @@ CONFLICTS = [
 def test_conflicting_options(capsys: pytest.CaptureFixture[str], tmp_path: Path,
                              monkeypatch: pytest.MonkeyPatch, args: tuple[str, ...],
                              names: list[str]) -> None:
-    monkeypatch.chdir(tmp_path)
-    line = _refused(capsys, tmp_path, *args)
-    for name in names:
-        assert name in line, (args, line)
+    _refused_naming(capsys, tmp_path, monkeypatch, args, names)
 
 
 @pytest.mark.parametrize(("data", "names"), [
@@ -530,10 +524,7 @@ def test_human_alongside_rows_are_checked_before_the_session(
 def test_endless_input_files_are_refused(capsys: pytest.CaptureFixture[str], tmp_path: Path,
                                          monkeypatch: pytest.MonkeyPatch,
                                          args: tuple[str, ...], names: list[str]) -> None:
-    monkeypatch.chdir(tmp_path)
-    line = _refused(capsys, tmp_path, *args)
-    for name in names:
-        assert name in line, (args, line)
+    _refused_naming(capsys, tmp_path, monkeypatch, args, names)
 
 
 def test_trials_line_counts_the_trials_run(capsys: pytest.CaptureFixture[str],
@@ -589,10 +580,7 @@ def test_station_foxglove_port_in_use_leaves_no_log(capsys: pytest.CaptureFixtur
 def test_stability_delay_outside_the_analysis(capsys: pytest.CaptureFixture[str],
                                               tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
                                               args: tuple[str, ...], names: list[str]) -> None:
-    monkeypatch.chdir(tmp_path)
-    line = _refused(capsys, tmp_path, *args)
-    for name in names:
-        assert name in line, line
+    _refused_naming(capsys, tmp_path, monkeypatch, args, names)
 
 
 def test_stability_delay_bounds_still_hold(capsys: pytest.CaptureFixture[str]) -> None:
