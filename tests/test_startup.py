@@ -69,3 +69,21 @@ def test_unknown_command_still_suggests() -> None:
     res = CliRunner().invoke(app, ["simulat"])
     assert res.exit_code == 2
     assert "simulate" in res.output
+
+
+def test_the_command_line_leaves_glfw_unloaded_unless_asked() -> None:
+    """No command renders with MuJoCo, so the command line sets MUJOCO_GL to "disable"
+    when the environment leaves it unset: MuJoCo's import then skips GLFW through cffi
+    (0.06-0.12 s of every start). A value the user set is kept."""
+    import os
+
+    args = ["simulate", "excavator-20t", "--duration", "0.01"]
+    env = {k: v for k, v in os.environ.items() if k != "MUJOCO_GL"}
+    res = subprocess.run([sys.executable, "-c", _PROBE, json.dumps(args)], env=env,
+                         capture_output=True, text=True, timeout=120, check=True)
+    mods = set(json.loads(res.stdout.rpartition("\nMODULES ")[2]))
+    assert "mujoco" in mods and "glfw" not in mods
+    env["MUJOCO_GL"] = "glfw"
+    res = subprocess.run([sys.executable, "-c", _PROBE, json.dumps(args)], env=env,
+                         capture_output=True, text=True, timeout=120, check=True)
+    assert "glfw" in set(json.loads(res.stdout.rpartition("\nMODULES ")[2]))

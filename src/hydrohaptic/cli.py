@@ -325,10 +325,20 @@ def bench(
                       f"{lp['runs']})")
 
 
+#: What the command line sets ``MUJOCO_GL`` to when the environment leaves it unset: no
+#: command renders with MuJoCo (the view draws in the browser), and MuJoCo's import then
+#: skips loading GLFW through cffi (about 0.06-0.12 s of every start, and of every worker
+#: process the demo and sweeps spawn, which inherit it).
+MUJOCO_GL_DEFAULT = "disable"
+
+
 def main() -> None:
     """Console-script entry point: every refused input one ``error:`` line, exit 2."""
+    import os
+
     from hydrohaptic.cliutil import run_app
 
+    os.environ.setdefault("MUJOCO_GL", MUJOCO_GL_DEFAULT)
     sys.exit(run_app(app))
 
 
