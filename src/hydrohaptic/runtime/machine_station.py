@@ -388,7 +388,7 @@ class MachineStation:
             for raw, addr in link.receive(TICK_DATAGRAMS):  # a flood cannot stall the tick
                 acc = self.safety.receive(raw, addr, t)
                 if acc is not None:
-                    if acc.reply_hello and acc.reply is not None:
+                    if acc.reply is not None:
                         session, to, nonce_o, nonce_m = acc.reply  # an offer, or paired
                         self._send(HelloAck(self.cfg.machine, self.machine.n,
                                             1.0 / self.cfg.control_period, nonce_o,

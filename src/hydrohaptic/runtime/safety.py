@@ -161,11 +161,10 @@ def _within(v: Sequence[float], lim: float) -> bool:
 
 @dataclass
 class Accepted:
-    """The frame just accepted, or None; ``reply_hello`` asks the station to answer a
-    hello with ``reply``: (session id, address, ``N_o``, ``N_m``) of the answer."""
+    """The frame just accepted, or None; a ``reply`` asks the station to answer a hello:
+    (session id, address, ``N_o``, ``N_m``) of the answer."""
 
     frame: Frame
-    reply_hello: bool = False
     reply: tuple[int, tuple[str, int], bytes, bytes] | None = None
 
 
@@ -381,7 +380,7 @@ class MachineSafety:
     def _hello(self, frame: Frame, addr: tuple[str, int], t: float) -> Accepted | None:
         ch = self.channel
         if self.session == frame.session and addr == self.peer:  # repeated: answer again
-            return Accepted(frame, True, (frame.session, addr, ch.nonce_o, ch.nonce_m))
+            return Accepted(frame, (frame.session, addr, ch.nonce_o, ch.nonce_m))
         if not self._may_pair(t):
             self.reject(t, "pairing_refused",
                         f"session {frame.session} from {addr}; paired {self.session}")
@@ -389,10 +388,9 @@ class MachineSafety:
         assert isinstance(frame.msg, Hello)
         nonce_o = frame.msg.nonce
         try:
-            if not ch.authenticated:
-                ch.pair(nonce_o)
+            if not ch.authenticated:  # no keys to derive: paired on the hello
                 self._pair(frame.session, addr, frame.seq, t - frame.t, t)
-                return Accepted(frame, True, (frame.session, addr, b"", b""))
+                return Accepted(frame, (frame.session, addr, b"", b""))
             nonce_m = ch.offer(nonce_o, frame.session, t - frame.t)  # a spent N_o: replayed
         except ProtocolError as exc:
             self.reject(t, exc.reason, str(exc))
@@ -405,7 +403,7 @@ class MachineSafety:
             self.provisional = True
         # else: a confirmed session whose link is lost: answered only, pairs at its first
         # session frame (_confirm), so that a copied hello cannot end the session
-        return Accepted(frame, True, (frame.session, addr, nonce_o, nonce_m))
+        return Accepted(frame, (frame.session, addr, nonce_o, nonce_m))
 
     def _confirm(self, frame: Frame, addr: tuple[str, int], t: float) -> bool:
         """A session frame that opened under the provisional pairing's keys or under an
