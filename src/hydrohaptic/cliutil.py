@@ -230,6 +230,15 @@ def check_out_file(path: Path, option: str = "--out") -> Path:
     return path
 
 
+def out_file_arg(path: Path, option: str) -> Path:
+    """:func:`check_out_file` for a command's option: ``path``, or the refusal's one line
+    and exit 2 (:func:`fail`)."""
+    try:
+        return check_out_file(path, option)
+    except ValueError as exc:
+        fail(str(exc))
+
+
 def remove_empty_folder(path: Path) -> None:
     """Remove ``path`` (and nothing else) if it is an empty folder: what a refused command
     made before it failed."""

@@ -71,3 +71,10 @@ def test_simulate_refuses_options_of_the_other_mode_and_bad_values(tmp_path: Pat
     res = runner.invoke(app, ["simulate", "excavator-20t", "--duration", "0.05", "--scheme",
                               "rate-force", "--delay", "0.01", "--json"])
     assert res.exit_code == 0, res.output
+
+
+def test_simulate_log_that_is_a_folder(tmp_path: Path) -> None:
+    """A --log that is a folder: one line naming it (it was "[Errno 21] Is a directory")."""
+    res = runner.invoke(app, ["simulate", "excavator-20t", "--duration", "0.05", "--log",
+                              str(tmp_path)])
+    assert res.exit_code == 2 and f"--log {tmp_path}: is a folder" in res.output

@@ -44,12 +44,9 @@ def _check_plot(path: Path) -> None:
     wrote ``.png``, ``--plot fig`` wrote ``fig.png``)."""
     from matplotlib.backend_bases import FigureCanvasBase
 
-    from hydrohaptic.cliutil import check_out_file
+    from hydrohaptic.cliutil import out_file_arg
 
-    try:
-        check_out_file(path, "--plot")
-    except ValueError as exc:
-        _fail(str(exc))
+    out_file_arg(path, "--plot")
     kinds = FigureCanvasBase.get_supported_filetypes()
     if path.suffix.lower().lstrip(".") not in kinds:
         _fail(f"--plot {path}: give a file name ending in .png (or {', '.join(sorted(kinds))}), "

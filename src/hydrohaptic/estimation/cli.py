@@ -55,12 +55,9 @@ def _check_out(out: Path, *inputs: Path) -> None:
     """One error line for an ``--out`` file that is a folder, in a folder that does not
     exist (before any work: a folder was a traceback, or a ``.part`` file left behind) or
     one of the command's ``inputs`` (it was overwritten: the log replaced by its output)."""
-    from hydrohaptic.cliutil import check_out_file
+    from hydrohaptic.cliutil import out_file_arg
 
-    try:
-        check_out_file(out, "--out")
-    except ValueError as exc:
-        _fail(str(exc))
+    out_file_arg(out, "--out")
     for path in inputs:
         if out.resolve() == path.resolve():
             _fail(f"--out {out}: is the input file {path}; give another file name")

@@ -194,13 +194,10 @@ def _realtime(priority: int, cpus: list[int] | None) -> str | None:
 
 def _check_log_path(log: Path | None) -> None:
     """One error line for a ``--log`` that is a folder or in a folder that does not exist."""
-    from hydrohaptic.cliutil import check_out_file
+    from hydrohaptic.cliutil import out_file_arg
 
     if log is not None:
-        try:
-            check_out_file(log, "--log")
-        except ValueError as exc:
-            _fail(str(exc))
+        out_file_arg(log, "--log")
 
 
 def _address(text: str, option: str) -> tuple[str, int]:
@@ -217,13 +214,10 @@ def keygen(
     force: Annotated[bool, typer.Option("--force", help="Overwrite an existing file.")] = False,
 ) -> None:
     """Write a new random station secret (32 bytes, hex, file mode 0600) for --key."""
-    from hydrohaptic.cliutil import check_out_file
+    from hydrohaptic.cliutil import out_file_arg
     from hydrohaptic.runtime.secure import write_key
 
-    try:
-        check_out_file(out, "--out")  # '' and '.' were "error: . exists"
-    except ValueError as exc:
-        _fail(str(exc))
+    out_file_arg(out, "--out")  # '' and '.' were "error: . exists"
     try:
         path = write_key(out, force=force)
     except FileExistsError:

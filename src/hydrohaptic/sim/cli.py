@@ -12,7 +12,7 @@ import typer
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
-from hydrohaptic.cliutil import PlainProgress, check_duration
+from hydrohaptic.cliutil import PlainProgress, check_duration, out_file_arg
 from hydrohaptic.cliutil import fail as _fail
 from hydrohaptic.machines import MachineError
 from hydrohaptic.sim.environments import ENVIRONMENTS
@@ -65,8 +65,8 @@ def simulate(
         check_duration(duration)
     except ValueError as exc:
         _fail(str(exc))
-    if log is not None and not log.parent.exists():
-        _fail(f"--log folder {log.parent} does not exist")
+    if log is not None:
+        out_file_arg(log, "--log")  # a folder was "[Errno 21] Is a directory"
     if log_format not in ("mcap", "ros2"):
         _fail(f"--log-format must be mcap or ros2, got {log_format!r}")
     if link not in ("memory", "udp"):

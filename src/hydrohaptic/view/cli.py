@@ -41,13 +41,10 @@ def view(
         sys.stdout.write(f"serving {url}\n")
         sys.stdout.flush()
 
-    from hydrohaptic.cliutil import check_out_file, fail
+    from hydrohaptic.cliutil import fail, out_file_arg
 
     if log is not None:
-        try:
-            check_out_file(log, "--log")
-        except ValueError as exc:
-            fail(str(exc))
+        out_file_arg(log, "--log")
     elif log_format != "mcap":
         fail(f"--log-format {log_format} needs --log FILE (the format of that file)")
     new_log = log is not None and not log.exists()
