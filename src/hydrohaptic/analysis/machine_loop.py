@@ -59,8 +59,7 @@ ENVIRONMENTS = ("wall", "block")
 #: (``hydrohaptic.closedloop.LOOP_OPTIONS["master_damping"]``; a test holds them equal).
 MASTER_DAMPING = 5.0
 
-#: The 1-D model's gain names per scheme, from the scheme registry's names
-#: (``None``: the same name).
+#: The 1-D model's gains per scheme: its name -> the scheme registry's name.
 _GAINS: dict[str, dict[str, str]] = {
     "position-force": {"K_pos": "K_pos", "K_for": "K_for"},
     "rate-force": {"K_vel": "K_vel", "K_for": "K_for"},
