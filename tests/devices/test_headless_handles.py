@@ -126,3 +126,22 @@ def test_human_trials_refuse_a_device_that_cannot_open(tmp_path: Path, device: s
     assert len(lines) == 1 and lines[0].startswith(f"error: {device}: "), r.stderr[-2000:]
     assert "Traceback" not in r.stderr and r.stdout == ""
     assert not out.exists()
+
+
+def test_human_trials_refuse_the_device_before_loading_the_trials(tmp_path: Path, no_pad):
+    """The refusal comes before the trials' statistics (scipy.stats), the plant (MuJoCo)
+    and the page are loaded: it was about 6 s of imports and set-up on an idle machine."""
+    code = ("import sys\n"
+            "from hydrohaptic.cli import main\n"
+            f"sys.argv = ['hydrohaptic', 'trials', '--human', '--device', 'gamepad', "
+            f"'--port', '0', '--out', {str(tmp_path / 'trials')!r}]\n"
+            "try:\n"
+            "    main()\n"
+            "except SystemExit as exc:\n"
+            "    print('exit', exc.code)\n"
+            "print(sorted(m for m in ('scipy.stats', 'mujoco', 'hydrohaptic.view.trials')\n"
+            "             if m in sys.modules))\n")
+    r = subprocess.run([sys.executable, "-c", code], env=HEADLESS, stdin=subprocess.DEVNULL,
+                       capture_output=True, text=True, timeout=60)
+    assert r.stdout.splitlines() == ["exit 2", "[]"], (r.stdout, r.stderr[-2000:])
+    assert r.stderr.startswith("error: gamepad: ")

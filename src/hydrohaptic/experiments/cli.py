@@ -279,6 +279,20 @@ def _human_trials(machine: str, scheme: str, targets: str, reps: int, delay: flo
     import webbrowser
 
     from hydrohaptic.devices.base import DeviceError, HandleDevice, make_device_spec
+
+    if device is not None:
+        # a device that cannot open is refused before the trials' statistics, the plant
+        # and the page are loaded (about 5 s of imports and set-up); each trial opens it
+        # again
+        try:
+            probe = make_device_spec(device)  # known and well formed
+        except (DeviceError, ValueError) as exc:
+            _fail(f"--device: {exc}")
+        try:
+            probe.open()
+        except DeviceError as exc:
+            _fail(str(exc))
+        probe.close()
     from hydrohaptic.experiments.human_trials import (
         ConsentRefusedError,
         HumanProtocol,
@@ -312,10 +326,6 @@ def _human_trials(machine: str, scheme: str, targets: str, reps: int, delay: flo
         _fail(str(exc))
     make_handle = None
     if device is not None:
-        try:
-            make_device_spec(device)  # known and well formed; opened by each trial
-        except (DeviceError, ValueError) as exc:
-            _fail(f"--device: {exc}")
 
         def make_handle() -> HandleDevice:
             return make_device_spec(device)
