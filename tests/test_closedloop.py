@@ -72,7 +72,13 @@ def test_force_target_rate_stiffness_converges_and_stops(exc: hh.Machine, env: s
     # 10 kN at K_r 0.02), as tests/test_closedloop_convergence.py's BAND_STIFFNESS (the
     # block's seed 0 stops at -15.5 kN; with learn_dead_time at -16.7 kN)
     assert s["task"]["achieved_force_N"] == pytest.approx(-1.0e4, rel=0.83)
-    # the continuous law on the same run does not stop and keeps cycling
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("env", ["wall", "block"])
+def test_the_continuous_law_on_the_same_runs_keeps_cycling(exc: hh.Machine, env: str) -> None:
+    """The contrast of the test above: the same runs with the continuous law do not stop
+    and keep cycling (tick by tick: the spans need the move-and-wait twin)."""
     cont = ClosedLoop(exc, scheme="rate-stiffness", operator="force-target", env=env, seed=0)
     cont.op.strategy = "continuous"
     cont.run(20.0)
@@ -339,6 +345,7 @@ def test_any_master_runs_the_loop_the_gimbal_joystick_too(exc: hh.Machine) -> No
         ClosedLoop(exc, scheme="rate-none", master="haptic-glove")
 
 
+@pytest.mark.slow
 def test_learn_dead_time_learns_the_press_dead_time(exc: hh.Machine) -> None:
     """``ForceTargetOperator(learn_dead_time=True)``: on the wall, rate-force, seed 1, the
     subject's short presses change nothing, so it learns a press dead time of the size the

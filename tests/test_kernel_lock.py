@@ -44,6 +44,7 @@ _OTHER = textwrap.dedent("""
 """)
 
 
+@pytest.mark.slow  # three fresh processes compiling: 17 s in the loaded default run
 def test_processes_wait_for_the_one_that_compiles_and_load_its_code(tmp_path: Path) -> None:
     from hydrohaptic import kernel_lock
 
