@@ -386,48 +386,101 @@ class MachineStation:
         self._now = t
         link = self.link
         if link is not None and link.maybe_pending():
-            for raw, addr in link.receive(TICK_DATAGRAMS):  # a flood cannot stall the tick
-                acc = self.safety.receive(raw, addr, t)
-                if acc is not None:
-                    if acc.reply is not None:
-                        session, to, nonce_o, nonce_m = acc.reply  # an offer, or paired
-                        self._send(HelloAck(self.cfg.machine, self.machine.n,
-                                            1.0 / self.cfg.control_period, nonce_o,
-                                            nonce_m), session, to)
-                    if acc.frame.type == 3:
-                        self.last_cmd_t = acc.frame.t
-                        self._tare_request(t, acc.frame.msg)
+            self._receive(link, t)
+        self._gate(t)
+        self.device.step()
+
+    def _receive(self, link: DatagramLink, t: float) -> None:
+        """The datagrams due at ``t`` (s) through the safety gate; hello answered,
+        command time and tare taken."""
+        for raw, addr in link.receive(TICK_DATAGRAMS):  # a flood cannot stall the tick
+            acc = self.safety.receive(raw, addr, t)
+            if acc is not None:
+                if acc.reply is not None:
+                    session, to, nonce_o, nonce_m = acc.reply  # an offer, or paired
+                    self._send(HelloAck(self.cfg.machine, self.machine.n,
+                                        1.0 / self.cfg.control_period, nonce_o,
+                                        nonce_m), session, to)
+                if acc.frame.type == 3:
+                    self.last_cmd_t = acc.frame.t
+                    self._tare_request(t, acc.frame.msg)
+
+    def _gate(self, t: float, before: int = 0) -> int:
+        """The watchdog at ``t`` (s), then the valves to neutral where motion is not
+        allowed; the ``before`` plant steps of quiet ticks put off until now
+        (:meth:`base_tick_after`) run first where it is, with the command they had.
+        Returns the steps put off still to run."""
         safety = self.safety
         if not (safety.tick(t) and safety.command is not None):  # motion not allowed
             if self._u_nonzero:  # self.u.any(), kept by the writes (no numpy call a tick)
+                if before:
+                    self._quiet_steps(before)
+                    before = 0
                 self.u[:] = 0.0
                 self._u_nonzero = False
                 self.device.write_valves(self.u)
                 self.neutral_since = t
                 self._event(t, "valves_neutral", "motion not allowed")
-        self.device.step()
+        return before
+
+    def span_quiet(self, k: int, n: int, base: float) -> bool:
+        """Whether base ticks ``k .. k + n - 1`` (at ``k * base`` s), with nothing
+        reaching the station in them, are the device's steps and nothing else: a device
+        with ``step_n``, the watchdog quiet through them, no neutral due."""
+        if getattr(self.device, "step_n", None) is None:
+            return False
+        if n <= 0:
+            return True
+        safety = self.safety
+        if (safety.session is not None and not safety.watchdog_tripped
+                and (k + n - 1) * base - safety.last_valid > safety.config.watchdog):
+            return False  # the watchdog trips in these ticks: one at a time
+        return not (self._u_nonzero and not (safety.active and not safety.estop_latched
+                                             and safety.command is not None))
 
     def base_span(self, k: int, n: int, base: float) -> int:
         """Base ticks ``k .. k + n - 1`` (at ``k * base`` s) for a simulated session that
         has made sure nothing reaches the station in them (:meth:`SimulatedSession.run
         <hydrohaptic.runtime.session.SimulatedSession.run>`): where the watchdog stays quiet
-        through them and the valves need no neutral, the device's steps in one call
-        (``step_n``, :class:`~hydrohaptic.devices.virtual.SimMachine`). Returns the ticks
-        run; 0: tick ``k`` is to run by :meth:`base_tick`."""
-        step_n = getattr(self.device, "step_n", None)
-        if step_n is None:
+        through them and the valves need no neutral (:meth:`span_quiet`), the device's
+        steps in one call (``step_n``, :class:`~hydrohaptic.devices.virtual.SimMachine`).
+        Returns the ticks run; 0: tick ``k`` is to run by :meth:`base_tick`."""
+        if not self.span_quiet(k, n, base):
             return 0
-        safety = self.safety
-        if (safety.session is not None and not safety.watchdog_tripped
-                and (k + n - 1) * base - safety.last_valid > safety.config.watchdog):
-            return 0  # the watchdog trips in these ticks: one at a time
-        if self._u_nonzero and not (safety.active and not safety.estop_latched
-                                    and safety.command is not None):
-            return 0  # the valves go to neutral first
-        j = int(step_n(n))
+        j = int(self.device.step_n(n))  # type: ignore[attr-defined]
         if j:
             self._now = (k + j - 1) * base
         return j
+
+    def base_tick_after(self, k: int, n: int, base: float) -> None:
+        """Base tick ``k`` (at ``k * base`` s) with the plant steps of the ``n`` ticks
+        before it, ``k - n .. k - 1``, which :meth:`span_quiet` found quiet before anything
+        was sent to the station in tick ``k``, and which a simulated session put off until
+        now: tick ``k``'s datagrams are received, the watchdog and the neutral checked
+        (the steps put off run before a neutral, with the command they had), then all
+        ``n + 1`` steps in as few calls as the device can (the same steps, in the same
+        order, as base ticks ``k - n .. k``: a received datagram does not touch the
+        plant, a plant step not the safety gate)."""
+        t = k * base
+        self._now = t
+        link = self.link
+        if link is not None and link.maybe_pending():
+            self._receive(link, t)
+        self._quiet_steps(self._gate(t, n) + 1)
+        self._now = t
+
+    def _quiet_steps(self, n: int) -> None:
+        """``n`` device steps of quiet ticks: ``step_n`` as far as it goes, one
+        :meth:`~hydrohaptic.devices.base.MachineDevice.step` where it declines (a noise
+        refill, a subclass's own step)."""
+        dev = self.device
+        step_n = dev.step_n  # type: ignore[attr-defined]
+        while n > 0:
+            j = int(step_n(n))
+            if j == 0:
+                dev.step()
+                j = 1
+            n -= j
 
     def _tare_request(self, t: float, cmd: Any) -> None:
         """On the rising edge of a command's ``tare``: re-tare the force source if it has

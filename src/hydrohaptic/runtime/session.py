@@ -212,6 +212,7 @@ class SimulatedSession:
         op_base, m_base = self.operator.base_tick, self.machine.base_tick
         base_span, m_span = self.operator.base_span, self.machine.base_span
         span_sync = self.operator.span_sync
+        m_quiet, m_after = self.machine.span_quiet, self.machine.base_tick_after
         # the phases at which something but the machine's own tasks reads the stations
         # (the operator's other tasks, observers): the span's state is synced first
         m_fns = {task.fn for task in self.machine.tasks()} | quiet
@@ -242,14 +243,22 @@ class SimulatedSession:
                     # operator sends nothing in it): the plant's steps in one call
                     op_fns, fns = schedule[last % period]
                     with_last = len(op_fns) == 1
-                    self._machine_ticks(i_m, last + 1 if with_last else last, m_span, m_base)
+                    # where the operator sends in the last tick and the machine's ticks
+                    # before it are plant steps only, those steps wait for the last base
+                    # tick's receive and run with its step (MachineStation.base_tick_after)
+                    after = not with_last and m_quiet(i_m, last - i_m, base)
+                    if not after:
+                        self._machine_ticks(i_m, last + 1 if with_last else last, m_span,
+                                            m_base)
                     self.k = last  # the last tick's other tasks, the machine's, observers
                     t = last * base
                     if reads[last % period]:
                         span_sync()
                     for fn in op_fns[1:]:
                         fn(t)
-                    for fn in fns[1:] if with_last else fns:
+                    if after:
+                        m_after(last, last - i_m, base)
+                    for fn in fns[1:] if with_last or after else fns:
                         fn(t)
                     self.k = last + 1
                     continue
