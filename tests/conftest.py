@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import sys
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -16,7 +17,15 @@ try:
 except ImportError:  # pragma: no cover - not on Windows
     fcntl = None  # type: ignore[assignment]
 
-import hydrohaptic as hh
+# Bytecode is written: this host's shell sets PYTHONDONTWRITEBYTECODE=1, and on a fresh
+# clone (CI) every process of the suite (the xdist workers, the command-line processes the
+# tests start) then compiled each hydrohaptic module it imported from source, 0.1-0.3 s of
+# CPU a process start (docs/performance.md, "The test suite"). Before the workers start
+# (this file is loaded first), so they and their children inherit it.
+sys.dont_write_bytecode = False
+os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
+
+import hydrohaptic as hh  # noqa: E402
 
 MACHINES = hh.available_machines()
 
