@@ -434,7 +434,8 @@ class ClosedLoop:
         commands, sensors, estimate, master state, events) and the run adds the truth
         (``/truth/joint_state``, ``/truth/endpoint_force``) and the operator's intent at
         ``log_rate``. ``log_format="ros2"``: rosbag2 MCAP with standard ROS 2 messages
-        (:mod:`hydrohaptic.datalog.ros2_log`).
+        (:mod:`hydrohaptic.datalog.ros2_log`). ``progress`` is called with the simulated
+        time at the trace's samples: it may read the stations, not change them.
         """
         if not (math.isfinite(duration) and duration > 0.0):
             raise ValueError(f"duration must be a positive number of seconds, got "
@@ -514,7 +515,8 @@ class ClosedLoop:
                 n_events = len(plant.events)
 
         handle.on_done = stopped
-        observers = [Task("trace", n_trace * self.dt, sample)]
+        # (the trace and the progress callback read the stations and change nothing)
+        observers = [Task("trace", n_trace * self.dt, sample, writes_stations=False)]
         if log is not None:
             # (it reads the plant and the operator's intent, which the session's spans
             # keep current: no write-back of the stations before it)
@@ -692,7 +694,8 @@ def run_closed_loop(
     log_rate : float
         Logged samples per second (period a multiple of the tick).
     progress : callable, optional
-        Called with the simulated time now and then.
+        Called with the simulated time now and then (at the trace's samples: it may read
+        the session's stations, not change them).
     log_format : str
         ``mcap`` (native) or ``ros2`` (rosbag2 MCAP, standard ROS 2 messages).
     **options

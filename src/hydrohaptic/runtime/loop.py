@@ -56,6 +56,10 @@ class Task:
         the session's compiled spans are written back to the Python objects before it
         runs. False for one that reads only what the spans keep current: the plant, the
         machine device, the simulated operator's intent (``handle.intent``).
+    writes_stations : bool
+        An observer that may change the stations' state (the default). False for one that
+        only reads it (a trace): the session's spans then go on from their compiled
+        arrays after it, without packing the Python objects again.
     """
 
     name: str
@@ -65,6 +69,7 @@ class Task:
     offset: int = 0
     """Phase in base ticks: due when (tick - offset) is a multiple of the period."""
     reads_stations: bool = True
+    writes_stations: bool = True
 
 
 def compute_n_ticks(period: float, base: float, tol: float = 1e-9) -> int:

@@ -50,6 +50,7 @@ from hydrohaptic.operator.force_target_kernel import (
     O_AXIS,
     O_CHANNEL,
     O_LAG_X,
+    O_REJECTED,
     mw_step_kernel,
     mw_step_needs_python,
     pack_mw,
@@ -58,6 +59,7 @@ from hydrohaptic.operator.force_target_kernel import (
 from hydrohaptic.operator.reach_kernel import (
     R_FULL,
     R_LAG_X,
+    R_REJECTED,
     pack_reach,
     reach_step_kernel,
     reach_step_needs_python,
@@ -199,6 +201,7 @@ class OperatorSpan:
         self.kind = KIND_REACH if isinstance(op, ReachOperator) else KIND_FORCE_TARGET
         reach = self.kind == KIND_REACH
         self._lag_at = R_LAG_X if reach else O_LAG_X
+        self._rejected_at = R_REJECTED if reach else O_REJECTED
         self._pack, self._unpack = (pack_reach, unpack_reach) if reach else (pack_mw,
                                                                               unpack_mw)
         self.O = np.zeros(max(R_FULL, O_LAG_X + 6))
@@ -348,15 +351,24 @@ class OperatorSpan:
     _j = 0
     _t_last = 0.0
 
-    def sync(self) -> None:
+    def sync(self, keep: bool = False) -> None:
         """The state the spans since the last sync left (``_j`` ticks, the last at
         ``_t_last`` s), from the arrays into the Python objects: the operator's, the
         handle's reading, the station's and the compiled path's (its write-back of the last
-        tick, then the counters of the others). Nothing to do when they are up to date."""
+        tick, then the counters of the others). Nothing to do when they are up to date.
+
+        ``keep``: the arrays stay the state of record (the next span goes on from them,
+        not from the objects packed again) for readers that change none of the objects
+        before it (:meth:`OperatorStation.span_view
+        <hydrohaptic.runtime.operator_station.OperatorStation.span_view>`); the counts
+        written back start again from zero in the arrays."""
         if not self._hot:
             return
         self._hot = False
         j, t_last = self._j, self._t_last
+        if j == 0:  # no span since the last sync that kept the arrays: the objects are
+            self._hot = keep  # up to date
+            return
         st, dev, op, fast = self.station, self.device, self.op, self.fast
         self._unpack(op, self._o_buf, j)
         # the handle's reading at the last tick (the master's state before its step)
@@ -383,3 +395,9 @@ class OperatorSpan:
         fast.state.rejected += int(s[S_R_MASTER]) - (1 if flags[3] else 0)
         fast.state.t = s[S_ST_T]
         fast.ticks += j - 1
+        if keep:  # (the rows used are dropped from the list: counted from here on)
+            self._hot = True
+            self._j = 0
+            self.O[self._rejected_at] = 0.0
+            S = self.S
+            S[S_R_SCHEME] = S[S_LIMITED] = S[S_R_GUARD] = S[S_R_MASTER] = 0.0

@@ -382,6 +382,15 @@ class OperatorStation:
         if span is not None and span[2] is not None:
             span[2].sync()
 
+    def span_view(self) -> None:
+        """Bring the Python objects up to date after :meth:`base_span` for readers that
+        change none of them (this station's command, heartbeat and log tasks, an observer
+        declared ``Task(..., writes_stations=False)``): the compiled arrays stay the state
+        of record, and the next span goes on from them without packing them again."""
+        span = self._span
+        if span is not None and span[2] is not None:
+            span[2].sync(keep=True)
+
     def base_tick(self, t: float) -> None:
         """Receive, read the handle, scheme, bounded and ramped force, render."""
         self._now = t

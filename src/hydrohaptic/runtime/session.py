@@ -195,8 +195,9 @@ class SimulatedSession:
                  and self.machine._user_event is None and self.operator._user_event is None
                  and self.operator.span_runner() is not None else None)
         quiet = {task.fn for task in observers if not task.reads_stations}
+        readers = {task.fn for task in observers if not task.writes_stations}
         try:
-            self._run(schedule, period, spans, k_end, each, before_machine, quiet)
+            self._run(schedule, period, spans, k_end, each, before_machine, quiet, readers)
         finally:
             if spans is not None:
                 self.operator.span_sync()
@@ -204,9 +205,11 @@ class SimulatedSession:
     def _run(self, schedule: list[tuple[list[Any], list[Any]]], period: int,
              spans: list[int] | None, k_end: int, each: Callable[[float], None] | None,
              before_machine: Callable[[float], None] | None,
-             quiet: set[Callable[[float], None]]) -> None:
+             quiet: set[Callable[[float], None]],
+             readers: set[Callable[[float], None]]) -> None:
         """:meth:`run`'s ticks up to ``k_end`` (spans where ``spans`` gives them;
-        ``quiet``: the observers that do not read the stations' state)."""
+        ``quiet``: the observers that do not read the stations' state; ``readers``: those
+        that read it and change none of it)."""
         o_link, m_link = self.links
         base = self.base
         op_base, m_base = self.operator.base_tick, self.machine.base_tick
@@ -218,6 +221,17 @@ class SimulatedSession:
         m_fns = {task.fn for task in self.machine.tasks()} | quiet
         reads = [bool(op_fns[1:]) or any(fn not in m_fns for fn in fns)
                  for op_fns, fns in schedule]
+        # ... and where all of those only read it (the operator's command, heartbeat and
+        # log tasks, observers that change nothing): the spans' arrays stay the state of
+        # record after it (OperatorStation.span_view), not packed again
+        op = self.operator
+        own = {op.command_tick, op.heartbeat_tick, op.log_tick}
+        own = {fn for fn in own if getattr(fn, "__func__", None) is getattr(
+            OperatorStation, fn.__name__)}  # (not a subclass's: it may write)
+        views = [all(fn in own for fn in op_fns[1:])
+                 and all(fn in m_fns or fn in readers for fn in fns)
+                 for op_fns, fns in schedule]
+        span_view = self.operator.span_view
         while self.k < k_end:
             k = self.k
             if spans is not None:
@@ -253,7 +267,10 @@ class SimulatedSession:
                     self.k = last  # the last tick's other tasks, the machine's, observers
                     t = last * base
                     if reads[last % period]:
-                        span_sync()
+                        if views[last % period]:
+                            span_view()
+                        else:
+                            span_sync()
                     for fn in op_fns[1:]:
                         fn(t)
                     if after:
