@@ -424,14 +424,14 @@ class LogEnvironment(Environment):
         """Force the grasped log exerts on the tool (world frame, N), from the equality's
         constraint force."""
         d = plant.data
-        rows = [r for r in range(d.nefc)
-                if d.efc_type[r] == mujoco.mjtConstraint.mjCNSTR_EQUALITY
-                and d.efc_id[r] == self._eq]
-        if len(rows) != 3:
+        n = d.nefc
+        rows = np.flatnonzero((d.efc_type[:n] == mujoco.mjtConstraint.mjCNSTR_EQUALITY)
+                              & (d.efc_id[:n] == self._eq))
+        if rows.size != 3:
             return np.zeros(3)
         # connect rows are world-frame translations; efc_force is the force on body1 (the
         # tool), checked in tests/sim against a hanging payload's weight
-        return np.array([d.efc_force[r] for r in rows])
+        return d.efc_force[rows]
 
 
 class SoilEnvironment(Environment):
