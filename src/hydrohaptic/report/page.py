@@ -53,11 +53,11 @@ def figure_to_data_uri(fig: Any, dpi: int = 110) -> str:
     return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
 
 
-def axis_labels(fig: Any) -> list[dict[str, Any]]:
+def axis_labels(fig: Any, *, draw: bool = True) -> list[dict[str, Any]]:
     """Every axis of a matplotlib figure that shows tick labels, with its label.
 
     Colour bars are axes too (their label is the bar's). The figure is drawn first (tick
-    texts exist only after a draw).
+    texts exist only after a draw); ``draw=False`` where it has just been drawn (saved).
 
     Returns
     -------
@@ -65,7 +65,8 @@ def axis_labels(fig: Any) -> list[dict[str, Any]]:
         ``{"axes": k, "axis": "x" | "y", "label": str, "title": str}`` for each visible
         axis of each visible axes whose tick labels are visible and not all empty.
     """
-    fig.canvas.draw()
+    if draw:
+        fig.canvas.draw()
     out: list[dict[str, Any]] = []
     for k, ax in enumerate(fig.axes):
         if not ax.get_visible() or not ax.axison:
@@ -141,8 +142,8 @@ class Section:
         """Add a matplotlib figure with its one-sentence caption (required)."""
         if not caption.strip():
             raise ValueError("every figure needs a caption saying what it shows")
-        axes = html.escape(json.dumps(axis_labels(fig)), quote=True)
-        uri = figure_to_data_uri(fig)
+        uri = figure_to_data_uri(fig)  # drawn there: its tick texts are the saved ones
+        axes = html.escape(json.dumps(axis_labels(fig, draw=False)), quote=True)
         self.blocks.append(f'<figure data-axes="{axes}"><img src="{uri}" '
                            f'alt="{html.escape(caption)}">'
                            f"<figcaption>{html.escape(caption)}</figcaption></figure>")
