@@ -12,7 +12,16 @@ import pytest
 from typer.testing import CliRunner
 
 from hydrohaptic.cli import app
-from hydrohaptic.experiments.sweep import Cell, grid, read_results, run_cell
+from hydrohaptic.experiments.sweep import (
+    CELLS_PER_TASK,
+    Cell,
+    grid,
+    read_results,
+    run_cell,
+    run_cells,
+    tasks,
+)
+from hydrohaptic.onedim import oned_schemes
 
 runner = CliRunner()
 
@@ -24,6 +33,41 @@ def test_cells_reproduce_seed000_finding() -> None:
     assert not run_cell(Cell("rate-force", 1.0, 0.4, "nominal", duration=8.0))["stable"]
     stiff = run_cell(Cell("rate-stiffness", 4.0, 0.4, "nominal", duration=8.0))
     assert stiff["stable"] and stiff["f_final_N"] > 0.0
+
+
+def _same(a: dict, b: dict) -> bool:
+    """Rows equal to the bit but for the wall time (NaN equal to NaN)."""
+    return all((a[k] == b[k]) or (a[k] != a[k] and b[k] != b[k]) for k in a if k != "wall_s")
+
+
+@pytest.mark.parametrize("scheme", [*oned_schemes(), "rate-force+passivity"])
+def test_cells_run_together_give_the_rows_of_cells_run_alone(scheme: str) -> None:
+    """run_cells (one vectorised simulation of a batch: what a sweep's task runs) against
+    run_cell cell by cell, for every scheme with a 1-D law: stable and unstable cells (an
+    overflow in one does not reach the others), every subject's hand, gain 0."""
+    for delay in (0.0, 0.3):
+        cells = grid([scheme], [0.0, 1.0, 4.0], [delay], ["novice", "expert"], duration=3.0)
+        together = run_cells(cells)
+        alone = [run_cell(c) for c in cells]
+        assert [r["key"] for r in together] == [c.key for c in cells]
+        bad = [(a["key"], {k: (a[k], b[k]) for k in a if k != "wall_s" and not _same(
+            {k: a[k]}, {k: b[k]})}) for a, b in zip(together, alone, strict=True)
+               if not _same(a, b)]
+        assert not bad, bad
+    with pytest.raises(ValueError, match="share scheme, delay and duration"):
+        run_cells([Cell(scheme, 1.0, 0.0, "novice", 2.0), Cell(scheme, 1.0, 0.1, "novice", 2.0)])
+
+
+def test_tasks_batch_cells_by_scheme_delay_and_duration() -> None:
+    cells = grid(["rate-force", "rate-stiffness"], [0.25, 0.5, 1, 2, 4, 8, 16],
+                 [0.0, 0.2], ["novice", "trained", "expert"], duration=1.0)
+    batches = tasks(cells)
+    assert sorted(c.key for b in batches for c in b) == sorted(c.key for c in cells)
+    for b in batches:
+        assert len({(c.scheme, c.delay, c.duration) for c in b}) == 1
+        assert len(b) <= CELLS_PER_TASK
+    # 21 cells a (scheme, delay): two batches of 11 and 10
+    assert sorted(len(b) for b in batches) == [10] * 4 + [11] * 4
 
 
 def test_grid_rejects_bad_names() -> None:

@@ -29,13 +29,16 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
-from hydrohaptic.onedim import OneDimParams, oned_law, simulate
+from hydrohaptic.onedim import PARAM_NAMES, OneDimParams, oned_law, simulate
 from hydrohaptic.teleop.registry import resolve_scheme
 
 #: Columns of the results table, in order.
 COLUMNS = ("key", "scheme", "gain", "delay", "subject", "duration", "stable", "growth",
            "f_final_N", "overshoot", "settle_s", "wall_s")
+
+FloatArray = NDArray[np.float64]
 
 #: Shortest cell, s: :func:`run_cell` judges growth on the last two quarters of a cell,
 #: sampled every 10 ms; each quarter then holds at least 2 samples.
@@ -100,8 +103,63 @@ def run_cell(cell: Cell) -> dict[str, Any]:
     with np.errstate(all="ignore"):  # an unstable cell overflows: that is its result
         res = simulate(cell_params(cell), base, duration=cell.duration, x_des=X_DES,
                        decimate=10, passivity=bool(opts.get("passivity", False)))
-    f = np.asarray(res.f_e, dtype=float)
+    return summarise(cell, np.asarray(res.t, dtype=float), np.asarray(res.f_e, dtype=float),
+                     time.perf_counter() - t0)
+
+
+#: Most cells :func:`run_sweep` runs as one task (one :func:`run_cells` call).
+CELLS_PER_TASK = 16
+
+
+def group_key(cell: Cell) -> tuple[str, float, float]:
+    """What cells simulated together (:func:`run_cells`) share: scheme, delay (one delay
+    line a simulation) and duration."""
+    return (cell.scheme, cell.delay, cell.duration)
+
+
+def run_cells(cells: Sequence[Cell]) -> list[dict[str, Any]]:
+    """Cells that share :func:`group_key` simulated at once, one vectorised
+    :func:`~hydrohaptic.onedim.simulate` over their gains and hands, and summarised as
+    :func:`run_cell` does: the same rows to the bit (every operation of the 1-D loop is
+    element-wise), in one Python loop of time steps instead of one a cell. ``wall_s`` is
+    the call's wall time shared out equally.
+
+    Raises
+    ------
+    ValueError
+        Cells that differ in scheme, delay or duration.
+    """
+    if not cells:
+        return []
+    first = cells[0]
+    other = [c.key for c in cells if group_key(c) != group_key(first)]
+    if other:
+        raise ValueError(f"cells simulated together share scheme, delay and duration "
+                         f"({first.key}); these differ: {', '.join(other)}")
+    base, opts = resolve_scheme(first.scheme)
+    oned_law(base)
+    t0 = time.perf_counter()
+    params = [cell_params(c) for c in cells]
+    # the fields the cells differ in (their gain and hand) swept, the rest the first's
+    sweep = {}
+    for name in PARAM_NAMES:
+        values = [getattr(p, name) for p in params]
+        if any(v != values[0] for v in values):
+            sweep[name] = np.asarray(values, dtype=float)
+    with np.errstate(all="ignore"):  # an unstable cell overflows: that is its result
+        res = simulate(params[0], base, duration=first.duration, x_des=X_DES, decimate=10,
+                       passivity=bool(opts.get("passivity", False)),
+                       sweep=sweep or {"K_h": np.full(len(cells), params[0].K_h)})
+    wall = (time.perf_counter() - t0) / len(cells)
     t = np.asarray(res.t, dtype=float)
+    f_e = np.asarray(res.f_e, dtype=float)
+    return [summarise(c, t, np.ascontiguousarray(f_e[:, i]), wall)
+            for i, c in enumerate(cells)]
+
+
+def summarise(cell: Cell, t: FloatArray, f: FloatArray, wall_s: float) -> dict[str, Any]:
+    """A cell's row of :data:`COLUMNS` from its endpoint force ``f`` [N] at times ``t``
+    [s]: stable, growth, final force, overshoot, time to settle (module docstring)."""
     finite = bool(np.all(np.isfinite(f)))
     window = min(2.0, cell.duration / 4.0)
     if finite:
@@ -127,8 +185,23 @@ def run_cell(cell: Cell) -> dict[str, Any]:
         "key": cell.key, "scheme": cell.scheme, "gain": cell.gain, "delay": cell.delay,
         "subject": cell.subject, "duration": cell.duration, "stable": bool(stable),
         "growth": growth, "f_final_N": f_final, "overshoot": overshoot, "settle_s": settle,
-        "wall_s": time.perf_counter() - t0,
+        "wall_s": wall_s,
     }
+
+
+def tasks(cells: Sequence[Cell], per_task: int = CELLS_PER_TASK) -> list[list[Cell]]:
+    """The cells in :func:`run_cells` batches: by :func:`group_key` in the order the keys
+    first appear, each group split into batches of at most ``per_task`` of equal size
+    (within one)."""
+    groups: dict[tuple[str, float, float], list[Cell]] = {}
+    for c in cells:
+        groups.setdefault(group_key(c), []).append(c)
+    out = []
+    for g in groups.values():
+        n = -(-len(g) // per_task)
+        size = -(-len(g) // n)
+        out += [g[i:i + size] for i in range(0, len(g), size)]
+    return out
 
 
 def grid(schemes: Sequence[str], gains: Sequence[float], delays: Sequence[float],
@@ -256,10 +329,16 @@ def run_sweep(
             writer = csv.DictWriter(fh, fieldnames=COLUMNS)
             if new_file:
                 writer.writeheader()
-            futures = client.map(run_cell, todo, pure=False)
-            for k, fut in enumerate(as_completed(futures), start=1):
-                writer.writerow(fut.result())
+            # a task is a batch of cells that share scheme, delay and duration, simulated
+            # at once (run_cells: the same rows as a task a cell, 6 tasks for the demo's
+            # 48 cells); rows are written as their task ends
+            futures = client.map(run_cells, tasks(todo), pure=False)
+            k = 0
+            for fut in as_completed(futures):
+                rows = fut.result()
+                writer.writerows(rows)
                 fh.flush()
+                k += len(rows)
                 if progress is not None:
                     progress(len(done) + k, len(cells))
     finally:
