@@ -114,3 +114,32 @@ def test_a_plain_function_or_an_uncached_kernel_is_returned_unchanged() -> None:
     k = numba.njit(f)
     assert compile_once(k) is k and "compile" not in vars(k)
     assert k(1.0) == 2.0
+
+
+def test_cached_reads_the_index_of_the_current_source(tmp_path: Path) -> None:
+    """``cached``: False on an empty cache, True once the kernel is compiled and saved,
+    False again for a changed source (numba's index is of the bytecode), None for a
+    function without a cache; no compilation."""
+    import importlib
+
+    import numba
+
+    from hydrohaptic.kernel_lock import cached
+
+    (tmp_path / "kmod.py").write_text(_KERNEL)
+    sys.path.insert(0, str(tmp_path))
+    try:
+        import kmod
+
+        assert cached(kmod.poly) is False
+        assert sum(kmod.poly.stats.cache_misses.values()) == 0  # the look compiled nothing
+        kmod.poly(0.5)  # compiles and saves
+        assert cached(kmod.poly) is True
+        (tmp_path / "kmod.py").write_text(_KERNEL.replace("range(10)", "range(11)"))
+        kmod = importlib.reload(kmod)
+        assert cached(kmod.poly) is False
+    finally:
+        sys.path.remove(str(tmp_path))
+        sys.modules.pop("kmod", None)
+    assert cached(numba.njit(lambda x: x)) is None
+    assert cached(len) is None

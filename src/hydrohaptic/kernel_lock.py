@@ -146,3 +146,17 @@ def compile_once(kernel: F) -> F:
 
     kernel.compile = compile_locked  # type: ignore[attr-defined]
     return kernel
+
+
+def cached(kernel: Any) -> bool | None:
+    """Whether numba's cache index of ``kernel`` (a dispatcher with ``cache=True``) holds
+    machine code for its current bytecode and this machine's target, for any signature: a
+    read of the index file, no compilation. None where it cannot tell (no cache, another
+    numba's internals)."""
+    try:
+        cache = kernel._cache
+        _, magic, code = cache._index_key(None, kernel.targetctx.codegen())
+        index = cache._cache_file._load_index()
+    except Exception:
+        return None
+    return any(key[1:] == (magic, code) for key in index)

@@ -580,6 +580,7 @@ def run_demo(out: Path, *, quick: bool = False, workers: int = 2,
             progress(f"{name} done", len(done) / (len(wanted) + 1))
 
     cluster = client = None
+    warm = feeder = None
     try:
         if pooled:
             from dask.distributed import Client, LocalCluster
@@ -589,6 +590,14 @@ def run_demo(out: Path, *, quick: bool = False, workers: int = 2,
             cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                    dashboard_address=None, host="127.0.0.1")
             client = Client(cluster)
+        if client is not None and "force-target trials" in pooled:
+            # a cold numba cache: the plant's kernels compiled here (a thread), the
+            # controller's and the operator's on the workers, from now on, all at once
+            # (a look at the cache indexes, nothing more, when they are there)
+            from hydrohaptic.experiments.warm_start import WarmStart
+
+            feeder = TaskFeeder(client, workers)
+            warm = WarmStart(client, submit=feeder.submit)
         # on the cluster: first the sweep's cells (the workers import and load the kernels
         # on them)
         swept = None
@@ -599,7 +608,10 @@ def run_demo(out: Path, *, quick: bool = False, workers: int = 2,
         # free worker, before the sweep's figures are drawn here (the workers go on)
         w_pool = time.perf_counter()
         comp_future = None
-        feeder = TaskFeeder(client, workers) if client is not None else None
+        if feeder is None and client is not None:
+            feeder = TaskFeeder(client, workers)
+        if warm is not None:  # its tasks first (they are fed before these)
+            warm.wait_submitted()
         if "torque compensation" in pooled:
             from hydrohaptic.experiments.compensation import run_compensation
 
@@ -651,6 +663,11 @@ def run_demo(out: Path, *, quick: bool = False, workers: int = 2,
             finished("force-target trials", w_pool, c0,
                      ran_in="cluster (trials), this process (figures)",
                      worker_wall_s=sum(v["worker_wall_s"] for v in computed.values()))
+        if warm is not None:
+            w = warm.result()
+            warmed = {g: ({"worker_pid": r["pid"], "start_s": r["started_unix_s"] - t0_unix,
+                           "wall_s": r["wall_s"], "cpu_s": r["cpu_s"]} if "pid" in r else r)
+                      for g, r in w["groups"].items()}
     finally:
         if client is not None:
             client.close()
@@ -662,6 +679,12 @@ def run_demo(out: Path, *, quick: bool = False, workers: int = 2,
         progress("report", 1.0)
     summary["wall_time_s"] = time.perf_counter() - t0
     summary["performance"] = _performance(summary, sections, load0, cpu0)
+    if warm is not None:
+        summary["performance"]["warm_start"] = {
+            "cold_groups": w["cold_groups"], "groups": warmed,
+            "note": "numba kernels compiled at the start of a run on a cold cache "
+                    "(experiments.warm_start): group -> process, start (s from the demo's "
+                    "start), wall and CPU time of its thread"}
     if timeline:
         summary["performance"]["cluster_tasks"] = sorted(timeline,
                                                          key=lambda t: t["start_s"])
