@@ -21,7 +21,7 @@ FloatArray = NDArray[np.float64]
 
 @_jit
 def lag_step_kernel(x: FloatArray, xd: FloatArray, goal: FloatArray, z: FloatArray,
-                    z_first: int, k: float, x_max: float, sdk: float, noisy: bool,
+                    z_first: int | np.int64, k: float, x_max: float, sdk: float, noisy: bool,
                     dt: float) -> None:
     """One step of the lag's intended position ``x`` (m) and velocity ``xd`` (m/s), in
     place, towards ``goal`` (m per axis) with the standard normals ``z[z_first + i]``;

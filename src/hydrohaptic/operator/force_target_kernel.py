@@ -150,7 +150,9 @@ def mw_step_kernel(O: FloatArray, lag_x: FloatArray, lag_xd: FloatArray, ring: F
     for i in range(goal.size):  # (the caller's scratch array: no allocation a step)
         goal[i] = 0.0
     goal[int(O[O_AXIS])] = goal_axis
-    lag_step_kernel(lag_x, lag_xd, goal, z, 1, O[O_LAG_K], O[O_LAG_XM], O[O_LAG_SDK],
+    # z_first as int64, not the literal 1: numba compiles the lag's step once for both
+    # operators' twins (a literal argument is a signature of its own, ~1 s on a cold cache)
+    lag_step_kernel(lag_x, lag_xd, goal, z, np.int64(1), O[O_LAG_K], O[O_LAG_XM], O[O_LAG_SDK],
                     O[O_LAG_NOISY] != 0.0, O[O_LAG_DT])
 
 

@@ -154,7 +154,9 @@ def reach_step_kernel(O: FloatArray, lag_x: FloatArray, lag_xd: FloatArray,
     # the lag towards the goal (the centre when nothing was seen: a rate-mode
     # operator's _goal), with motor noise
     goal[0], goal[1], goal[2] = goal0, goal1, goal2  # (no allocation a step)
-    lag_step_kernel(lag_x, lag_xd, goal, z, 3, O[R_LAG_K], O[R_LAG_XM], O[R_LAG_SDK],
+    # z_first as int64, not the literal 3: numba compiles the lag's step once for both
+    # operators' twins (a literal argument is a signature of its own, ~1 s on a cold cache)
+    lag_step_kernel(lag_x, lag_xd, goal, z, np.int64(3), O[R_LAG_K], O[R_LAG_XM], O[R_LAG_SDK],
                     O[R_LAG_NOISY] != 0.0, O[R_LAG_DT])
 
 
