@@ -19,6 +19,7 @@ import numpy as np
 
 from hydrohaptic.chain import FloatArray
 from hydrohaptic.hydraulics import A_A, A_B, K_V, KIND, KIND_MOTOR
+from hydrohaptic.sim import joint_servo
 from hydrohaptic.sim.plant import Measurement, Plant
 from hydrohaptic.valve_flow import valve_command_at_load_kernel, valve_command_kernel
 
@@ -63,6 +64,38 @@ def joint_rate_to_valve(plant: Plant, q: FloatArray, qd_des: FloatArray,
     are not lost in the overlap (:func:`~hydrohaptic.valve_flow.spool_stroke`). A
     non-finite rate or pressure gives 0 (the valve closed).
     """
+    tables = _servo_tables(plant)
+    u = np.zeros(plant.n_valves)
+    at_load = p_head is not None and p_rod is not None
+    q_arr = np.asarray(q, dtype=float)
+    qd_arr = np.asarray(qd_des, dtype=float)
+    ph = np.asarray(p_head, dtype=float) if at_load else u
+    pr = np.asarray(p_rod, dtype=float) if at_load else u
+    ov = tables.overlap if overlap else 0.0
+    if joint_servo.servo_into_kernel(q_arr, qd_arr, ph, pr, at_load, tables.joint_index,
+                                     tables.motor, tables.k_v, tables.a_a, tables.a_b,
+                                     tables.terms, tables.q_rated, tables.p_s, tables.p_t,
+                                     ov, OVERLAP_EPS if overlap else 0.0, u) == 0:
+        return u
+    return joint_rate_to_valve_reference(plant, q, qd_des, overlap, p_head, p_rod)
+
+
+def _servo_tables(plant: Plant) -> joint_servo.ServoTables:
+    """The plant's :class:`~hydrohaptic.sim.joint_servo.ServoTables`, built once."""
+    tables = plant.__dict__.get("_servo_tables")
+    if tables is None:  # the valves and cylinders are fixed for a plant's life
+        tables = joint_servo.ServoTables.of(plant)
+        plant.__dict__["_servo_tables"] = tables
+    return tables
+
+
+def joint_rate_to_valve_reference(plant: Plant, q: FloatArray, qd_des: FloatArray,
+                                  overlap: bool = False, p_head: FloatArray | None = None,
+                                  p_rod: FloatArray | None = None) -> FloatArray:
+    """:func:`joint_rate_to_valve` in plain Python, valve by valve (the reference its
+    compiled twin, :data:`~hydrohaptic.sim.joint_servo.servo_into_kernel`, is tested
+    against; it raises the geometry's own :class:`~hydrohaptic.cylinder_geometry.
+    LinkageError`)."""
     u = np.zeros(plant.n_valves)
     hyd = plant.machine.spec.hydraulics
     dp_rated = hyd.pressure_drop_rated
@@ -334,6 +367,9 @@ def excitation_trajectory(
                 dw = 6.0 * x * (1.0 - x) / blend
             return start + w * (q - start), w * dq + dw * (q - start)
         return q, dq
+    # its terms, for the compiled twin (sim.joint_servo.excite_into_kernel)
+    traj.terms = {"a": a, "b": b, "k": k, "w0": w0, "centre": centre,  # type: ignore[attr-defined]
+                  "scale": scale, "start": start, "blend": blend, "holds": holds}
     return traj
 
 
@@ -351,11 +387,36 @@ def _excite_input(plant: Plant, duration: float, seed: int) -> Input:
     k_p = 0.5  # 1/s: position error to joint-rate correction (2 1/s limit-cycles against
     # the valves' 0.35 s lag)
 
-    def excite(t: float, meas: Measurement) -> FloatArray:
+    def excite_reference(t: float, meas: Measurement) -> FloatArray:
         q_des, _ = traj(t)
         _, qd_ff = traj(t + lead)
-        u = joint_rate_to_valve(plant, meas.q, qd_ff, overlap=True, p_head=meas.p_head,
-                                p_rod=meas.p_rod)
-        u += joint_rate_to_valve(plant, meas.q, k_p * (q_des - meas.q))
+        u = joint_rate_to_valve_reference(plant, meas.q, qd_ff, overlap=True,
+                                          p_head=meas.p_head, p_rod=meas.p_rod)
+        u += joint_rate_to_valve_reference(plant, meas.q, k_p * (q_des - meas.q))
         return np.clip(u, -1.0, 1.0)
+
+    terms = traj.terms  # type: ignore[attr-defined]
+    if not terms["holds"] or terms["k"].size >= 8:
+        # the twin has the held path only, and sums the harmonics in order (numpy's sum
+        # of fewer than 8 along a row)
+        return excite_reference
+    tables = _servo_tables(plant)
+    a, b = np.ascontiguousarray(terms["a"]), np.ascontiguousarray(terms["b"])
+    pose = np.ascontiguousarray(np.stack([terms["centre"], terms["scale"], terms["start"]]))
+    kf = terms["k"].astype(float)
+    timing = np.array([terms["blend"], HOLD_S, RAMP_S, MOVE_S, 2.0, 4.0])
+    work = np.zeros((5, max(plant.machine.n, kf.size, plant.n_valves)))
+    w0 = float(terms["w0"])
+    ov = tables.overlap
+    kernel = joint_servo.excite_into_kernel
+
+    def excite(t: float, meas: Measurement) -> FloatArray:
+        u = np.empty(plant.n_valves)
+        if kernel(t, lead, k_p, meas.q, meas.p_head, meas.p_rod, a, b, pose, kf, w0,
+                  timing, tables.joint_index, tables.motor, tables.k_v, tables.a_a,
+                  tables.a_b, tables.terms, tables.q_rated, tables.p_s, tables.p_t, ov,
+                  OVERLAP_EPS, work, u) == 0:
+            return u
+        return excite_reference(t, meas)  # raises the geometry's error
+    excite.reference = excite_reference  # type: ignore[attr-defined]
     return excite
