@@ -129,3 +129,29 @@ def test_sweep_cli_rejects_bad_input(tmp_path: Path) -> None:
     assert res.exit_code == 2 and "--gains must be comma-separated numbers" in res.output
     res = runner.invoke(app, ["sweep", "--out", str(tmp_path), "--schemes", "nope"])
     assert res.exit_code == 2 and "unknown scheme 'nope'" in res.output
+
+
+def test_a_local_sweep_beside_another_cluster_does_not_warn(tmp_path: Path) -> None:
+    """Dask's default HTTP port (8787) held by another cluster on the host (a demo): the
+    sweep's scheduler takes a free loopback port without "Port 8787 is already in use"
+    on stderr (it printed it, then took a random port anyway)."""
+    import socket
+    import warnings
+
+    from hydrohaptic.experiments.sweep import run_sweep
+
+    holder = socket.socket()
+    try:
+        holder.bind(("127.0.0.1", 8787))
+        holder.listen()
+    except OSError:
+        pass  # someone holds it already: the same situation
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            res = run_sweep([Cell("rate-force", 1.0, 0.0, "nominal", duration=0.2)],
+                            tmp_path / "s.csv", n_workers=1)
+    finally:
+        holder.close()
+    assert res["ran"] == 1
+    assert not [w for w in caught if "already in use" in str(w.message)]
