@@ -59,6 +59,12 @@ from hydrohaptic.runtime.secure import generate_key
 #: Transports of a simulated session.
 LINKS: tuple[str, ...] = ("memory", "udp")
 
+#: The operator station's tasks that only read it (command, heartbeat, log) as defined
+#: here, taken at import: a span's arrays stay the state of record across them
+#: (:meth:`OperatorStation.span_view`).
+_OWN_READERS = (OperatorStation.command_tick, OperatorStation.heartbeat_tick,
+                OperatorStation.log_tick)
+
 
 class SimulatedSession:
     """An operator station and a machine station joined by a link, in simulated time.
@@ -225,9 +231,10 @@ class SimulatedSession:
         # log tasks, observers that change nothing): the spans' arrays stay the state of
         # record after it (OperatorStation.span_view), not packed again
         op = self.operator
-        own = {op.command_tick, op.heartbeat_tick, op.log_tick}
-        own = {fn for fn in own if getattr(fn, "__func__", None) is getattr(
-            OperatorStation, fn.__name__)}  # (not a subclass's: it may write)
+        # (the station's own functions, not a subclass's, an instance's or a patched one:
+        # it may write; and it may have no __name__, a partial, or another, a lambda)
+        own = {fn for fn in (op.command_tick, op.heartbeat_tick, op.log_tick)
+               if getattr(fn, "__func__", None) in _OWN_READERS}
         views = [all(fn in own for fn in op_fns[1:])
                  and all(fn in m_fns or fn in readers for fn in fns)
                  for op_fns, fns in schedule]
