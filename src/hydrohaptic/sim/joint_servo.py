@@ -45,6 +45,10 @@ OK = 0
 #: Status: a four-bar degenerate, unable to close, or at a dead point at some valve's
 #: joint angle (the Python reference raises the error).
 GEOMETRY = 1
+#: Status: an array shorter than the valves' joints or valves, or the path's joints (the
+#: kernels do not check their indices: they would read and write past it; the Python
+#: reference raises IndexError, or its own error).
+SHAPE = 2
 
 
 def _length_arm_py(t: Any, q: float) -> tuple[float, float, int]:
@@ -107,9 +111,14 @@ def _servo_into_py(q: Any, qd_des: Any, p_head: Any, p_rod: Any, at_load: bool,
     -1..1) for joint rates ``qd_des`` (rad/s) at joint angles ``q`` (rad): a cylinder's
     actuator speed through its moment arm, a motor's the joint rate; with ``at_load`` the
     chamber pressures ``p_head``, ``p_rod`` (Pa) enter the cylinders' inversion. Returns
-    :data:`OK` or :data:`GEOMETRY` (``u`` then incomplete)."""
-    for i in range(u.shape[0]):
+    :data:`OK`, :data:`GEOMETRY` or :data:`SHAPE` (``u`` then incomplete)."""
+    nv = u.shape[0]
+    if at_load and (p_head.shape[0] < nv or p_rod.shape[0] < nv):
+        return 2
+    for i in range(nv):
         j = joint_index[i]
+        if j >= q.shape[0] or j >= qd_des.shape[0]:
+            return 2
         if motor[i]:
             v = qd_des[j]
         else:
@@ -224,10 +233,12 @@ def _excite_into_py(t: float, lead: float, k_p: float, q: Any, p_head: Any, p_ro
     compensated (``smooth``); plus ``k_p`` (1/s) times the position error through the
     inverse without it; clipped to -1..1 (the path's arrays as :func:`_traj_into_py`'s,
     the valves' as :class:`ServoTables`). ``work``: (5, max(n, h, n_valves)) scratch.
-    Returns :data:`OK` or :data:`GEOMETRY`."""
+    Returns :data:`OK`, :data:`GEOMETRY` or :data:`SHAPE`."""
     n = q.shape[0]
     nv = u.shape[0]
     h = kf.shape[0]
+    if n != a.shape[0] or n > work.shape[1] or nv > work.shape[1]:
+        return 2  # another machine's joint angles
     q_des = work[0, :n]
     dq = work[1, :n]
     qd = work[2, :n]
