@@ -116,18 +116,20 @@ def stability_report(p: OneDimParams, scheme: str) -> dict[str, Any]:
         law = spec.oned
         assert law is not None
         grid = np.asarray(law.gain_grid, dtype=float)
-        c = convergence(p, {law.gain: grid}, scheme=scheme)
-        ok = c.converged
+        # the grid and the nominal gain in one simulation (element-wise: each the same as
+        # alone), the nominal last
+        c = convergence(p, {law.gain: np.append(grid, float(getattr(p, law.gain)))},
+                        scheme=scheme)
+        ok = c.converged[:-1]
         best = float(grid[ok].max()) if ok.any() else 0.0
-        here = convergence(p, scheme=scheme)
         doc.update({
             "max_gain": best,
             "method": f"simulation (exact delay), {law.gain} grid "
                       f"{_short(grid.min())}..{_short(grid.max())}",
             "gain": float(getattr(p, law.gain)),
-            "converged": bool(here.converged),
-            "t_conv_s": _finite(float(here.t_conv)),
-            "force_overshoot": _finite(float(here.force_overshoot)),
+            "converged": bool(c.converged[-1]),
+            "t_conv_s": _finite(float(c.t_conv[-1])),
+            "force_overshoot": _finite(float(c.force_overshoot[-1])),
             f"converged_{law.gain}": grid[ok].tolist(),
         })
         return doc
