@@ -62,7 +62,10 @@ def joint_rate_to_valve(plant: Plant, q: FloatArray, qd_des: FloatArray,
     ``(|x| - x_ov) / (1 - x_ov)``) smoothly: ``|u| = min((1 - x_ov) a + x_ov tanh(a /
     eps), 1)`` for the opening ``a``, with ``eps`` = :data:`OVERLAP_EPS`, so small rates
     are not lost in the overlap (:func:`~hydrohaptic.valve_flow.spool_stroke`). A
-    non-finite rate or pressure gives 0 (the valve closed).
+    non-finite rate or pressure gives 0 (the valve closed); so does a non-finite joint
+    angle in the compiled path (:data:`~hydrohaptic.sim.joint_servo.servo_into_kernel`,
+    the same commands as :func:`joint_rate_to_valve_reference` to the bit otherwise),
+    where the plain-Python one raises for ±inf.
     """
     tables = _servo_tables(plant)
     u = np.zeros(plant.n_valves)
