@@ -585,12 +585,12 @@ def run_demo(out: Path, *, quick: bool = False, workers: int = 2,
         if pooled:
             from dask.distributed import Client, LocalCluster
 
-            from hydrohaptic.experiments.sweep import DASHBOARD
+            from hydrohaptic.experiments.sweep import cluster_http
 
             if progress is not None:
                 progress(f"starting {workers} worker process{'es' * (workers != 1)}", 0.0)
             cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                   dashboard_address=DASHBOARD, host="127.0.0.1")
+                                   host="127.0.0.1", **cluster_http())
             client = Client(cluster)
         if client is not None and "force-target trials" in pooled:
             # a cold numba cache: the plant's kernels compiled here (a thread), the

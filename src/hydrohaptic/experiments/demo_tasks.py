@@ -151,9 +151,9 @@ def trials_compute(logs: Path, *, quick: bool, workers: int) -> dict[str, dict[s
     """:class:`TrialsJob` on a local cluster of its own (``workers`` processes)."""
     from dask.distributed import Client, LocalCluster
 
-    from hydrohaptic.experiments.sweep import DASHBOARD
+    from hydrohaptic.experiments.sweep import cluster_http
 
     with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                      dashboard_address=DASHBOARD, host="127.0.0.1") as cluster, \
+                      host="127.0.0.1", **cluster_http()) as cluster, \
             Client(cluster) as client:
         return TrialsJob(TaskFeeder(client, workers), logs, quick=quick).collect()

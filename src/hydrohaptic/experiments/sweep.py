@@ -107,11 +107,18 @@ def run_cell(cell: Cell) -> dict[str, Any]:
                      time.perf_counter() - t0)
 
 
-#: Where a local cluster's scheduler serves its HTTP routes (health and metrics; the
-#: dashboard where bokeh is installed): a free port on loopback. Dask's default, 8787, made
-#: a second local cluster on the host (a sweep beside a demo) warn "Port 8787 is already in
-#: use" on stderr and take a random port anyway.
+#: Where a local cluster's scheduler serves its HTTP routes (health and metrics): a free
+#: port on loopback. Dask's default, 8787, made a second local cluster on the host (a sweep
+#: beside a demo) warn "Port 8787 is already in use" on stderr and take a random port
+#: anyway.
 DASHBOARD = "127.0.0.1:0"
+
+
+def cluster_http() -> dict[str, Any]:
+    """``LocalCluster`` options for :data:`DASHBOARD` with the dashboard itself off, as it
+    was with Dask's ``dashboard_address=None`` (no Bokeh server where bokeh is installed);
+    a fresh dict each call (Dask may update its ``scheduler_kwargs``)."""
+    return {"dashboard_address": DASHBOARD, "scheduler_kwargs": {"dashboard": False}}
 
 #: Most cells :func:`run_sweep` runs as one task (one :func:`run_cells` call).
 CELLS_PER_TASK = 16
@@ -321,7 +328,7 @@ def run_sweep(
         # while the others start (a worker's start is a spawned process importing Dask,
         # 1-2 s; started together on 2 cores they took up to twice as long)
         cluster = LocalCluster(n_workers=0, threads_per_worker=1, processes=True,
-                               dashboard_address=DASHBOARD, host="127.0.0.1")
+                               host="127.0.0.1", **cluster_http())
         cluster.scale(workers)
         client = Client(cluster)
     else:

@@ -351,10 +351,10 @@ def run_trials(
         return rows
     from dask.distributed import Client, LocalCluster, as_completed
 
-    from hydrohaptic.experiments.sweep import DASHBOARD
+    from hydrohaptic.experiments.sweep import cluster_http
 
     with LocalCluster(n_workers=min(workers, len(subjects)), threads_per_worker=1,
-                      processes=True, dashboard_address=DASHBOARD, host="127.0.0.1") as cluster, \
+                      processes=True, host="127.0.0.1", **cluster_http()) as cluster, \
             Client(cluster) as client:
         futs = [client.submit(run_subject, *a, pure=False, **kw) for a in args]
         for k, f in enumerate(as_completed(futs), start=1):
