@@ -246,15 +246,17 @@ def _excite_into_py(t: float, lead: float, k_p: float, q: Any, p_head: Any, p_ro
     cs = work[4, :h]
     _traj_into_kernel(t, a, b, pose, kf, w0, timing, q_des, dq, sn, cs)
     _traj_into_kernel(t + lead, a, b, pose, kf, w0, timing, dq, qd, sn, cs)
-    if servo_into_kernel(q, qd, p_head, p_rod, True, joint_index, motor, k_v, a_a, a_b,
-                          terms, q_rated, p_s, p_t, u_db, smooth, u) != 0:
-        return 1
+    status = servo_into_kernel(q, qd, p_head, p_rod, True, joint_index, motor, k_v, a_a,
+                               a_b, terms, q_rated, p_s, p_t, u_db, smooth, u)
+    if status != 0:
+        return status
     for j in range(n):
         qd[j] = k_p * (q_des[j] - q[j])
     u2 = work[3, :nv]
-    if servo_into_kernel(q, qd, p_head, p_rod, False, joint_index, motor, k_v, a_a, a_b,
-                          terms, q_rated, p_s, p_t, 0.0, 0.0, u2) != 0:
-        return 1
+    status = servo_into_kernel(q, qd, p_head, p_rod, False, joint_index, motor, k_v, a_a,
+                               a_b, terms, q_rated, p_s, p_t, 0.0, 0.0, u2)
+    if status != 0:
+        return status
     for i in range(nv):
         x = u[i] + u2[i]
         if x < -1.0:
